@@ -1,0 +1,230 @@
+"""The emulated shop floor: a scenario, its devices, their ports and the ground truth.
+
+One laser controller and one magnetic tracker per worker (this release
+emulates one worker), each on its own pseudo-terminal, driven in real time on
+the host's monotonic clock. `hybridd simulate` runs this; tests and the demo
+run it in-process or as a subprocess. Offline (virtual-time) captures of the
+same devices come from `hybridd.emulator.offline`.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import heapq
+import itertools
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from hybridd.emulator.laser import EmulatedLaserController, Output
+from hybridd.emulator.line import LineNoise
+from hybridd.emulator.magnetic import EmulatedMagneticTracker
+from hybridd.emulator.pty_link import PtyLink
+from hybridd.emulator.scenario import Scenario, ScenarioName, component_name
+from hybridd.emulator.truth import TruthWriter, matrix, pose7
+
+POSE_RATE_HZ = 100.0
+
+
+@dataclass(frozen=True, slots=True)
+class ShopFloorOptions:
+    scenario: ScenarioName = "default"
+    seconds: float = 120.0
+    seed: int = 1
+    receivers: int = 3
+    laser_baud: int = 115200
+    magnetic_baud: int = 115200
+    line_noise: LineNoise = field(default_factory=LineNoise)
+    directory: Path = Path("/tmp/hybridd-sim")
+    truth_path: Path | None = None  # default: directory / "truth.jsonl"
+
+
+Device = EmulatedLaserController | EmulatedMagneticTracker
+
+
+def build_devices(
+    opts: ShopFloorOptions, t0_ns: int, truth: TruthWriter
+) -> tuple[Scenario, dict[str, Device]]:
+    """The scenario and its devices, seeded from `opts.seed` (one stream per device)."""
+    scenario = Scenario(opts.scenario, seconds=opts.seconds, seed=opts.seed, receivers=opts.receivers)
+    seeds = np.random.SeedSequence(opts.seed).spawn(2)
+    laser = EmulatedLaserController(
+        scenario, t0_ns=t0_ns, rng=np.random.default_rng(seeds[0]), baudrate=opts.laser_baud,
+        noise=opts.line_noise, truth=truth, name="laser",
+    )
+    magnetic = EmulatedMagneticTracker(
+        scenario, t0_ns=t0_ns, rng=np.random.default_rng(seeds[1]), baudrate=opts.magnetic_baud,
+        noise=opts.line_noise, truth=truth, name="magnetic",
+    )
+    return scenario, {"laser": laser, "magnetic": magnetic}
+
+
+def header_event(opts: ShopFloorOptions, scenario: Scenario, devices: dict[str, Device],
+                 t0_ns: int, ports: dict[str, str]) -> dict[str, object]:
+    laser = devices["laser"]
+    magnetic = devices["magnetic"]
+    assert isinstance(laser, EmulatedLaserController)
+    assert isinstance(magnetic, EmulatedMagneticTracker)
+    site = scenario.site
+    return {
+        "type": "header",
+        "format": "hybridd-truth/1",
+        "scenario": opts.scenario,
+        "seed": opts.seed,
+        "seconds": opts.seconds,
+        "t0_ns": t0_ns,
+        "ports": ports,
+        "T_world_beacon": matrix(site.T_world_beacon),
+        "X_fixture_refrx": matrix(site.X_fixture_refrx),
+        "fixture_pts_m": scenario.fixture_pts_m.round(9).tolist(),
+        "pt_ids": list(laser.pt_ids),
+        "receivers": {str(a): component_name(a) for a in scenario.addresses},
+        "laser": {
+            "baud": opts.laser_baud,
+            "period_us": laser.timing.period_us,
+            "latency_ns": laser.timing.latency_ns,
+            "drift_ppm": laser.timing.drift_ppm,
+        },
+        "magnetic": {
+            "baud": opts.magnetic_baud,
+            "slot_ns": magnetic.timing.slot_ns,
+            "crystal_ppm": magnetic.timing.crystal_ppm,
+            "measure_to_slot_end_ns": magnetic.timing.measure_to_slot_end_ns,
+        },
+        "outages": [[o.start_s, o.end_s] for o in scenario.outages],
+        "partials": [[p.start_s, p.end_s, list(p.hidden), p.status] for p in scenario.partials],
+        "stations": [list(w) for w in scenario.station_windows_s],
+    }
+
+
+def pose_events(scenario: Scenario, t0_ns: int, t_s: np.ndarray) -> list[dict[str, object]]:
+    """Ground-truth `pose` events at scenario times `t_s`."""
+    parts = scenario.body(t_s)
+    names = ["fixture", "transmitter", *(f"rx{a}" for a in scenario.addresses)]
+    return [
+        {
+            "type": "pose",
+            "t_ns": t0_ns + round(float(t) * 1e9),
+            **{n: pose7(parts[n][i]) for n in names},
+        }
+        for i, t in enumerate(t_s)
+    ]
+
+
+class ShopFloor:
+    """Real-time emulation on pseudo-terminals. Use as an async context manager."""
+
+    def __init__(self, opts: ShopFloorOptions) -> None:
+        self.opts = opts
+        opts.directory.mkdir(parents=True, exist_ok=True)
+        self.t0_ns = time.monotonic_ns()
+        self.truth_path = opts.truth_path or opts.directory / "truth.jsonl"
+        self.truth = TruthWriter(self.truth_path)
+        self.scenario, self.devices = build_devices(opts, self.t0_ns, self.truth)
+        self.links = {name: PtyLink(opts.directory / name) for name in self.devices}
+        self.ports = {name: str(link.path) for name, link in self.links.items()}
+        self.truth.write(header_event(opts, self.scenario, self.devices, self.t0_ns, self.ports))
+        self._pending: dict[str, list[tuple[int, int, bytes]]] = {n: [] for n in self.devices}
+        self._wake: dict[str, asyncio.Event] = {}
+        self._counter = itertools.count()
+        self._tasks: list[asyncio.Task[None]] = []
+
+    # ------------------------------------------------------------ control
+
+    def unplug(self, name: str) -> None:
+        loop = asyncio.get_running_loop()
+        link = self.links[name]
+        if link.master_fd is not None:
+            loop.remove_reader(link.master_fd)
+        link.unplug()
+        self._pending[name].clear()
+        self.truth.write({"type": "device", "device": name, "event": "unplug",
+                          "t_ns": time.monotonic_ns()})
+
+    def replug(self, name: str) -> None:
+        link = self.links[name]
+        if link.plugged:
+            return
+        t = time.monotonic_ns()
+        self.devices[name].power_cycle(t)
+        link.plug()
+        self._watch_commands(name)
+        self.truth.write({"type": "device", "device": name, "event": "plug", "t_ns": t})
+        self._wake[name].set()
+
+    # ------------------------------------------------------------ running
+
+    def _push(self, name: str, outs: list[Output]) -> None:
+        for o in outs:
+            heapq.heappush(self._pending[name], (o.t_write_ns, next(self._counter), o.data))
+
+    def _watch_commands(self, name: str) -> None:
+        link = self.links[name]
+        assert link.master_fd is not None
+
+        def readable() -> None:
+            data = link.read()
+            if data:
+                self._push(name, self.devices[name].on_host_bytes(data, time.monotonic_ns()))
+                self._wake[name].set()
+
+        asyncio.get_running_loop().add_reader(link.master_fd, readable)
+
+    async def _drive(self, name: str) -> None:
+        device, link, pending, wake = self.devices[name], self.links[name], self._pending[name], \
+            self._wake[name]
+        while True:
+            now = time.monotonic_ns()
+            if link.plugged:
+                self._push(name, device.pop_due(now))
+            while pending and pending[0][0] <= now:
+                _, _, data = heapq.heappop(pending)
+                link.write(data)
+            nxt = [t for t in (device.next_due_ns(), pending[0][0] if pending else None) if t]
+            timeout = max(0.0, (min(nxt) - time.monotonic_ns()) / 1e9) if nxt else None
+            wake.clear()
+            with contextlib.suppress(TimeoutError):
+                await asyncio.wait_for(wake.wait(), timeout)
+
+    async def _write_poses(self) -> None:
+        step_s = 1.0 / POSE_RATE_HZ
+        k = 0
+        while True:
+            now_s = (time.monotonic_ns() - self.t0_ns) / 1e9
+            k_end = int(min(now_s, self.opts.seconds) / step_s)
+            if k_end > k:
+                for ev in pose_events(self.scenario, self.t0_ns, np.arange(k, k_end) * step_s):
+                    self.truth.write(ev)
+                k = k_end
+            self.truth.flush()
+            await asyncio.sleep(0.25)
+
+    async def __aenter__(self) -> ShopFloor:
+        for name in self.devices:
+            self._wake[name] = asyncio.Event()
+            self._watch_commands(name)
+            self._tasks.append(asyncio.create_task(self._drive(name)))
+        self._tasks.append(asyncio.create_task(self._write_poses()))
+        return self
+
+    async def __aexit__(self, *exc: object) -> None:
+        for t in self._tasks:
+            t.cancel()
+        for t in self._tasks:
+            with contextlib.suppress(asyncio.CancelledError):
+                await t
+        loop = asyncio.get_running_loop()
+        for link in self.links.values():
+            if link.master_fd is not None:
+                loop.remove_reader(link.master_fd)
+            link.close()
+        self.truth.close()
+
+    async def run_until_done(self) -> None:
+        """Sleep until the scenario's duration has passed."""
+        end_ns = self.t0_ns + int(self.opts.seconds * 1e9)
+        while (left := end_ns - time.monotonic_ns()) > 0:
+            await asyncio.sleep(min(left / 1e9, 0.5))

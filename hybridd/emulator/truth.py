@@ -1,0 +1,63 @@
+"""Ground truth written beside the emulated devices, on the host's clock.
+
+JSON lines, one event a line, every time in host monotonic nanoseconds (the
+same clock the daemon stamps arrivals with, shared by every process on the
+machine). Poses are `[x, y, z, qw, qx, qy, qz]` in metres, world frame
+unless named otherwise. Event types:
+
+- `header`: the scenario, the site (`T_world_beacon`, the true
+  `X_fixture_refrx`, PT geometry), each device's clock and noise settings;
+- `pose`: every body part's true world pose at a regular rate;
+- `laser`: one per cycle sent: `seq`, `t_us`, epoch `t_ns`, PT status and
+  true PT positions (beacon frame), when its last byte was written;
+- `magnetic`: one per record sent: address, measurement `t_ns`, the true
+  `T_transmitter_rx` pose, when its last byte was written;
+- `device`: plug, unplug, start and stop events.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import IO
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+
+def pose7(T: np.ndarray) -> list[float]:
+    """`[x, y, z, qw, qx, qy, qz]` of a 4x4 transform, rounded to 1e-9."""
+    q = Rotation.from_matrix(T[:3, :3]).as_quat(canonical=True, scalar_first=True)
+    return [round(float(v), 9) for v in (*T[:3, 3], *q)]
+
+
+def matrix(T: np.ndarray) -> list[list[float]]:
+    return [[round(float(v), 12) for v in row] for row in T]
+
+
+class TruthWriter:
+    """Appends ground-truth events to a JSON-lines file (or discards them)."""
+
+    def __init__(self, path: str | Path | None) -> None:
+        self.path = Path(path) if path else None
+        self._fh: IO[str] | None = open(self.path, "w", buffering=1 << 16) if self.path else None  # noqa: SIM115
+
+    def write(self, event: dict[str, object]) -> None:
+        if self._fh is not None:
+            self._fh.write(json.dumps(event, separators=(",", ":")))
+            self._fh.write("\n")
+
+    def flush(self) -> None:
+        if self._fh is not None:
+            self._fh.flush()
+
+    def close(self) -> None:
+        if self._fh is not None:
+            self._fh.close()
+            self._fh = None
+
+
+def read_truth(path: str | Path) -> list[dict[str, object]]:
+    """Every event of a ground-truth file, in file order."""
+    with open(path) as fh:
+        return [json.loads(line) for line in fh if line.strip()]
