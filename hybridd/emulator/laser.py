@@ -113,7 +113,9 @@ class EmulatedLaserController:
             self._first_epoch_us = self.device_clock_us(t_ns) + self.timing.period_us
             self._next_k = 0
             self._block = None
-            self.truth.write({"type": "device", "device": self.name, "event": "start", "t_ns": t_ns})
+            self.truth.write(
+                {"type": "device", "device": self.name, "event": "start", "t_ns": t_ns}
+            )
         if not self.proto.started and was_started:
             self._first_epoch_us = None
             self.truth.write({"type": "device", "device": self.name, "event": "stop", "t_ns": t_ns})
@@ -186,6 +188,7 @@ class EmulatedLaserController:
                     "t_write_ns": end,
                     "status": "".join(f[1] for f in fixes),
                     "pts_beacon_m": [[round(float(v), 9) for v in p] for p in block.true_pts_m[i]],
+                    "sent_pts_beacon_m": [[round(float(v), 9) for v in p] for p in block.pts_m[i]],
                     **({"corrupted": True} if corrupted else {}),
                 }
             )

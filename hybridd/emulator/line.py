@@ -60,8 +60,11 @@ class LineNoise:
             return data, False
         n = len(data)
         u = rng.random((n, 3))
-        if not ((u[:, 0] < self.insert).any() or (u[:, 1] < self.drop).any()
-                or (u[:, 2] < self.flip).any()):
+        if not (
+            (u[:, 0] < self.insert).any()
+            or (u[:, 1] < self.drop).any()
+            or (u[:, 2] < self.flip).any()
+        ):
             return data, False
         out = bytearray()
         for i, b in enumerate(data):

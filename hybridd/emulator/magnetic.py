@@ -79,10 +79,14 @@ class EmulatedMagneticTracker:
         reply = self.proto.receive_data(data)
         if self.proto.streaming and not was_streaming:
             self._start_slots(t_ns)
-            self.truth.write({"type": "device", "device": self.name, "event": "stream", "t_ns": t_ns})
+            self.truth.write(
+                {"type": "device", "device": self.name, "event": "stream", "t_ns": t_ns}
+            )
         elif was_streaming and not self.proto.streaming:
             self._stream_start_ns = None
-            self.truth.write({"type": "device", "device": self.name, "event": "point", "t_ns": t_ns})
+            self.truth.write(
+                {"type": "device", "device": self.name, "event": "point", "t_ns": t_ns}
+            )
         points = self.proto.take_point_requests()
         if points and not self.proto.streaming:
             if self._stream_start_ns is None:
@@ -122,9 +126,14 @@ class EmulatedMagneticTracker:
         if self._block is None or not self._block_j0 <= j < self._block_j0 + BLOCK_SLOTS:
             addrs = self.proto.reporting_addresses()
             js = np.arange(j, j + BLOCK_SLOTS)
-            t_meas = np.array([self._slot_end_ns(int(x)) for x in js]) - self.timing.measure_to_slot_end_ns
+            t_meas = (
+                np.array([self._slot_end_ns(int(x)) for x in js])
+                - self.timing.measure_to_slot_end_ns
+            )
             address = np.array([addrs[int(x) % len(addrs)] for x in js])
-            self._block = sample_magnetic(self.scenario, (t_meas - self.t0_ns) / 1e9, address, self.rng)
+            self._block = sample_magnetic(
+                self.scenario, (t_meas - self.t0_ns) / 1e9, address, self.rng
+            )
             self._block_j0 = j
         return self._block, j - self._block_j0
 
@@ -139,7 +148,9 @@ class EmulatedMagneticTracker:
                     self._stream_start_ns = None
             block, i = self._sample(j)
             address = int(block.address[i])
-            record = self.proto.encode_record(address, tuple(block.pos_m[i]), tuple(block.quat_wxyz[i]))
+            record = self.proto.encode_record(
+                address, tuple(block.pos_m[i]), tuple(block.quat_wxyz[i])
+            )
             start, end = self.line.schedule(due, len(record))
             if start - due > 2 * self.timing.slot_ns:  # the line is too slow: the device skips
                 self.line.free_at_ns = start
@@ -156,8 +167,13 @@ class EmulatedMagneticTracker:
                     "address": address,
                     "t_ns": t_meas,
                     "t_write_ns": end,
-                    "pose_tx": [round(float(v), 9) for v in (*block.true_pos_m[i], *block.true_quat_wxyz[i])],
+                    "pose_tx": _pose7(block.true_pos_m[i], block.true_quat_wxyz[i]),
+                    "sent_pose_tx": _pose7(block.pos_m[i], block.quat_wxyz[i]),
                     **({"corrupted": True} if corrupted else {}),
                 }
             )
         return out
+
+
+def _pose7(pos_m: np.ndarray, quat_wxyz: np.ndarray) -> list[float]:
+    return [round(float(v), 9) for v in (*pos_m, *quat_wxyz)]

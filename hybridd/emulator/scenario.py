@@ -199,7 +199,9 @@ class Scenario:
         stops: list[tuple[float, float]] = []
         n_cycles = int(np.ceil(self.seconds / CYCLE_S))
         for c in range(n_cycles):
-            for k, (start, outage_s) in enumerate(zip(EVENT_STARTS_S, DEFAULT_OUTAGES_S, strict=True)):
+            for k, (start, outage_s) in enumerate(
+                zip(EVENT_STARTS_S, DEFAULT_OUTAGES_S, strict=True)
+            ):
                 te = c * CYCLE_S + start
                 ramp = min(BEND_RAMP_S, outage_s)
                 hold = outage_s - ramp
@@ -346,9 +348,11 @@ class Scenario:
         R_pelvis = Rotation.from_euler(
             "zyx",
             np.column_stack(
-                [heading + 0.05 * np.sin(step_phase / 2) * gait,
-                 np.zeros_like(t),
-                 0.03 * np.sin(step_phase / 2) * gait]
+                [
+                    heading + 0.05 * np.sin(step_phase / 2) * gait,
+                    np.zeros_like(t),
+                    0.03 * np.sin(step_phase / 2) * gait,
+                ]
             ),
         )
         T_world_pelvis = _T(R_pelvis, pelvis_p)
@@ -357,13 +361,13 @@ class Scenario:
             "y", (np.radians(75.0) * bend + 0.03 * np.sin(step_phase) * gait)[:, None]
         )
         neck_p = pelvis_p + R_torso.apply([0.0, 0.0, 0.55])
-        look_yaw = (
-            np.radians(25.0) * np.sin(2 * np.pi * 0.13 * t)
-            + np.radians(20.0) * np.sin(2 * np.pi * 0.47 * t + 1.0)
+        look_yaw = np.radians(25.0) * np.sin(2 * np.pi * 0.13 * t) + np.radians(20.0) * np.sin(
+            2 * np.pi * 0.47 * t + 1.0
         )
         look_pitch = np.radians(8.0) * np.sin(2 * np.pi * 0.23 * t + 0.5) + np.radians(20.0) * bend
         R_head = R_torso * Rotation.from_euler(
-            "zyx", np.column_stack([look_yaw, look_pitch, np.radians(4.0) * np.sin(2 * np.pi * 0.17 * t)])
+            "zyx",
+            np.column_stack([look_yaw, look_pitch, np.radians(4.0) * np.sin(2 * np.pi * 0.17 * t)]),
         )
         head_top_p = neck_p + R_head.apply([0.02, 0.0, 0.24])
         T_world_fixture = _T(R_head, head_top_p)
@@ -392,8 +396,12 @@ class Scenario:
             parts["rx2"] = parts["left_hand"]
         if 3 in self.addresses:
             parts["rx3"] = parts["right_hand"]
-        seg_T = {"torso": torso_T, "left_arm": arms["left"], "right_arm": arms["right"],
-                 "pelvis": T_world_pelvis}
+        seg_T = {
+            "torso": torso_T,
+            "left_arm": arms["left"],
+            "right_arm": arms["right"],
+            "pelvis": T_world_pelvis,
+        }
         for a, (seg, T_seg_rx) in self._extra.items():
             parts[f"rx{a}"] = seg_T[seg] @ T_seg_rx
         return parts
@@ -426,11 +434,16 @@ class Scenario:
         R_rel = Rotation.concatenate(R_rel)
         T_tx_fixture = _T(R_rel, p_rel)
         T_world_fixture = T_world_tx @ T_tx_fixture
-        parts = {"fixture": T_world_fixture, "transmitter": T_world_tx,
-                 "rx1": T_world_fixture @ site.X_fixture_refrx}
+        parts = {
+            "fixture": T_world_fixture,
+            "transmitter": T_world_tx,
+            "rx1": T_world_fixture @ site.X_fixture_refrx,
+        }
         for a in self.addresses:
             if a > 1:
-                parts[f"rx{a}"] = T_world_tx @ T_from_rotvec([0.3, 0.1 * a, 0.0], [0.0, 0.0, 0.1 * a])
+                parts[f"rx{a}"] = T_world_tx @ T_from_rotvec(
+                    [0.3, 0.1 * a, 0.0], [0.0, 0.0, 0.1 * a]
+                )
         return parts
 
     def rx_poses(self, t_s: np.ndarray) -> dict[int, np.ndarray]:
@@ -456,9 +469,10 @@ class Scenario:
         T_world_fixture = self.body(t_s)["fixture"]
         T_beacon_fixture = np.linalg.inv(self.site.T_world_beacon) @ T_world_fixture
         pts = self.fixture_pts_m
-        return np.einsum("nij,kj->nki", T_beacon_fixture[:, :3, :3], pts) + T_beacon_fixture[
-            :, None, :3, 3
-        ]
+        return (
+            np.einsum("nij,kj->nki", T_beacon_fixture[:, :3, :3], pts)
+            + T_beacon_fixture[:, None, :3, 3]
+        )
 
     # ------------------------------------------------------------ sensor errors
 

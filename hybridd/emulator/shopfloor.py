@@ -49,21 +49,38 @@ def build_devices(
     opts: ShopFloorOptions, t0_ns: int, truth: TruthWriter
 ) -> tuple[Scenario, dict[str, Device]]:
     """The scenario and its devices, seeded from `opts.seed` (one stream per device)."""
-    scenario = Scenario(opts.scenario, seconds=opts.seconds, seed=opts.seed, receivers=opts.receivers)
+    scenario = Scenario(
+        opts.scenario, seconds=opts.seconds, seed=opts.seed, receivers=opts.receivers
+    )
     seeds = np.random.SeedSequence(opts.seed).spawn(2)
     laser = EmulatedLaserController(
-        scenario, t0_ns=t0_ns, rng=np.random.default_rng(seeds[0]), baudrate=opts.laser_baud,
-        noise=opts.line_noise, truth=truth, name="laser",
+        scenario,
+        t0_ns=t0_ns,
+        rng=np.random.default_rng(seeds[0]),
+        baudrate=opts.laser_baud,
+        noise=opts.line_noise,
+        truth=truth,
+        name="laser",
     )
     magnetic = EmulatedMagneticTracker(
-        scenario, t0_ns=t0_ns, rng=np.random.default_rng(seeds[1]), baudrate=opts.magnetic_baud,
-        noise=opts.line_noise, truth=truth, name="magnetic",
+        scenario,
+        t0_ns=t0_ns,
+        rng=np.random.default_rng(seeds[1]),
+        baudrate=opts.magnetic_baud,
+        noise=opts.line_noise,
+        truth=truth,
+        name="magnetic",
     )
     return scenario, {"laser": laser, "magnetic": magnetic}
 
 
-def header_event(opts: ShopFloorOptions, scenario: Scenario, devices: dict[str, Device],
-                 t0_ns: int, ports: dict[str, str]) -> dict[str, object]:
+def header_event(
+    opts: ShopFloorOptions,
+    scenario: Scenario,
+    devices: dict[str, Device],
+    t0_ns: int,
+    ports: dict[str, str],
+) -> dict[str, object]:
     laser = devices["laser"]
     magnetic = devices["magnetic"]
     assert isinstance(laser, EmulatedLaserController)
@@ -141,8 +158,9 @@ class ShopFloor:
             loop.remove_reader(link.master_fd)
         link.unplug()
         self._pending[name].clear()
-        self.truth.write({"type": "device", "device": name, "event": "unplug",
-                          "t_ns": time.monotonic_ns()})
+        self.truth.write(
+            {"type": "device", "device": name, "event": "unplug", "t_ns": time.monotonic_ns()}
+        )
 
     def replug(self, name: str) -> None:
         link = self.links[name]
@@ -174,8 +192,12 @@ class ShopFloor:
         asyncio.get_running_loop().add_reader(link.master_fd, readable)
 
     async def _drive(self, name: str) -> None:
-        device, link, pending, wake = self.devices[name], self.links[name], self._pending[name], \
-            self._wake[name]
+        device, link, pending, wake = (
+            self.devices[name],
+            self.links[name],
+            self._pending[name],
+            self._wake[name],
+        )
         while True:
             now = time.monotonic_ns()
             if link.plugged:

@@ -8,10 +8,14 @@ unless named otherwise. Event types:
 - `header`: the scenario, the site (`T_world_beacon`, the true
   `X_fixture_refrx`, PT geometry), each device's clock and noise settings;
 - `pose`: every body part's true world pose at a regular rate;
-- `laser`: one per cycle sent: `seq`, `t_us`, epoch `t_ns`, PT status and
-  true PT positions (beacon frame), when its last byte was written;
+- `laser`: one per cycle sent: `seq`, `t_us`, epoch `t_ns`, PT status,
+  true PT positions (beacon frame) and the noisy ones that were sent, when
+  its last byte leaves the line (`t_write_ns`);
 - `magnetic`: one per record sent: address, measurement `t_ns`, the true
-  `T_transmitter_rx` pose, when its last byte was written;
+  `T_transmitter_rx` pose (`pose_tx`) and the noisy one sent
+  (`sent_pose_tx`), `t_write_ns`;
+- `corrupted: true` on a laser or magnetic event marks a record that line
+  noise changed on the wire;
 - `device`: plug, unplug, start and stop events.
 """
 

@@ -151,24 +151,42 @@ class SerialPort:
         self.stats.last_error = why
         log.warning("port %s (%s): %s", self.settings.name, self.settings.url, why)
 
-    async def _session(self, first: bool) -> None:
+    async def _open(self) -> tuple[asyncio.Transport, _LineProtocol] | None:
         s = self.settings
-        loop = asyncio.get_running_loop()
         self.stats.set_state("opening", time.monotonic_ns())
         try:
             transport, proto = await serial_asyncio.create_serial_connection(
-                loop, lambda: _LineProtocol(self), s.url, baudrate=s.baudrate
+                asyncio.get_running_loop(), lambda: _LineProtocol(self), s.url, baudrate=s.baudrate
             )
         except (OSError, serial.SerialException) as exc:
             self._report("disconnected", f"cannot open: {exc}")
-            return
-        self._transport = transport
+            return None
         self.stats.opens += 1
+        return transport, proto
+
+    async def run_once(self, sequence: Callable[[Decoder], Startup]) -> StartupResult:
+        """Open the port, run one sequence (a probe, say), close it again."""
+        opened = await self._open()
+        if opened is None:
+            return StartupResult(False, error=self.stats.last_error)
+        transport, proto = opened
+        try:
+            return await self._run_startup(transport, proto, sequence)
+        finally:
+            await self._close(transport)
+
+    async def _session(self, first: bool) -> None:
+        s = self.settings
+        opened = await self._open()
+        if opened is None:
+            return
+        transport, proto = opened
+        self._transport = transport
         if not first:
             self.stats.reconnects += 1
         try:
             self.stats.set_state("starting", time.monotonic_ns())
-            result = await self._run_startup(transport, proto)
+            result = await self._run_startup(transport, proto, self._startup)
             if not result.ok:
                 self.stats.startup_failures += 1
                 self._report("starting", f"start-up failed: {result.error}")
@@ -209,8 +227,13 @@ class SerialPort:
                 self._report("silent", why)
                 return
 
-    async def _run_startup(self, transport: asyncio.Transport, proto: _LineProtocol) -> StartupResult:
-        gen = self._startup(self.decoder)
+    async def _run_startup(
+        self,
+        transport: asyncio.Transport,
+        proto: _LineProtocol,
+        sequence: Callable[[Decoder], Startup],
+    ) -> StartupResult:
+        gen = sequence(self.decoder)
         reply: object | None = None
         try:
             action = next(gen)

@@ -1,0 +1,135 @@
+"""`hybridd simulate`: the emulated shop floor on pseudo-terminals, in real time.
+
+Prints one JSON line on stdout first, `{"ports": {...}, "truth": ...}`, so a
+script can find the ports; then a line per port for people. With
+`--control stdin` it reads commands, one a line: `unplug NAME`, `replug
+NAME`, `stop`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import contextlib
+import json
+import signal
+import sys
+import tempfile
+from pathlib import Path
+
+from hybridd.cli._loop import run as run_loop
+from hybridd.emulator.line import LineNoise
+from hybridd.emulator.shopfloor import ShopFloor, ShopFloorOptions
+
+
+def add_parser(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "simulate",
+        help="run the emulated devices on pseudo-terminals",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    add_scenario_arguments(p)
+    p.add_argument(
+        "--dir",
+        type=Path,
+        default=None,
+        help="folder for the port links and the ground truth (default: a new temp folder)",
+    )
+    p.add_argument(
+        "--truth", type=Path, default=None, help="ground-truth file (default: DIR/truth.jsonl)"
+    )
+    p.add_argument("--ports-file", type=Path, default=None, help="also write the ports JSON here")
+    p.add_argument(
+        "--control",
+        choices=["none", "stdin"],
+        default="none",
+        help="read unplug/replug/stop commands from stdin",
+    )
+    p.set_defaults(func=run)
+
+
+def add_scenario_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--scenario", choices=["default", "calibration"], default="default")
+    p.add_argument("--seconds", type=float, default=120.0, help="scenario length (default 120)")
+    p.add_argument("--seed", type=int, default=1)
+    p.add_argument(
+        "--receivers",
+        type=int,
+        default=3,
+        help="magnetic receivers, reference receiver included (1-30, default 3)",
+    )
+    p.add_argument("--laser-baud", type=int, default=115200)
+    p.add_argument("--magnetic-baud", type=int, default=115200)
+    p.add_argument(
+        "--line-noise",
+        type=float,
+        default=0.0,
+        metavar="P",
+        help="per-byte probability of each of: inserted garbage, dropped byte, bit flip",
+    )
+
+
+def options_from_args(args: argparse.Namespace, directory: Path) -> ShopFloorOptions:
+    if not 1 <= args.receivers <= 30:
+        raise SystemExit("hybridd: --receivers must be between 1 and 30")
+    p = args.line_noise
+    return ShopFloorOptions(
+        scenario=args.scenario,
+        seconds=args.seconds,
+        seed=args.seed,
+        receivers=args.receivers,
+        laser_baud=args.laser_baud,
+        magnetic_baud=args.magnetic_baud,
+        line_noise=LineNoise(insert=p, drop=p, flip=p),
+        directory=directory,
+        truth_path=getattr(args, "truth", None),
+    )
+
+
+async def _control(floor: ShopFloor, stop: asyncio.Event) -> None:
+    loop = asyncio.get_running_loop()
+    reader = asyncio.StreamReader()
+    await loop.connect_read_pipe(lambda: asyncio.StreamReaderProtocol(reader), sys.stdin)
+    while line := await reader.readline():
+        words = line.decode(errors="replace").split()
+        if not words:
+            continue
+        cmd, rest = words[0], words[1:]
+        if cmd == "stop":
+            break
+        if cmd in ("unplug", "replug") and rest and rest[0] in floor.links:
+            getattr(floor, cmd)(rest[0])
+            print(json.dumps({"ok": cmd, "port": rest[0]}), flush=True)
+        else:
+            print(json.dumps({"error": f"unknown command {line.decode().strip()!r}"}), flush=True)
+    stop.set()
+
+
+async def _main(args: argparse.Namespace) -> int:
+    directory = args.dir or Path(tempfile.mkdtemp(prefix="hybridd-sim-"))
+    opts = options_from_args(args, directory)
+    stop = asyncio.Event()
+    loop = asyncio.get_running_loop()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        loop.add_signal_handler(sig, stop.set)
+    async with ShopFloor(opts) as floor:
+        info = {"ports": floor.ports, "truth": str(floor.truth_path), "t0_ns": floor.t0_ns}
+        print(json.dumps(info), flush=True)
+        if args.ports_file:
+            args.ports_file.write_text(json.dumps(info) + "\n")
+        for name, path in floor.ports.items():
+            print(f"# {name}: {path}", file=sys.stderr, flush=True)
+        tasks = [asyncio.create_task(floor.run_until_done()), asyncio.create_task(stop.wait())]
+        if args.control == "stdin":
+            tasks.append(asyncio.create_task(_control(floor, stop)))
+        await asyncio.wait(tasks, return_when=asyncio.FIRST_COMPLETED)
+        for t in tasks:
+            t.cancel()
+            with contextlib.suppress(asyncio.CancelledError):
+                await t
+    return 0
+
+
+def run(args: argparse.Namespace) -> int:
+    return run_loop(_main(args))
