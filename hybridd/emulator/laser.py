@@ -77,7 +77,7 @@ class EmulatedLaserController:
     # ------------------------------------------------------------ clock
 
     def _power_up(self, t_ns: int) -> None:
-        self.proto.reset()
+        self.proto.power_cycle()
         self._clock_ref_ns = t_ns
         self._clock_ref_us = float(self.timing.clock_offset_us)
         self._seq = int(self.rng.integers(0, 2**32))
@@ -103,7 +103,7 @@ class EmulatedLaserController:
         """Commands from the host; replies go out as soon as the line is free."""
         was_started = self.proto.started
         reply = self.proto.receive_data(data)
-        if self.proto.take_clock_reset():
+        if self.proto.pop_clock_reset():
             self._clock_ref_ns, self._clock_ref_us = t_ns, 0.0
             if self._first_epoch_us is not None:  # keep cycling on the new clock
                 self._first_epoch_us = self.timing.period_us * 1.0

@@ -13,10 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-
-def byte_ns(baudrate: int) -> int:
-    """Wire time of one byte at 8N1 (10 bits), nanoseconds."""
-    return round(10e9 / baudrate)
+from hybridd.protocols.serial_line import byte_ns
 
 
 class Line:

@@ -179,6 +179,7 @@ class Scenario:
         self.fixture_pts_m = fixture_points_m()
         rng = np.random.default_rng(seed)
         self._grid_t = np.arange(0.0, self.seconds + 2.0, GRID_S)
+        self._period_s: float | None = None
         self._field_modes = self._draw_field_modes(rng)
         self._extra = self._draw_extra_receivers(rng)
         if name == "default":
@@ -191,52 +192,61 @@ class Scenario:
     # ------------------------------------------------------------ timeline
 
     def _build_walk(self, rng: np.random.Generator) -> None:
-        t = self._grid_t
+        """Tabulate one 100 s cycle of speed, bend and drift; the timeline repeats."""
+        t = np.arange(0.0, CYCLE_S + GRID_S / 2, GRID_S)
+        self._grid_t = t
         speed = np.full_like(t, WALK_SPEED_M_S)
         bend = np.zeros_like(t)
         drift = np.zeros((len(t), 6))  # transmitter drift in its own frame: rotvec, pos
         outages: list[Outage] = []
         stops: list[tuple[float, float]] = []
-        n_cycles = int(np.ceil(self.seconds / CYCLE_S))
-        for c in range(n_cycles):
-            for k, (start, outage_s) in enumerate(
-                zip(EVENT_STARTS_S, DEFAULT_OUTAGES_S, strict=True)
-            ):
-                te = c * CYCLE_S + start
-                ramp = min(BEND_RAMP_S, outage_s)
-                hold = outage_s - ramp
-                t1 = te + DECEL_S  # standing still, starts bending
-                o_start = t1 + ramp / 2
-                o_end = o_start + outage_s
-                t_up_end = t1 + 2 * ramp + hold
-                t_walk = t_up_end + 0.2
-                if t_walk + DECEL_S > self.seconds:
-                    continue
-                outages.append(Outage(o_start, o_end))
-                stops.append((te, t_walk + DECEL_S))
-                slow = _ramp(t, te, DECEL_S) * (1.0 - _ramp(t, t_walk, DECEL_S))
-                speed *= 1.0 - slow
-                bend = np.maximum(
-                    bend, _ramp(t, t1, ramp) * (1.0 - _ramp(t, t1 + ramp + hold, ramp))
-                )
-                # the lower back shifts while the worker is bent: up to 15 mm and 3 degrees
-                frac = 0.5 + 0.5 * (k + 1) / len(DEFAULT_OUTAGES_S)
-                direction = rng.normal(size=3)
-                direction /= np.linalg.norm(direction)
-                axis = rng.normal(size=3)
-                axis /= np.linalg.norm(axis)
-                target = np.concatenate(
-                    [axis * np.radians(3.0) * frac * 0.95, direction * 0.015 * frac * 0.95]
-                )
-                shape = _ramp(t, o_start, outage_s) * (1.0 - _ramp(t, t_walk, DECEL_S))
-                drift += shape[:, None] * target[None, :]
-        self.outages = tuple(outages)
-        self.stops = tuple(stops)
-        self.partials = self._draw_partials(rng, stops)
+        for k, (te, outage_s) in enumerate(zip(EVENT_STARTS_S, DEFAULT_OUTAGES_S, strict=True)):
+            ramp = min(BEND_RAMP_S, outage_s)
+            hold = outage_s - ramp
+            t1 = te + DECEL_S  # standing still, starts bending
+            o_start = t1 + ramp / 2
+            t_walk = t1 + 2 * ramp + hold + 0.2
+            outages.append(Outage(o_start, o_start + outage_s))
+            stops.append((te, t_walk + DECEL_S))
+            slow = _ramp(t, te, DECEL_S) * (1.0 - _ramp(t, t_walk, DECEL_S))
+            speed *= 1.0 - slow
+            bend = np.maximum(bend, _ramp(t, t1, ramp) * (1.0 - _ramp(t, t1 + ramp + hold, ramp)))
+            # the lower back shifts while the worker is bent: up to 15 mm and 3 degrees
+            frac = 0.5 + 0.5 * (k + 1) / len(DEFAULT_OUTAGES_S)
+            direction = rng.normal(size=3)
+            direction /= np.linalg.norm(direction)
+            axis = rng.normal(size=3)
+            axis /= np.linalg.norm(axis)
+            target = np.concatenate(
+                [axis * np.radians(3.0) * frac * 0.95, direction * 0.015 * frac * 0.95]
+            )
+            shape = _ramp(t, o_start, outage_s) * (1.0 - _ramp(t, t_walk, DECEL_S))
+            drift += shape[:, None] * target[None, :]
+        partials = self._draw_partials(rng, stops)
+        cycles = range(int(np.ceil(self.seconds / CYCLE_S)))
+        self.outages = tuple(
+            Outage(o.start_s + c * CYCLE_S, o.end_s + c * CYCLE_S)
+            for c in cycles
+            for o in outages
+            if o.start_s + c * CYCLE_S < self.seconds
+        )
+        self.stops = tuple(
+            (a + c * CYCLE_S, b + c * CYCLE_S)
+            for c in cycles
+            for a, b in stops
+            if a + c * CYCLE_S < self.seconds
+        )
+        self.partials = tuple(
+            PartialOcclusion(p.start_s + c * CYCLE_S, p.end_s + c * CYCLE_S, p.hidden, p.status)
+            for c in cycles
+            for p in partials
+            if p.start_s + c * CYCLE_S < self.seconds
+        )
         self._speed = speed
         self._bend = bend
         self._drift = drift
         self._s = np.concatenate([[0.0], np.cumsum(0.5 * (speed[1:] + speed[:-1]) * GRID_S)])
+        self._period_s = CYCLE_S
         self._stations = None
 
     def _draw_partials(
@@ -244,7 +254,7 @@ class Scenario:
     ) -> tuple[PartialOcclusion, ...]:
         out: list[PartialOcclusion] = []
         t = 2.0 + rng.uniform(1.0, 3.0)
-        while t < self.seconds - 1.0:
+        while t < CYCLE_S - 2.0:
             dur = float(rng.uniform(0.2, 1.5))
             clear = all(t + dur + 0.5 < a or t - 0.5 > b for a, b in stops)
             if clear:
@@ -306,7 +316,15 @@ class Scenario:
     # ------------------------------------------------------------ kinematics
 
     def _interp(self, table: np.ndarray, t: np.ndarray) -> np.ndarray:
+        if self._period_s is not None:
+            t = np.mod(t, self._period_s)
         return np.interp(t, self._grid_t, table)
+
+    def _arc_length(self, t: np.ndarray) -> np.ndarray:
+        s = self._interp(self._s, t)
+        if self._period_s is not None:
+            s = s + np.floor(t / self._period_s) * self._s[-1]
+        return s
 
     def _path(self, s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Position (x, y) and heading on the stadium loop at arc length s."""
@@ -337,7 +355,7 @@ class Scenario:
             return self._calibration_body(t)
         site = self.site
         speed = self._interp(self._speed, t)
-        s = self._interp(self._s, t)
+        s = self._arc_length(t)
         bend = self._interp(self._bend, t)
         drift = np.stack([self._interp(self._drift[:, j], t) for j in range(6)], axis=1)
         xy, heading = self._path(s)
