@@ -92,12 +92,14 @@ class SerialPort:
         on_event: Callable[[object], None],
         *,
         shutdown: bytes = b"",
+        on_state: Callable[[str, str], None] | None = None,
     ) -> None:
         self.settings = settings
         self.decoder = decoder
         self._startup = startup
         self._on_event = on_event
         self._shutdown_bytes = shutdown
+        self._on_state = on_state
         self.stats = PortStats(decoder=decoder.counters)
         self.startup_info: dict[str, object] = {}
         self._streaming = False
@@ -142,18 +144,24 @@ class SerialPort:
             first = False
             if time.monotonic_ns() - t_start > 5e9:
                 backoff = self.settings.backoff_min_s
-            self.stats.set_state("backoff", time.monotonic_ns())
+            self._set_state("backoff", time.monotonic_ns())
             await asyncio.sleep(backoff)
             backoff = min(backoff * 2, self.settings.backoff_max_s)
 
+    def _set_state(self, state: str, t_ns: int) -> None:
+        changed = state != self.stats.state
+        self.stats.set_state(state, t_ns)
+        if changed and self._on_state is not None:
+            self._on_state(self.settings.name, state)
+
     def _report(self, state: str, why: str) -> None:
-        self.stats.set_state(state, time.monotonic_ns())
         self.stats.last_error = why
+        self._set_state(state, time.monotonic_ns())
         log.warning("port %s (%s): %s", self.settings.name, self.settings.url, why)
 
     async def _open(self) -> tuple[asyncio.Transport, _LineProtocol] | None:
         s = self.settings
-        self.stats.set_state("opening", time.monotonic_ns())
+        self._set_state("opening", time.monotonic_ns())
         try:
             transport, proto = await serial_asyncio.create_serial_connection(
                 asyncio.get_running_loop(), lambda: _LineProtocol(self), s.url, baudrate=s.baudrate
@@ -185,7 +193,7 @@ class SerialPort:
         if not first:
             self.stats.reconnects += 1
         try:
-            self.stats.set_state("starting", time.monotonic_ns())
+            self._set_state("starting", time.monotonic_ns())
             result = await self._run_startup(transport, proto, self._startup)
             if not result.ok:
                 self.stats.startup_failures += 1
@@ -195,7 +203,7 @@ class SerialPort:
             log.info("port %s (%s): streaming %s", s.name, s.url, result.info)
             self._streaming = True
             t_streaming = time.monotonic_ns()
-            self.stats.set_state("streaming", t_streaming)
+            self._set_state("streaming", t_streaming)
             await self._watch(proto, t_streaming)
         finally:
             self._streaming = False

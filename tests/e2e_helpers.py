@@ -1,0 +1,120 @@
+"""Shared parts of the end-to-end tests: the emulator as a real subprocess, real ports.
+
+Nothing here is a mock: `hybridd simulate` runs as a child process on
+pseudo-terminals, and the ports are read with the production transport.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import json
+import sys
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from hybridd.drivers import DriverOptions, make_driver
+from hybridd.emulator.truth import read_truth
+from hybridd.transport.serial_port import PortSettings, SerialPort
+
+
+async def until(predicate: Callable[[], bool], timeout_s: float, what: str) -> float:
+    """Wait for a condition (checked every 10 ms); the seconds it took. Fails on time-out."""
+    t0 = time.monotonic()
+    while not predicate():
+        if time.monotonic() - t0 > timeout_s:
+            raise AssertionError(f"timed out after {timeout_s} s waiting for {what}")
+        await asyncio.sleep(0.01)
+    return time.monotonic() - t0
+
+
+@dataclass
+class Simulator:
+    """A running `hybridd simulate --control stdin` child."""
+
+    proc: asyncio.subprocess.Process
+    ports: dict[str, str]
+    truth_path: Path
+    replies: list[dict[str, object]] = field(default_factory=list)
+
+    async def command(self, line: str) -> dict[str, object]:
+        assert self.proc.stdin is not None and self.proc.stdout is not None
+        self.proc.stdin.write((line + "\n").encode())
+        await self.proc.stdin.drain()
+        reply = json.loads(await asyncio.wait_for(self.proc.stdout.readline(), 5.0))
+        self.replies.append(reply)
+        return reply
+
+    async def stop(self) -> list[dict[str, object]]:
+        """Stop the emulator and return the ground truth it wrote."""
+        with contextlib.suppress(BrokenPipeError, ConnectionResetError):
+            assert self.proc.stdin is not None
+            self.proc.stdin.write(b"stop\n")
+            await self.proc.stdin.drain()
+        rc = await asyncio.wait_for(self.proc.wait(), 10.0)
+        assert rc == 0, f"simulate exited {rc}"
+        return read_truth(self.truth_path)
+
+
+async def start_simulator(directory: Path, *args: str) -> Simulator:
+    proc = await asyncio.create_subprocess_exec(
+        sys.executable,
+        "-m",
+        "hybridd",
+        "simulate",
+        "--dir",
+        str(directory),
+        "--control",
+        "stdin",
+        *args,
+        stdin=asyncio.subprocess.PIPE,
+        stdout=asyncio.subprocess.PIPE,
+    )
+    assert proc.stdout is not None
+    line = await asyncio.wait_for(proc.stdout.readline(), 20.0)
+    info = json.loads(line)
+    return Simulator(proc, info["ports"], Path(info["truth"]))
+
+
+@dataclass
+class Reader:
+    """One production SerialPort and everything it delivered."""
+
+    port: SerialPort
+    events: list[object] = field(default_factory=list)
+    states: list[tuple[float, str]] = field(default_factory=list)
+    task: asyncio.Task[None] | None = None
+
+    def start(self) -> None:
+        self.task = asyncio.create_task(self.port.run())
+
+    async def stop(self) -> None:
+        assert self.task is not None
+        self.task.cancel()
+        with contextlib.suppress(asyncio.CancelledError):
+            await self.task
+
+
+def make_reader(name: str, url: str, opts: DriverOptions, silence_timeout_s: float = 1.0) -> Reader:
+    driver = make_driver(opts)
+    holder: list[Reader] = []
+
+    def on_state(_name: str, state: str) -> None:
+        holder[0].states.append((time.monotonic(), state))
+
+    events: list[object] = []
+    port = SerialPort(
+        PortSettings(
+            name=name, url=url, baudrate=opts.baudrate, silence_timeout_s=silence_timeout_s
+        ),
+        driver.decoder,
+        driver.startup,
+        events.append,
+        shutdown=driver.shutdown,
+        on_state=on_state,
+    )
+    reader = Reader(port, events)
+    holder.append(reader)
+    return reader
