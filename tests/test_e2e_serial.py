@@ -8,7 +8,9 @@ reported and recovered from.
 
 from __future__ import annotations
 
+import asyncio
 import bisect
+import contextlib
 import logging
 import os
 import tty
@@ -222,15 +224,12 @@ def test_garbage_only_port_is_counted_and_reported(protocol, caplog):
     rng = np.random.default_rng(11)
 
     async def main():
-        loop = __import__("asyncio").get_running_loop()
+        loop = asyncio.get_running_loop()
 
         def spew():
-            try:
-                os.write(
-                    master, rng.integers(0, 256, 64, dtype=np.uint8).tobytes().replace(b"$", b"#")
-                )
-            except BlockingIOError:
-                pass
+            noise = rng.integers(0, 256, 64, dtype=np.uint8).tobytes().replace(b"$", b"#")
+            with contextlib.suppress(BlockingIOError):
+                os.write(master, noise)
             handle[0] = loop.call_later(0.005, spew)
 
         handle = [loop.call_soon(spew)]
