@@ -14,12 +14,14 @@ when the last byte of each write leaves the line.
 
 from __future__ import annotations
 
+from concurrent.futures import Executor
 from dataclasses import dataclass
 
 import numpy as np
 
 from hybridd.emulator.line import Line, LineNoise
 from hybridd.emulator.measurements import LaserBlock, sample_laser
+from hybridd.emulator.prefetch import BlockCache
 from hybridd.emulator.scenario import Scenario
 from hybridd.emulator.truth import TruthWriter
 from hybridd.protocols.lbt1.device import LaserControllerProtocol
@@ -59,6 +61,7 @@ class EmulatedLaserController:
         truth: TruthWriter | None = None,
         pt_ids: tuple[int, ...] = (1, 2, 3),
         name: str = "laser",
+        executor: Executor | None = None,
     ) -> None:
         self.scenario = scenario
         self.t0_ns = t0_ns
@@ -70,6 +73,7 @@ class EmulatedLaserController:
         self.name = name
         self.line = Line(baudrate)
         self.proto = LaserControllerProtocol(period_us=self.timing.period_us)
+        self._blocks: BlockCache[LaserBlock] = BlockCache(self._sample_block, BLOCK, executor)
         self.cycles_sent = 0
         self.cycles_dropped = 0
         self._power_up(t0_ns)
@@ -83,8 +87,7 @@ class EmulatedLaserController:
         self._seq = int(self.rng.integers(0, 2**32))
         self._next_k = 0
         self._first_epoch_us: float | None = None
-        self._block: LaserBlock | None = None
-        self._block_k0 = 0
+        self._blocks.clear()
         self._overrun_reported = False
         self.line.reset()
 
@@ -108,11 +111,11 @@ class EmulatedLaserController:
             if self._first_epoch_us is not None:  # keep cycling on the new clock
                 self._first_epoch_us = self.timing.period_us * 1.0
                 self._next_k = 0
-                self._block = None
+                self._blocks.clear()
         if self.proto.started and not was_started:
             self._first_epoch_us = self.device_clock_us(t_ns) + self.timing.period_us
             self._next_k = 0
-            self._block = None
+            self._blocks.clear()
             self.truth.write(
                 {"type": "device", "device": self.name, "event": "start", "t_ns": t_ns}
             )
@@ -140,12 +143,9 @@ class EmulatedLaserController:
             return None
         return self._epoch_ns(self._next_k) + self.timing.latency_ns
 
-    def _sample(self, k: int) -> tuple[LaserBlock, int]:
-        if self._block is None or not self._block_k0 <= k < self._block_k0 + BLOCK:
-            epochs = np.array([self._epoch_ns(j) for j in range(k, k + BLOCK)])
-            self._block = sample_laser(self.scenario, (epochs - self.t0_ns) / 1e9, self.rng)
-            self._block_k0 = k
-        return self._block, k - self._block_k0
+    def _sample_block(self, k0: int) -> LaserBlock:
+        epochs = np.array([self._epoch_ns(j) for j in range(k0, k0 + BLOCK)])
+        return sample_laser(self.scenario, (epochs - self.t0_ns) / 1e9, self.rng)
 
     def pop_due(self, t_ns: int) -> list[Output]:
         """Every sentence whose time has come by host time `t_ns`."""
@@ -154,7 +154,7 @@ class EmulatedLaserController:
             k = self._next_k
             self._next_k += 1
             epoch_ns = self._epoch_ns(k)
-            block, i = self._sample(k)
+            block, i = self._blocks.get(k)
             seq = self._seq
             self._seq = (self._seq + 1) % 2**32
             t_us = int(self.device_clock_us(epoch_ns)) % 2**32

@@ -12,6 +12,7 @@ known cycle to go by.
 
 from __future__ import annotations
 
+from concurrent.futures import Executor
 from dataclasses import dataclass
 
 import numpy as np
@@ -19,6 +20,7 @@ import numpy as np
 from hybridd.emulator.laser import Output
 from hybridd.emulator.line import Line, LineNoise
 from hybridd.emulator.measurements import MagneticBlock, sample_magnetic
+from hybridd.emulator.prefetch import BlockCache
 from hybridd.emulator.scenario import Scenario
 from hybridd.emulator.truth import TruthWriter
 from hybridd.protocols.ascension.device import AscensionDeviceProtocol
@@ -49,6 +51,7 @@ class EmulatedMagneticTracker:
         truth: TruthWriter | None = None,
         name: str = "magnetic",
         model_id: str = "MOTIONSTAR",
+        executor: Executor | None = None,
     ) -> None:
         self.scenario = scenario
         self.t0_ns = t0_ns
@@ -65,8 +68,9 @@ class EmulatedMagneticTracker:
         self._stream_start_ns: int | None = None
         self._points_left = 0
         self._slot = 0
-        self._block: MagneticBlock | None = None
-        self._block_j0 = 0
+        self._blocks: BlockCache[MagneticBlock] = BlockCache(
+            self._sample_block, BLOCK_SLOTS, executor
+        )
 
     @property
     def slot_ns(self) -> float:
@@ -100,13 +104,13 @@ class EmulatedMagneticTracker:
     def _start_slots(self, t_ns: int) -> None:
         self._stream_start_ns = t_ns
         self._slot = 0
-        self._block = None
+        self._blocks.clear()
 
     def power_cycle(self, t_ns: int) -> None:
         self.proto.reset()
         self._stream_start_ns = None
         self._points_left = 0
-        self._block = None
+        self._blocks.clear()
         self.line.reset()
 
     # ------------------------------------------------------------ measurements
@@ -122,20 +126,12 @@ class EmulatedMagneticTracker:
             return None
         return self._slot_end_ns(self._slot)
 
-    def _sample(self, j: int) -> tuple[MagneticBlock, int]:
-        if self._block is None or not self._block_j0 <= j < self._block_j0 + BLOCK_SLOTS:
-            addrs = self.proto.reporting_addresses()
-            js = np.arange(j, j + BLOCK_SLOTS)
-            t_meas = (
-                np.array([self._slot_end_ns(int(x)) for x in js])
-                - self.timing.measure_to_slot_end_ns
-            )
-            address = np.array([addrs[int(x) % len(addrs)] for x in js])
-            self._block = sample_magnetic(
-                self.scenario, (t_meas - self.t0_ns) / 1e9, address, self.rng
-            )
-            self._block_j0 = j
-        return self._block, j - self._block_j0
+    def _sample_block(self, j0: int) -> MagneticBlock:
+        addrs = self.proto.reporting_addresses()
+        js = range(j0, j0 + BLOCK_SLOTS)
+        t_meas = np.array([self._slot_end_ns(j) for j in js]) - self.timing.measure_to_slot_end_ns
+        address = np.array([addrs[j % len(addrs)] for j in js])
+        return sample_magnetic(self.scenario, (t_meas - self.t0_ns) / 1e9, address, self.rng)
 
     def pop_due(self, t_ns: int) -> list[Output]:
         out: list[Output] = []
@@ -146,7 +142,7 @@ class EmulatedMagneticTracker:
                 self._points_left -= 1
                 if self._points_left <= 0:
                     self._stream_start_ns = None
-            block, i = self._sample(j)
+            block, i = self._blocks.get(j)
             address = int(block.address[i])
             record = self.proto.encode_record(
                 address, tuple(block.pos_m[i]), tuple(block.quat_wxyz[i])

@@ -13,7 +13,9 @@ import asyncio
 import contextlib
 import heapq
 import itertools
+import sys
 import time
+from concurrent.futures import Executor, ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -46,7 +48,7 @@ Device = EmulatedLaserController | EmulatedMagneticTracker
 
 
 def build_devices(
-    opts: ShopFloorOptions, t0_ns: int, truth: TruthWriter
+    opts: ShopFloorOptions, t0_ns: int, truth: TruthWriter, executor: Executor | None = None
 ) -> tuple[Scenario, dict[str, Device]]:
     """The scenario and its devices, seeded from `opts.seed` (one stream per device)."""
     scenario = Scenario(
@@ -61,6 +63,7 @@ def build_devices(
         noise=opts.line_noise,
         truth=truth,
         name="laser",
+        executor=executor,
     )
     magnetic = EmulatedMagneticTracker(
         scenario,
@@ -70,6 +73,7 @@ def build_devices(
         noise=opts.line_noise,
         truth=truth,
         name="magnetic",
+        executor=executor,
     )
     return scenario, {"laser": laser, "magnetic": magnetic}
 
@@ -140,7 +144,9 @@ class ShopFloor:
         self.t0_ns = time.monotonic_ns()
         self.truth_path = opts.truth_path or opts.directory / "truth.jsonl"
         self.truth = TruthWriter(self.truth_path)
-        self.scenario, self.devices = build_devices(opts, self.t0_ns, self.truth)
+        # sampling and truth poses run here, off the loop that paces the devices
+        self._executor = ThreadPoolExecutor(1, thread_name_prefix="hybridd-sim")
+        self.scenario, self.devices = build_devices(opts, self.t0_ns, self.truth, self._executor)
         self.links = {name: PtyLink(opts.directory / name) for name in self.devices}
         self.ports = {name: str(link.path) for name, link in self.links.items()}
         self.truth.write(header_event(opts, self.scenario, self.devices, self.t0_ns, self.ports))
@@ -213,18 +219,25 @@ class ShopFloor:
 
     async def _write_poses(self) -> None:
         step_s = 1.0 / POSE_RATE_HZ
+        loop = asyncio.get_running_loop()
         k = 0
         while True:
             now_s = (time.monotonic_ns() - self.t0_ns) / 1e9
             k_end = int(min(now_s, self.opts.seconds) / step_s)
             if k_end > k:
-                for ev in pose_events(self.scenario, self.t0_ns, np.arange(k, k_end) * step_s):
+                t_s = np.arange(k, k_end) * step_s
+                events = await loop.run_in_executor(
+                    self._executor, pose_events, self.scenario, self.t0_ns, t_s
+                )
+                for ev in events:
                     self.truth.write(ev)
                 k = k_end
             self.truth.flush()
-            await asyncio.sleep(0.25)
+            await asyncio.sleep(1.0)
 
     async def __aenter__(self) -> ShopFloor:
+        # the sampling thread must hand the GIL back quickly to the writers
+        sys.setswitchinterval(0.0005)
         for name in self.devices:
             self._wake[name] = asyncio.Event()
             self._watch_commands(name)
@@ -243,6 +256,7 @@ class ShopFloor:
             if link.master_fd is not None:
                 loop.remove_reader(link.master_fd)
             link.close()
+        self._executor.shutdown(wait=True, cancel_futures=True)
         self.truth.close()
 
     async def run_until_done(self) -> None:
