@@ -303,3 +303,74 @@ def test_line_noise_is_counted_and_clean_records_still_arrive(tmp_path):
     assert len(records) >= 0.95 * len(clean_sent)
     mc = magnetic.port.stats.decoder
     assert mc.phase_errors + mc.discarded_bytes + mc.address_errors > 0
+
+
+def test_hung_device_is_reported_silent_and_restarted_when_it_answers_again(tmp_path):
+    async def main():
+        sim = await start_simulator(tmp_path, "--seconds", "40", "--seed", "9")
+        reader = make_reader("laser", sim.ports["laser"], DriverOptions("lbt1", timeout_s=0.3))
+        reader.start()
+        await until(
+            lambda: sum(isinstance(e, LaserCycle) for e in reader.events) > 20,
+            10.0,
+            "laser streaming",
+        )
+        await sim.command("mute laser")
+        n = len(reader.states)
+        took = await until(
+            lambda: any(s == "silent" for _, s in reader.states[n:]), 2.0, "silence reported"
+        )
+        await until(lambda: reader.port.stats.startup_failures >= 1, 5.0, "a failed restart")
+        count = sum(isinstance(e, LaserCycle) for e in reader.events)
+        await sim.command("unmute laser")
+        await until(
+            lambda: sum(isinstance(e, LaserCycle) for e in reader.events) > count + 20,
+            10.0,
+            "streaming again",
+        )
+        stats = reader.port.stats
+        await reader.stop()
+        await sim.stop()
+        return took, stats
+
+    took, stats = uvloop.run(main())
+    assert took <= 1.3  # the 1 s silence timeout plus one watchdog poll
+    assert stats.silences >= 1 and stats.state == "streaming"
+    assert "silent for 1 s" in stats.last_error or stats.last_error.startswith("start-up failed")
+
+
+def test_a_host_that_skips_the_start_up_gets_no_data(tmp_path):
+    import serial
+
+    async def main():
+        sim = await start_simulator(tmp_path, "--seconds", "20")
+        got = {}
+        for name in ("laser", "magnetic"):
+            with serial.Serial(sim.ports[name], 115200, timeout=0.5) as port:
+                got[name] = port.read(4096)
+        await sim.stop()
+        return got
+
+    got = uvloop.run(main())
+    assert got == {"laser": b"", "magnetic": b""}
+
+
+def test_rate_per_receiver_is_200_over_k_hz_with_many_receivers(tmp_path):
+    async def main():
+        sim = await start_simulator(tmp_path, "--seconds", "30", "--receivers", "8")
+        reader = make_reader(
+            "magnetic",
+            sim.ports["magnetic"],
+            DriverOptions("ascension", addresses=tuple(range(1, 9))),
+        )
+        reader.start()
+        await until(lambda: _span_s(reader.events, MagneticRecord) >= 6.0, 15.0, "6 s of records")
+        await reader.stop()
+        await sim.stop()
+        return reader
+
+    reader = uvloop.run(main())
+    for a in range(1, 9):
+        ts = [e.t_rx_ns for e in reader.events if isinstance(e, MagneticRecord) and e.address == a]
+        rate = (len(ts) - 1) * 1e9 / (ts[-1] - ts[0])
+        assert rate == pytest.approx(200 / 8, rel=5e-3), a

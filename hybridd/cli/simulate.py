@@ -3,7 +3,9 @@
 Prints one JSON line on stdout first, `{"ports": {...}, "truth": ...}`, so a
 script can find the ports; then a line per port for people. With
 `--control stdin` it reads commands, one a line: `unplug NAME`, `replug
-NAME`, `stop`.
+NAME` (the pty goes away and comes back), `mute NAME`, `unmute NAME` (the
+device hangs: the port stays open, nothing comes out; it comes back stopped,
+as after a power cycle), `stop`.
 """
 
 from __future__ import annotations
@@ -98,7 +100,7 @@ async def _control(floor: ShopFloor, stop: asyncio.Event) -> None:
         cmd, rest = words[0], words[1:]
         if cmd == "stop":
             break
-        if cmd in ("unplug", "replug") and rest and rest[0] in floor.links:
+        if cmd in ("unplug", "replug", "mute", "unmute") and rest and rest[0] in floor.links:
             getattr(floor, cmd)(rest[0])
             print(json.dumps({"ok": cmd, "port": rest[0]}), flush=True)
         else:

@@ -154,6 +154,7 @@ class ShopFloor:
         self._wake: dict[str, asyncio.Event] = {}
         self._counter = itertools.count()
         self._tasks: list[asyncio.Task[None]] = []
+        self.muted: set[str] = set()
 
     # ------------------------------------------------------------ control
 
@@ -167,6 +168,23 @@ class ShopFloor:
         self.truth.write(
             {"type": "device", "device": name, "event": "unplug", "t_ns": time.monotonic_ns()}
         )
+
+    def mute(self, name: str) -> None:
+        """The device hangs: the port stays open but nothing comes out of it."""
+        self.muted.add(name)
+        self._pending[name].clear()
+        self.truth.write(
+            {"type": "device", "device": name, "event": "mute", "t_ns": time.monotonic_ns()}
+        )
+
+    def unmute(self, name: str) -> None:
+        """The hung device comes back (as after a power cycle: stopped)."""
+        if name in self.muted:
+            self.muted.discard(name)
+            t = time.monotonic_ns()
+            self.devices[name].power_cycle(t)
+            self.truth.write({"type": "device", "device": name, "event": "unmute", "t_ns": t})
+            self._wake[name].set()
 
     def replug(self, name: str) -> None:
         link = self.links[name]
@@ -191,7 +209,7 @@ class ShopFloor:
 
         def readable() -> None:
             data = link.read()
-            if data:
+            if data and name not in self.muted:
                 self._push(name, self.devices[name].on_host_bytes(data, time.monotonic_ns()))
                 self._wake[name].set()
 
@@ -210,7 +228,8 @@ class ShopFloor:
                 self._push(name, device.pop_due(now))
             while pending and pending[0][0] <= now:
                 _, _, data = heapq.heappop(pending)
-                link.write(data)
+                if name not in self.muted:
+                    link.write(data)
             nxt = [t for t in (device.next_due_ns(), pending[0][0] if pending else None) if t]
             timeout = max(0.0, (min(nxt) - time.monotonic_ns()) / 1e9) if nxt else None
             wake.clear()
