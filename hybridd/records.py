@@ -82,7 +82,9 @@ class LaserCycle:
 
     `t_us` is the controller clock as sent (wraps at 2**32); `t_device_us` is
     the same clock unwrapped by the decoder (monotonic over the session).
-    `lost_cycles` counts the cycles missing before this one (a `seq` jump).
+    `lost_cycles` counts the cycles missing before this one (a `seq` jump);
+    `wire_bytes` is the sentence's length on the wire, `$` to `\n`, which
+    dates its first byte.
     """
 
     seq: int
@@ -91,6 +93,7 @@ class LaserCycle:
     fixes: tuple[TransponderFix, ...]
     t_rx_ns: int
     lost_cycles: int = 0
+    wire_bytes: int = 0
 
 
 @dataclass(frozen=True, slots=True)

@@ -291,8 +291,11 @@ def test_line_noise_is_counted_and_clean_records_still_arrive(tmp_path):
 
     records = [e for e in magnetic.events if isinstance(e, MagneticRecord)]
     pairs = _match_magnetic(records, truth)
-    exact = sum(s is not None for matched in pairs.values() for _, s in matched)
-    assert exact >= 0.99 * len(records)
+    unmatched = [r for matched in pairs.values() for r, s in matched if s is None]
+    assert len(unmatched) <= 0.03 * len(records)
+    corrupted = [e for e in truth if e["type"] == "magnetic" and e.get("corrupted")]
+    for r in unmatched:  # a record that decodes to nothing sent is an undetectable corruption
+        assert any(abs(e["t_write_ns"] - r.t_rx_ns) < 50e6 for e in corrupted), r
     clean_sent = [
         e
         for e in truth

@@ -66,6 +66,8 @@ class EmulatedLaserController:
         self.scenario = scenario
         self.t0_ns = t0_ns
         self.rng = rng
+        # line noise draws apart from the readings: those run ahead in a worker thread
+        self.noise_rng = np.random.default_rng(int(rng.integers(2**63)))
         self.timing = timing or LaserTiming()
         self.noise = noise or LineNoise()
         self.truth = truth or TruthWriter(None)
@@ -84,7 +86,7 @@ class EmulatedLaserController:
         self.proto.power_cycle()
         self._clock_ref_ns = t_ns
         self._clock_ref_us = float(self.timing.clock_offset_us)
-        self._seq = int(self.rng.integers(0, 2**32))
+        self._seq = int(self.noise_rng.integers(0, 2**32))
         self._next_k = 0
         self._first_epoch_us: float | None = None
         self._blocks.clear()
@@ -163,7 +165,7 @@ class EmulatedLaserController:
                 st = str(block.status[i, j])
                 fixes.append((pt_id, st, tuple(block.pts_m[i, j]) if st == "V" else None))
             sentence = self.proto.encode_cycle(seq, t_us, fixes)
-            jitter = int(abs(self.rng.normal(0.0, self.timing.latency_jitter_ns)))
+            jitter = int(abs(self.noise_rng.normal(0.0, self.timing.latency_jitter_ns)))
             start, end = self.line.schedule(due + jitter, len(sentence))
             if start > epoch_ns + self.timing.period_us * 1000:  # the line cannot keep up
                 self.line.free_at_ns = start  # undo: this cycle is never sent
@@ -175,7 +177,7 @@ class EmulatedLaserController:
                     out.append(Output(e_end, err))
                 continue
             self._overrun_reported = False
-            wire, corrupted = self.noise.apply(sentence, self.rng)
+            wire, corrupted = self.noise.apply(sentence, self.noise_rng)
             out.append(Output(end, wire))
             self.cycles_sent += 1
             self.truth.write(

@@ -56,6 +56,8 @@ class EmulatedMagneticTracker:
         self.scenario = scenario
         self.t0_ns = t0_ns
         self.rng = rng
+        # line noise draws apart from the readings: those run ahead in a worker thread
+        self.noise_rng = np.random.default_rng(int(rng.integers(2**63)))
         self.addresses = tuple(addresses or scenario.addresses)
         self.timing = timing or MagneticTiming()
         self.noise = noise or LineNoise()
@@ -152,7 +154,7 @@ class EmulatedMagneticTracker:
                 self.line.free_at_ns = start
                 self.records_dropped += 1
                 continue
-            wire, corrupted = self.noise.apply(record, self.rng)
+            wire, corrupted = self.noise.apply(record, self.noise_rng)
             out.append(Output(end, wire))
             self.records_sent += 1
             t_meas = due - self.timing.measure_to_slot_end_ns

@@ -105,7 +105,7 @@ class LaserDecoder:
                 counters.resyncs += 1
                 self._lost = False
             try:
-                event = self._decode(body, t_rx_ns - (last - end) * byte_ns)
+                event = self._decode(body, t_rx_ns - (last - end) * byte_ns, len(sentence))
             except (ValueError, IndexError, UnicodeDecodeError):  # defensive: never raise
                 event = None
             if event is None:
@@ -139,10 +139,10 @@ class LaserDecoder:
 
     # ---------------------------------------------------------------- per type
 
-    def _decode(self, body: bytes, t_rx_ns: int) -> LaserEvent | None:
+    def _decode(self, body: bytes, t_rx_ns: int, wire_bytes: int) -> LaserEvent | None:
         head = body[:6]
         if head == b"LBPOS,":
-            return self._cycle(body, t_rx_ns)
+            return self._cycle(body, t_rx_ns, wire_bytes)
         if head == b"LBACK,":
             verb = parse_ack(body)
             if verb is None:
@@ -174,7 +174,7 @@ class LaserDecoder:
             return LaserError(*err, t_rx_ns)
         return None
 
-    def _cycle(self, body: bytes, t_rx_ns: int) -> LaserCycle | None:
+    def _cycle(self, body: bytes, t_rx_ns: int, wire_bytes: int) -> LaserCycle | None:
         parsed = parse_pos(body)
         if parsed is None:
             return None
@@ -199,4 +199,4 @@ class LaserDecoder:
         self._last_t_us = t_us
 
         counters.records += 1
-        return LaserCycle(seq, t_us, self._t_base_us + t_us, fixes, t_rx_ns, lost)
+        return LaserCycle(seq, t_us, self._t_base_us + t_us, fixes, t_rx_ns, lost, wire_bytes)
