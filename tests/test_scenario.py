@@ -121,8 +121,10 @@ def test_calibration_scenario_holds_still_at_stations():
         assert np.ptp(p, axis=0).max() < 1e-12
         assert np.ptp(parts["transmitter"][:, :3, 3], axis=0).max() == 0.0
     starts = [sc.body(np.array([a]))["fixture"][0] for a, _ in sc.station_windows_s]
-    angles = [np.degrees(Rotation.from_matrix((T_inv(starts[0]) @ T)[:3, :3]).magnitude())
-              for T in starts[1:]]
+    angles = [
+        np.degrees(Rotation.from_matrix((T_inv(starts[0]) @ T)[:3, :3]).magnitude())
+        for T in starts[1:]
+    ]
     assert min(angles) > 10.0
 
 

@@ -1,0 +1,1 @@
+"""Evaluation against ground truth: replays of emulated sessions, errors, consistency."""

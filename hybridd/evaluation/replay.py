@@ -1,0 +1,123 @@
+"""Replay an emulated session's bytes through the real decoders and the tracker.
+
+`emulated_session` runs the emulated shop floor in virtual time (every byte
+on the real wire format, the real start-up sequences) and `replay` feeds the
+chunks, merged in arrival order, through each port's decoder into a
+`Tracker`, as the daemon would live. `tracker_for_truth` builds the tracker
+the emulated site calls for from the ground truth's header (site survey,
+fixture geometry, the true X or a calibrated one).
+"""
+
+from __future__ import annotations
+
+import heapq
+from collections.abc import Callable
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from hybridd.drivers import DriverOptions, make_driver
+from hybridd.emulator.offline import Capture, capture
+from hybridd.emulator.shopfloor import ShopFloorOptions
+from hybridd.fusion.estimator import EstimatorConfig
+from hybridd.fusion.observations import PoseEstimate
+from hybridd.fusion.tracker import LaserSpec, ObjectSpec, Tracker
+from hybridd.geometry.fixture import FixtureGeometry
+from hybridd.records import LaserCycle, MagneticRecord
+
+OBJECT = "worker"
+
+
+@dataclass(slots=True)
+class Session:
+    """An emulated session and the decoders that were started against it."""
+
+    capture: Capture
+    driver_options: dict[str, DriverOptions]
+    header: dict[str, object]
+
+
+def emulated_session(
+    seconds: float = 120.0, seed: int = 1, receivers: int = 3, scenario: str = "default"
+) -> Session:
+    opts = ShopFloorOptions(
+        scenario=scenario,
+        seconds=seconds,
+        seed=seed,  # type: ignore[arg-type]
+        receivers=receivers,
+    )
+    addresses = tuple(range(1, receivers + 1))
+    options = {
+        "laser": DriverOptions("lbt1"),
+        "magnetic": DriverOptions("ascension", addresses=addresses, settle_s=0.0),
+    }
+    drivers = {k: make_driver(o) for k, o in options.items()}
+    cap = capture(
+        opts,
+        {k: d.startup for k, d in drivers.items()},
+        {k: d.decoder for k, d in drivers.items()},
+        poses=False,
+    )
+    bad = {k: r.error for k, r in cap.startup.items() if not r.ok}
+    if bad:
+        raise RuntimeError(f"emulated start-up failed: {bad}")
+    return Session(cap, options, cap.truth[0])
+
+
+def estimator_config_for_truth(
+    header: dict, X_fixture_refrx: np.ndarray | None = None, **overrides: object
+) -> EstimatorConfig:
+    receivers = {int(a): name for a, name in header["receivers"].items()}
+    geo = FixtureGeometry(np.array(header["fixture_pts_m"]), tuple(header["pt_ids"]))
+    X = np.array(header["X_fixture_refrx"]) if X_fixture_refrx is None else X_fixture_refrx
+    cfg = EstimatorConfig(
+        X_fixture_refrx=X,
+        fixture=geo,
+        reference_address=1,
+        components={a: n for a, n in receivers.items() if a != 1},
+    )
+    return replace(cfg, **overrides) if overrides else cfg
+
+
+def tracker_for_truth(header: dict, config: EstimatorConfig | None = None) -> Tracker:
+    addresses = tuple(int(a) for a in header["receivers"])
+    laser = LaserSpec(
+        port="laser",
+        T_world_beacon=np.array(header["T_world_beacon"]),
+        latency_ns=int(header["laser"]["latency_ns"]),
+    )
+    obj = ObjectSpec(
+        name=OBJECT,
+        magnetic_port="magnetic",
+        addresses=addresses,
+        estimator=config or estimator_config_for_truth(header),
+        pt_ids=tuple(header["pt_ids"]),
+        slot_ns=int(header["magnetic"]["slot_ns"]),
+        latency_ns=int(header["magnetic"]["measure_to_slot_end_ns"]),
+    )
+    return Tracker([laser], [obj])
+
+
+def replay(
+    session: Session, tracker: Tracker, on_pose: Callable[[PoseEstimate], None] | None = None
+) -> list[PoseEstimate]:
+    """Every pose the tracker publishes for the session's bytes, in publication order."""
+    # fresh decoders: a replay is repeatable, and streaming needs no start-up state
+    decoders = {name: make_driver(o).decoder for name, o in session.driver_options.items()}
+    streams = [
+        [(t, name, data) for t, data in chunks] for name, chunks in session.capture.chunks.items()
+    ]
+    out: list[PoseEstimate] = []
+    for t, name, data in heapq.merge(*streams):
+        dec = decoders[name]
+        before = dec.counters.discarded_bytes
+        dec.receive_data(data, t)
+        lost = dec.counters.discarded_bytes != before
+        for record in dec.drain():
+            if isinstance(record, LaserCycle | MagneticRecord):
+                poses = tracker.on_record(name, record, maybe_lost=lost)
+                if on_pose is not None:
+                    for p in poses:
+                        on_pose(p)
+                out.extend(poses)
+    return out

@@ -1,0 +1,339 @@
+"""One tracked object's estimator: observations in, component poses out.
+
+SCAAT style (Welch & Bishop 1997): every observation is applied at its own
+measurement instant, predict then update, never averaged with its
+neighbours. A laser cycle usually arrives after magnetic readings measured
+later than its epoch (it spends ~12 ms on the wire); a short history of
+filter snapshots lets it be applied at its own time and the later readings
+re-applied after it, so nothing is applied at the wrong time and nothing
+waits for the slowest stream.
+
+Poses come out as observations are applied: the head (the fixture) at each
+reference reading and each laser cycle newer than the last head pose, every
+other component at each of its own readings. Each carries where it came
+from: `laser` while the laser constrains the object, `bridged` during an
+outage (with its length), `magnetic-only` once an outage has lasted longer
+than `max_bridge_s`, and the accuracy flag: whether the predicted error is
+inside the component's configured limit.
+
+Pure and deterministic: no clock reads, no I/O, no threads.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from hybridd.fusion.component_filter import ComponentFilter
+from hybridd.fusion.motion import noise_block, transition_block
+from hybridd.fusion.noise import MagneticNoiseModel
+from hybridd.fusion.object_filter import ObjectFilter, ProcessNoise
+from hybridd.fusion.observations import (
+    LaserObservation,
+    MagneticObservation,
+    Observation,
+    PoseEstimate,
+    Source,
+)
+from hybridd.fusion.so3 import skew
+from hybridd.geometry.fixture import FixtureGeometry, TooFewTranspondersError
+
+HEAD = "head"
+
+
+@dataclass(frozen=True, slots=True)
+class AccuracyLimit:
+    """The uncertainty a component's user can accept (predicted RMS error)."""
+
+    pos_m: float = 0.010
+    rot_rad: float = math.radians(2.0)
+
+
+@dataclass(frozen=True, slots=True)
+class EstimatorConfig:
+    """Everything one object's estimator needs to know (mirrors the config file)."""
+
+    X_fixture_refrx: np.ndarray
+    fixture: FixtureGeometry
+    reference_address: int = 1
+    components: dict[int, str] = field(default_factory=lambda: {2: "left_hand", 3: "right_hand"})
+    head_name: str = HEAD
+    laser_sigma_m: float = 0.0002
+    magnetic: MagneticNoiseModel = field(default_factory=MagneticNoiseModel)
+    process: ProcessNoise = field(default_factory=ProcessNoise)
+    limits: dict[str, AccuracyLimit] = field(default_factory=dict)
+    laser_fresh_ns: int = 50_000_000  # the laser counts as seeing the object this long
+    max_bridge_s: float = 30.0
+    history_ns: int = 250_000_000
+    reacquire_after_ns: int = 150_000_000  # an absence this long ends with a trusted fix
+
+
+@dataclass(slots=True)
+class _Entry:
+    t_ns: int
+    obs: Observation
+    snap: tuple
+
+
+@dataclass(slots=True)
+class EstimatorStats:
+    laser_cycles: int = 0
+    laser_pts_rejected: int = 0
+    reacquisitions: int = 0
+    refrx_readings: int = 0
+    refrx_downweighted: int = 0
+    component_readings: int = 0
+    component_rejected: int = 0
+    replayed: int = 0
+    too_late: int = 0
+    distortion_level: float = 0.0  # EWMA of the reference reading's gate excess
+
+
+class ObjectEstimator:
+    """Fixture + transmitter filter, component filters, history, outputs."""
+
+    def __init__(self, name: str, config: EstimatorConfig) -> None:
+        self.name = name
+        self.config = config
+        self.filter = ObjectFilter(config.X_fixture_refrx, config.process)
+        self.components = {a: ComponentFilter() for a in config.components}
+        self.history: deque[_Entry] = deque()
+        self.last_laser_ns: int | None = None
+        self.last_head_ns = -1
+        self.stats = EstimatorStats()
+        self._pt_index = {pid: i for i, pid in enumerate(config.fixture.ids)}
+        pts = config.fixture.pts_fixture_m
+        self._pt_dist = np.linalg.norm(pts[:, None, :] - pts[None, :, :], axis=2)
+
+    # ------------------------------------------------------------ public
+
+    def observe(self, obs: Observation) -> list[PoseEstimate]:
+        """Apply one observation; return the poses it produced (possibly none)."""
+        if isinstance(obs, MagneticObservation) and obs.address != self.config.reference_address:
+            return self._component(obs)
+        if self.filter.initialised and obs.t_ns < self.filter.t_ns:
+            return self._late(obs)
+        out = self._apply(obs, publish=True)
+        self._remember(obs)
+        return out
+
+    def source_at(self, t_ns: int) -> tuple[Source, float]:
+        """Where a pose at `t_ns` comes from, and for how long the laser has been out (ms)."""
+        if self.last_laser_ns is None:
+            return "magnetic-only", math.inf
+        age_ns = t_ns - self.last_laser_ns
+        if age_ns <= self.config.laser_fresh_ns:
+            return "laser", 0.0
+        if age_ns > self.config.max_bridge_s * 1e9:
+            return "magnetic-only", age_ns / 1e6
+        return "bridged", age_ns / 1e6
+
+    # ------------------------------------------------------------ object filter
+
+    def _apply(self, obs: Observation, publish: bool) -> list[PoseEstimate]:
+        self.filter.freeze_motion = self.source_at(obs.t_ns)[0] != "laser"
+        if isinstance(obs, LaserObservation):
+            return self._laser(obs, publish)
+        return self._reference(obs, publish)
+
+    def _remember(self, obs: Observation) -> None:
+        """Keep the state after `obs`, for a later-arriving, earlier observation to go before."""
+        self.history.append(_Entry(obs.t_ns, obs, self.filter.snapshot()))
+        horizon = self.filter.t_ns - self.config.history_ns
+        while self.history and self.history[0].t_ns < horizon:
+            self.history.popleft()
+
+    def _late(self, obs: Observation) -> list[PoseEstimate]:
+        """An observation older than the filter: rewind, apply it, replay what came after."""
+        entries = list(self.history)
+        k = next((i for i, e in enumerate(entries) if e.t_ns > obs.t_ns), None)
+        if k is None or k == 0:
+            if k == 0:
+                self.stats.too_late += 1
+                return []
+            k = len(entries)
+        self.filter.restore(entries[k - 1].snap)
+        self._apply(obs, publish=False)
+        rebuilt = [*entries[:k], _Entry(obs.t_ns, obs, self.filter.snapshot())]
+        for e in entries[k:]:
+            self._apply(e.obs, publish=False)
+            rebuilt.append(_Entry(e.t_ns, e.obs, self.filter.snapshot()))
+            self.stats.replayed += 1
+        self.history = deque(rebuilt)
+        out = []
+        if isinstance(obs, LaserObservation) and self.filter.t_ns > self.last_head_ns:
+            # the head as now corrected, at the newest instant the filter has reached
+            out.append(self._head_estimate(self.filter.t_ns))
+        return out
+
+    def _laser(self, obs: LaserObservation, publish: bool) -> list[PoseEstimate]:
+        cfg = self.config
+        self.stats.laser_cycles += publish
+        idx = [self._pt_index[i] for i in obs.pt_ids if i in self._pt_index]
+        pts = np.asarray(obs.pts_world_m, float)
+        pts = pts[[k for k, i in enumerate(obs.pt_ids) if i in self._pt_index]]
+        if not idx:
+            return []
+        s = cfg.fixture.pts_fixture_m[idx]
+        f = self.filter
+        rigid = len(idx) >= 3 and self._rigid(idx, pts)
+        if f.fixture is None:
+            fix = self._register(s, pts) if rigid else None
+            if fix is None:
+                return []
+            f.init_fixture(obs.t_ns, *fix)
+            self.last_laser_ns = obs.t_ns
+            return [self._head_estimate(obs.t_ns)] if publish else []
+        f.predict(obs.t_ns)
+        if rigid:
+            # three or more PTs that fit the fixture rigidly: always accepted, never gated,
+            # so an overconfident filter cannot lock the laser out after an outage
+            absent = (
+                self.last_laser_ns is None or obs.t_ns - self.last_laser_ns > cfg.reacquire_after_ns
+            )
+            self.stats.reacquisitions += publish and absent
+            accepted = f.laser_points(s, pts, cfg.laser_sigma_m, gate=False)
+        elif len(idx) >= 3:
+            return []  # three PTs that do not fit the fixture: a reflection or a moved PT
+        else:
+            accepted = f.laser_points(s, pts, cfg.laser_sigma_m, gate=True)
+            self.stats.laser_pts_rejected += int((~accepted).sum())
+        if accepted.any():
+            self.last_laser_ns = obs.t_ns
+        if publish and obs.t_ns > self.last_head_ns and f.fixture is not None:
+            return [self._head_estimate(obs.t_ns)]
+        return []
+
+    def _rigid(self, idx: list[int], pts_world: np.ndarray) -> bool:
+        """Do the seen PTs keep the fixture's distances (no reflection, no moved PT)?"""
+        d_meas = np.linalg.norm(pts_world[:, None, :] - pts_world[None, :, :], axis=2)
+        d_true = self._pt_dist[np.ix_(idx, idx)]
+        # a distance between two PTs with per-axis noise sigma has sigma*sqrt(2) of noise
+        return bool(np.abs(d_meas - d_true).max() <= 6.0 * math.sqrt(2) * self.config.laser_sigma_m)
+
+    def _register(self, s: np.ndarray, pts_world: np.ndarray) -> tuple | None:
+        """(R, p, cov6 in world/left form) of a rigid fix, or None if not consistent."""
+        if len(s) < 3:
+            return None
+        geo = FixtureGeometry(s, tuple(range(len(s))))
+        try:
+            fix = geo.register(pts_world, sigma_m=self.config.laser_sigma_m)
+        except TooFewTranspondersError:
+            return None
+        if not fix.consistent:
+            return None
+        R = fix.T_beacon_fixture[:3, :3]
+        A = np.zeros((6, 6))
+        A[:3, :3] = R
+        A[3:, 3:] = R
+        return R, fix.T_beacon_fixture[:3, 3], A @ fix.cov_fixture @ A.T
+
+    def _reference(self, obs: MagneticObservation, publish: bool) -> list[PoseEstimate]:
+        f = self.filter
+        if f.fixture is None:
+            return []
+        sig_p, sig_r = self.config.magnetic.sigmas(obs.p_tx_rx_m)
+        if f.tx is None:
+            f.predict(obs.t_ns)
+            f.init_transmitter(obs.R_tx_rx, obs.p_tx_rx_m, sig_p, sig_r)
+            return [self._head_estimate(obs.t_ns)] if publish else []
+        f.predict(obs.t_ns)
+        gate = f.refrx(obs.R_tx_rx, obs.p_tx_rx_m, sig_p, sig_r, robust=True)
+        if publish:
+            st = self.stats
+            st.refrx_readings += 1
+            st.refrx_downweighted += gate.inflation > 1.0
+            source, _ = self.source_at(obs.t_ns)
+            if source == "laser":  # disagreement with the laser: the field is bent here
+                st.distortion_level = 0.98 * st.distortion_level + 0.02 * (gate.inflation - 1.0)
+        if publish and obs.t_ns > self.last_head_ns:
+            return [self._head_estimate(obs.t_ns)]
+        return []
+
+    # ------------------------------------------------------------ components
+
+    def _component(self, obs: MagneticObservation) -> list[PoseEstimate]:
+        comp = self.components.get(obs.address)
+        if comp is None:
+            return []
+        self.stats.component_readings += 1
+        sig_p, sig_r = self.config.magnetic.sigmas(obs.p_tx_rx_m)
+        if not comp.update(obs.t_ns, obs.R_tx_rx, obs.p_tx_rx_m, sig_p, sig_r):
+            self.stats.component_rejected += 1
+        f = self.filter
+        if not f.initialised or comp.body is None:
+            return []
+        return [self._component_estimate(self.config.components[obs.address], comp, obs.t_ns)]
+
+    def _component_estimate(self, name: str, comp: ComponentFilter, t_ns: int) -> PoseEstimate:
+        f = self.filter
+        assert f.tx is not None
+        dt = (t_ns - f.t_ns) * 1e-9
+        tx = f.tx.predicted(dt) if dt > 0 else f.tx
+        P_tx = f.tx_cov()
+        if dt > 0:  # the transmitter's uncertainty grows to t_ns like the filter's would
+            n = f.noise
+            m = f.tx_moving
+            F = transition_block(np.eye(3), dt)
+            P_tx = F @ P_tx @ F.T + noise_block(
+                dt,
+                n.tx_accel_still + m * (n.tx_accel_moving - n.tx_accel_still),
+                n.tx_angacc_still + m * (n.tx_angacc_moving - n.tx_angacc_still),
+            )
+        body, P_c = comp.predicted(t_ns)
+        R_wc = tx.R @ body.R
+        lever = tx.R @ body.p
+        p_wc = tx.p + lever
+        v_wc = tx.v + np.cross(tx.w, lever) + tx.R @ body.v
+        w_wc = tx.w + tx.R @ body.w
+        J_tx = np.zeros((6, 6))
+        J_tx[:3, :3] = np.eye(3)
+        J_tx[3:, :3] = -skew(lever)
+        J_tx[3:, 3:] = np.eye(3)
+        J_c = np.zeros((6, 6))
+        J_c[:3, :3] = tx.R
+        J_c[3:, 3:] = tx.R
+        cov = J_tx @ P_tx[:6, :6] @ J_tx.T + J_c @ P_c[:6, :6] @ J_c.T
+        return self._estimate(name, t_ns, R_wc, p_wc, v_wc, w_wc, cov)
+
+    # ------------------------------------------------------------ outputs
+
+    def _head_estimate(self, t_ns: int) -> PoseEstimate:
+        f = self.filter
+        assert f.fixture is not None
+        self.last_head_ns = max(self.last_head_ns, t_ns)
+        b = f.fixture
+        dt = (t_ns - f.t_ns) * 1e-9
+        if dt > 0:
+            b = b.predicted(dt)
+        return self._estimate(self.config.head_name, t_ns, b.R, b.p, b.v, b.w, f.fixture_cov6())
+
+    def _estimate(
+        self,
+        name: str,
+        t_ns: int,
+        R: np.ndarray,
+        p: np.ndarray,
+        v: np.ndarray,
+        w: np.ndarray,
+        cov: np.ndarray,
+    ) -> PoseEstimate:
+        source, bridged_ms = self.source_at(t_ns)
+        limit = self.config.limits.get(name, AccuracyLimit())
+        ok = np.trace(cov[3:, 3:]) <= limit.pos_m**2 and np.trace(cov[:3, :3]) <= limit.rot_rad**2
+        return PoseEstimate(
+            object=self.name,
+            component=name,
+            t_ns=t_ns,
+            R_world=R.copy(),
+            p_world_m=p.copy(),
+            v_world_m_s=v.copy(),
+            w_world_rad_s=w.copy(),
+            cov=cov,
+            source=source,
+            bridged_ms=0.0 if source == "laser" else bridged_ms,
+            accuracy_ok=bool(ok),
+        )

@@ -1,0 +1,60 @@
+"""From decoded records to observations: time stamps mapped, frames applied.
+
+A laser controller serves every object whose PTs it sees: its feed maps each
+cycle's epoch to host time once and hands each object the PTs that belong to
+it, in the world frame. A magnetic tracker belongs to one object: its feed
+gives each reading its measurement instant and a rotation matrix.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable, Sequence
+
+import numpy as np
+
+from hybridd.fusion.observations import LaserObservation, MagneticObservation
+from hybridd.fusion.so3 import quat_to_matrix
+from hybridd.records import LaserCycle, MagneticRecord
+from hybridd.timebase import LaserClock, SlotClock
+
+
+class LaserFeed:
+    """One controller's cycles, split per object, in the world frame."""
+
+    def __init__(
+        self, T_world_beacon: np.ndarray, clock: LaserClock, objects: dict[str, Iterable[int]]
+    ) -> None:
+        self.R_wb = T_world_beacon[:3, :3].copy()
+        self.p_wb = T_world_beacon[:3, 3].copy()
+        self.clock = clock
+        self.objects = {name: frozenset(ids) for name, ids in objects.items()}
+
+    def observations(self, cycle: LaserCycle) -> dict[str, LaserObservation]:
+        t_ns = self.clock.epoch_ns(cycle)
+        out = {}
+        for name, ids in self.objects.items():
+            mine = [f for f in cycle.fixes if f.pt_id in ids]
+            valid = [f for f in mine if f.status == "V" and f.pos_m is not None]
+            seen = sum(f.status != "N" for f in mine)
+            pts = np.array([f.pos_m for f in valid], float).reshape(-1, 3)
+            pts_world = pts @ self.R_wb.T + self.p_wb
+            out[name] = LaserObservation(t_ns, tuple(f.pt_id for f in valid), pts_world, seen)
+        return out
+
+
+class MagneticFeed:
+    """One tracker's readings with their measurement instants."""
+
+    def __init__(self, clock: SlotClock, addresses: Sequence[int]) -> None:
+        self.clock = clock
+        self.addresses = frozenset(addresses)
+
+    def observation(self, record: MagneticRecord, maybe_lost: bool = False) -> MagneticObservation:
+        t_ns = self.clock.measured_ns(record, maybe_lost)
+        q = record.quat_wxyz
+        return MagneticObservation(
+            t_ns,
+            record.address,
+            quat_to_matrix(q[0], q[1], q[2], q[3]),
+            np.array(record.pos_m, float),
+        )

@@ -1,0 +1,315 @@
+"""The per-object error-state Kalman filter: the fixture and the transmitter, both in the world.
+
+This is the design notes' generalisation of the seed paper's eq. (6). Two
+constant-velocity bodies share one 24-dimensional error state:
+
+- the fixture (the paper's PT frame, on the worker's head), seen by the laser
+  one PT at a time: `p_world = p_f + R_f @ s_i`;
+- the magnetic transmitter (on the worker's back), seen only through the
+  reference receiver on the fixture: `T_tx_refrx = inv(T_world_tx) @ T_world_fixture @ X`.
+
+While the laser sees the fixture, each reference reading pins the
+transmitter's world pose; the transmitter estimate then *is* the learnt
+magnetic-to-laser offset (State et al. 1996): it absorbs the field's
+distortion where the head is, and carries it through an outage. During an
+outage the transmitter is carried forward with the process noise of a body
+that is standing still (the paper's assumption, as honest uncertainty
+growth instead of "scaled measurement noise"), and the fixture follows from
+the magnetic readings. The covariance then says how long an outage can be
+tolerated, the paper's second question.
+
+Why not filterpy's `ExtendedKalmanFilter`: its state is a vector added to,
+while orientations live on SO(3) and are corrected by an error state that is
+folded in and reset after every update (Sola 2017); filterpy has no hook for
+that injection. The linear algebra here is the textbook Joseph-form update.
+
+Pure and deterministic: time comes in with the measurements; no clock, no
+I/O, no randomness.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from hybridd.fusion.motion import BODY_DIM, Body, noise_block, transition_block
+from hybridd.fusion.so3 import exp_so3, log_so3, orthonormalize, skew
+
+DIM = 2 * BODY_DIM
+F_TH, F_P, F_V, F_W = slice(0, 3), slice(3, 6), slice(6, 9), slice(9, 12)
+T_TH, T_P, T_V, T_W = slice(12, 15), slice(15, 18), slice(18, 21), slice(21, 24)
+FIX, TX = slice(0, 12), slice(12, 24)
+
+CHI2_3_999 = 16.266  # 3 degrees of freedom, 99.9 %
+
+
+@dataclass(frozen=True, slots=True)
+class ProcessNoise:
+    """White-acceleration spectral densities of the two bodies."""
+
+    fixture_accel: float = 30.0  # (m/s^2)^2 / Hz: a head walking, bending, turning
+    fixture_angacc: float = 400.0  # (rad/s^2)^2 / Hz
+    tx_accel_moving: float = 8.0  # the lower back while walking
+    tx_angacc_moving: float = 20.0
+    tx_accel_still: float = 2e-5  # the lower back of a worker standing or bent
+    tx_angacc_still: float = 2e-3
+    tx_moving_speed_m_s: float = 0.3  # the transmitter counts as moving above this
+    fixture_w_tau_s: float = 0.5  # angular velocity relaxation time constants
+    tx_w_tau_s: float = 0.3
+
+
+@dataclass(slots=True)
+class GateResult:
+    accepted: bool
+    d2_rot: float = 0.0
+    d2_pos: float = 0.0
+    inflation: float = 1.0
+
+
+class ObjectFilter:
+    """Joint fixture + transmitter state of one tracked object."""
+
+    def __init__(self, X_fixture_refrx: np.ndarray, noise: ProcessNoise | None = None) -> None:
+        self.R_X = X_fixture_refrx[:3, :3].copy()
+        self.p_X = X_fixture_refrx[:3, 3].copy()
+        self.noise = noise or ProcessNoise()
+        self.fixture: Body | None = None
+        self.tx: Body | None = None
+        self.P = np.zeros((DIM, DIM))
+        self.t_ns = 0
+        self.tx_moving = 1.0  # 0 still .. 1 walking, from the transmitter's speed
+        self.freeze_motion = False  # during an outage the motion class is not re-estimated
+
+    # ------------------------------------------------------------ state
+
+    @property
+    def initialised(self) -> bool:
+        return self.fixture is not None and self.tx is not None
+
+    def snapshot(self) -> tuple:
+        return (
+            None if self.fixture is None else self.fixture.copy(),
+            None if self.tx is None else self.tx.copy(),
+            self.P.copy(),
+            self.t_ns,
+            self.tx_moving,
+            self.freeze_motion,
+        )
+
+    def restore(self, snap: tuple) -> None:
+        f, t, P, t_ns, moving, freeze = snap
+        self.fixture = None if f is None else f.copy()
+        self.tx = None if t is None else t.copy()
+        self.P = P.copy()
+        self.t_ns = t_ns
+        self.tx_moving = moving
+        self.freeze_motion = freeze
+
+    def init_fixture(self, t_ns: int, R_wf: np.ndarray, p_wf: np.ndarray, cov6: np.ndarray) -> None:
+        """Start (or restart) the fixture at a laser registration; velocities unknown."""
+        self.fixture = Body(R_wf.copy(), p_wf.copy(), np.zeros(3), np.zeros(3))
+        self.P[FIX, :] = 0.0
+        self.P[:, FIX] = 0.0
+        self.P[F_TH, F_TH] = cov6[:3, :3]
+        self.P[F_P, F_P] = cov6[3:, 3:]
+        self.P[F_TH, F_P] = cov6[:3, 3:]
+        self.P[F_P, F_TH] = cov6[3:, :3]
+        self.P[F_V, F_V] = np.eye(3) * 1.0**2
+        self.P[F_W, F_W] = np.eye(3) * 2.0**2
+        if self.tx is None:
+            self.t_ns = t_ns
+
+    def init_transmitter(
+        self, R_tx_refrx: np.ndarray, p_tx_refrx: np.ndarray, sig_p: float, sig_r: float
+    ) -> None:
+        """Place the transmitter from one reference reading and the current fixture."""
+        assert self.fixture is not None
+        f = self.fixture
+        R_w_refrx = f.R @ self.R_X
+        p_w_refrx = f.p + f.R @ self.p_X
+        R_wt = R_w_refrx @ R_tx_refrx.T
+        p_wt = p_w_refrx - R_wt @ p_tx_refrx
+        self.tx = Body(R_wt, p_wt, f.v.copy(), np.zeros(3))
+        lever = float(np.linalg.norm(p_tx_refrx))
+        self.P[TX, :] = 0.0
+        self.P[:, TX] = 0.0
+        rot_var = sig_r**2 + self.P[F_TH, F_TH].trace() / 3
+        self.P[T_TH, T_TH] = np.eye(3) * rot_var
+        self.P[T_P, T_P] = np.eye(3) * (
+            sig_p**2 + rot_var * lever**2 + self.P[F_P, F_P].trace() / 3
+        )
+        self.P[T_V, T_V] = np.eye(3) * 1.0**2
+        self.P[T_W, T_W] = np.eye(3) * 1.0**2
+
+    # ------------------------------------------------------------ prediction
+
+    def predict(self, t_ns: int) -> None:
+        """Carry the state forward to `t_ns` (no-op for earlier times)."""
+        dt = (t_ns - self.t_ns) * 1e-9
+        if dt <= 0 or self.fixture is None:
+            self.t_ns = max(self.t_ns, t_ns)
+            return
+        n = self.noise
+        F = np.eye(DIM)
+        Q = np.zeros((DIM, DIM))
+        decay_f = math.exp(-dt / n.fixture_w_tau_s)
+        step_f = self.fixture.advance(dt, decay_f)
+        F[FIX, FIX] = transition_block(step_f, dt, decay_f)
+        Q[FIX, FIX] = noise_block(dt, n.fixture_accel, n.fixture_angacc)
+        if self.tx is not None:
+            if not self.freeze_motion:
+                # only while the laser pins the transmitter is its speed worth believing;
+                # re-estimated in an outage it would feed on itself
+                speed = float(np.linalg.norm(self.tx.v))
+                self.tx_moving = min(1.0, (speed / n.tx_moving_speed_m_s) ** 2)
+            m = self.tx_moving
+            decay_t = math.exp(-dt / n.tx_w_tau_s)
+            step_t = self.tx.advance(dt, decay_t)
+            F[TX, TX] = transition_block(step_t, dt, decay_t)
+            Q[TX, TX] = noise_block(
+                dt,
+                n.tx_accel_still + m * (n.tx_accel_moving - n.tx_accel_still),
+                n.tx_angacc_still + m * (n.tx_angacc_moving - n.tx_angacc_still),
+            )
+        self.P = F @ self.P @ F.T + Q
+        self.t_ns = t_ns
+
+    # ------------------------------------------------------------ updates
+
+    def _apply(self, H: np.ndarray, y: np.ndarray, Rm: np.ndarray) -> None:
+        P = self.P
+        PHt = P @ H.T
+        S = H @ PHt + Rm
+        K = np.linalg.solve(S, PHt.T).T
+        dx = K @ y
+        IKH = np.eye(DIM) - K @ H
+        self.P = IKH @ P @ IKH.T + K @ Rm @ K.T
+        self.P = 0.5 * (self.P + self.P.T)
+        assert self.fixture is not None
+        self.fixture.inject(dx[FIX])
+        if self.tx is not None:
+            self.tx.inject(dx[TX])
+
+    def laser_points(
+        self, s_fixture: np.ndarray, z_world: np.ndarray, sigma_m: float, gate: bool = True
+    ) -> np.ndarray:
+        """Update with PTs seen in the world; return which ones passed the gate."""
+        assert self.fixture is not None
+        f = self.fixture
+        n = len(s_fixture)
+        Rs = s_fixture @ f.R.T  # (n, 3) lever arms in the world
+        h = f.p + Rs
+        y = (z_world - h).reshape(-1)
+        H = np.zeros((3 * n, DIM))
+        for i in range(n):
+            H[3 * i : 3 * i + 3, F_TH] = -skew(Rs[i])
+            H[3 * i : 3 * i + 3, F_P] = np.eye(3)
+        var = sigma_m * sigma_m
+        ok = np.ones(n, dtype=bool)
+        if gate:
+            PHt = self.P @ H.T
+            S = H @ PHt
+            for i in range(n):
+                b = slice(3 * i, 3 * i + 3)
+                Si = S[b, b] + np.eye(3) * var
+                yi = y[b]
+                ok[i] = float(yi @ np.linalg.solve(Si, yi)) <= CHI2_3_999
+        if not ok.any():
+            return ok
+        rows = np.repeat(ok, 3)
+        self._apply(H[rows], y[rows], np.eye(int(rows.sum())) * var)
+        f.R = orthonormalize(f.R) if not _is_orthonormal(f.R) else f.R
+        return ok
+
+    def predicted_refrx(self) -> tuple[np.ndarray, np.ndarray]:
+        """`T_transmitter_refrx` as the state predicts it: rotation, position."""
+        assert self.fixture is not None and self.tx is not None
+        f, t = self.fixture, self.tx
+        R_hat = t.R.T @ f.R @ self.R_X
+        p_hat = t.R.T @ (f.p + f.R @ self.p_X - t.p)
+        return R_hat, p_hat
+
+    def refrx(
+        self,
+        R_tx_refrx: np.ndarray,
+        p_tx_refrx: np.ndarray,
+        sig_p: float,
+        sig_r: float,
+        robust: bool,
+    ) -> GateResult:
+        """Update with a reference-receiver reading.
+
+        Rotation and position are gated apart at the 3-D 99.9 % chi-square
+        quantile. `robust`: a reading outside the gate is not dropped but
+        down-weighted to the gate's edge (what a magnetic distortion calls
+        for when nothing else constrains the fixture); otherwise dropped.
+        """
+        assert self.fixture is not None and self.tx is not None
+        f, t = self.fixture, self.tx
+        R_hat, p_hat = self.predicted_refrx()
+        r_rot = log_so3(R_hat.T @ R_tx_refrx)
+        r_pos = p_tx_refrx - p_hat
+        y = np.concatenate([r_rot, r_pos])
+        J = (f.R @ self.R_X).T
+        RtT = t.R.T
+        q = f.p + f.R @ self.p_X - t.p
+        H = np.zeros((6, DIM))
+        H[0:3, F_TH] = J
+        H[0:3, T_TH] = -J
+        H[3:6, F_TH] = -RtT @ skew(f.R @ self.p_X)
+        H[3:6, F_P] = RtT
+        H[3:6, T_TH] = RtT @ skew(q)
+        H[3:6, T_P] = -RtT
+        var_r, var_p = sig_r * sig_r, sig_p * sig_p
+        S = H @ self.P @ H.T
+        S[0:3, 0:3] += np.eye(3) * var_r
+        S[3:6, 3:6] += np.eye(3) * var_p
+        d2_rot = float(r_rot @ np.linalg.solve(S[0:3, 0:3], r_rot))
+        d2_pos = float(r_pos @ np.linalg.solve(S[3:6, 3:6], r_pos))
+        worst = max(d2_rot, d2_pos)
+        inflation = 1.0
+        if worst > CHI2_3_999:
+            if not robust:
+                return GateResult(False, d2_rot, d2_pos)
+            # inflate the reading's noise until its innovation sits on the gate
+            HPH = S.copy()
+            HPH[0:3, 0:3] -= np.eye(3) * var_r
+            HPH[3:6, 3:6] -= np.eye(3) * var_p
+            inflation = worst / CHI2_3_999
+            for _ in range(30):
+                Si = HPH.copy()
+                Si[0:3, 0:3] += np.eye(3) * var_r * inflation
+                Si[3:6, 3:6] += np.eye(3) * var_p * inflation
+                d2 = max(
+                    float(r_rot @ np.linalg.solve(Si[0:3, 0:3], r_rot)),
+                    float(r_pos @ np.linalg.solve(Si[3:6, 3:6], r_pos)),
+                )
+                if d2 <= CHI2_3_999:
+                    break
+                inflation *= d2 / CHI2_3_999
+        Rm = np.diag([var_r * inflation] * 3 + [var_p * inflation] * 3)
+        self._apply(H, y, Rm)
+        for body in (f, t):
+            if not _is_orthonormal(body.R):
+                body.R = orthonormalize(body.R)
+        return GateResult(True, d2_rot, d2_pos, inflation)
+
+    # ------------------------------------------------------------ outputs
+
+    def fixture_cov6(self) -> np.ndarray:
+        """Fixture pose covariance, [rotation, position], world frame."""
+        idx = np.r_[0:3, 3:6]
+        return self.P[np.ix_(idx, idx)].copy()
+
+    def tx_cov(self) -> np.ndarray:
+        """Transmitter 12x12 block."""
+        return self.P[TX, TX].copy()
+
+
+def _is_orthonormal(R: np.ndarray) -> bool:
+    return abs(float(np.linalg.det(R)) - 1.0) < 1e-9 and math.isfinite(float(R[0, 0]))
+
+
+__all__ = ["CHI2_3_999", "DIM", "GateResult", "ObjectFilter", "ProcessNoise", "exp_so3"]

@@ -1,0 +1,104 @@
+"""Every tracked object of a site: decoded records in, component poses out.
+
+The one place where ports meet objects: a laser controller's cycles go to
+every object whose PTs it serves (each controller with its own
+`T_world_beacon`, so several beacon pairs can cover a long floor), a
+magnetic tracker's readings to the one object that carries it. The daemon
+feeds it live; replays and benchmarks feed it captures; both get the same
+poses, because nothing here reads a clock.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from hybridd.fusion.estimator import EstimatorConfig, ObjectEstimator
+from hybridd.fusion.feeds import LaserFeed, MagneticFeed
+from hybridd.fusion.observations import PoseEstimate
+from hybridd.records import LaserCycle, MagneticRecord
+from hybridd.timebase import LaserClock, SlotClock
+
+
+@dataclass(frozen=True, slots=True)
+class LaserSpec:
+    """One laser controller (a beacon pair) and the site survey of its beacon A."""
+
+    port: str
+    T_world_beacon: np.ndarray
+    latency_ns: int = 2_000_000
+    byte_ns: int = 86806
+
+
+@dataclass(frozen=True, slots=True)
+class ObjectSpec:
+    """One tracked object: its laser(s), its magnetic tracker, its estimator."""
+
+    name: str
+    magnetic_port: str
+    addresses: tuple[int, ...]  # every receiver, reference included, in the tracker's order
+    estimator: EstimatorConfig
+    pt_ids: tuple[int, ...]
+    lasers: tuple[str, ...] = ()  # laser ports that can see it (empty: all)
+    slot_ns: int = 5_000_000
+    latency_ns: int = 2_500_000
+    byte_ns: int = 86806
+    record_bytes: int = 15
+
+
+@dataclass(slots=True)
+class TrackerStats:
+    records: int = 0
+    unknown_port: int = 0
+    poses: int = 0
+    per_object: dict[str, int] = field(default_factory=dict)
+
+
+class Tracker:
+    """Dispatch records to objects; collect their poses."""
+
+    def __init__(self, lasers: Sequence[LaserSpec], objects: Sequence[ObjectSpec]) -> None:
+        self.estimators = {o.name: ObjectEstimator(o.name, o.estimator) for o in objects}
+        self.laser_feeds: dict[str, LaserFeed] = {}
+        for spec in lasers:
+            served = {o.name: o.pt_ids for o in objects if not o.lasers or spec.port in o.lasers}
+            self.laser_feeds[spec.port] = LaserFeed(
+                spec.T_world_beacon, LaserClock(spec.latency_ns, spec.byte_ns), served
+            )
+        self.magnetic_feeds: dict[str, tuple[str, MagneticFeed]] = {}
+        for o in objects:
+            clock = SlotClock(o.addresses, o.slot_ns, o.latency_ns, o.byte_ns, o.record_bytes)
+            self.magnetic_feeds[o.magnetic_port] = (o.name, MagneticFeed(clock, o.addresses))
+        self.stats = TrackerStats(per_object={o.name: 0 for o in objects})
+
+    def on_record(self, port: str, record: object, maybe_lost: bool = False) -> list[PoseEstimate]:
+        """One decoded record from `port`; the poses it produced."""
+        self.stats.records += 1
+        out: list[PoseEstimate] = []
+        if isinstance(record, LaserCycle):
+            feed = self.laser_feeds.get(port)
+            if feed is None:
+                self.stats.unknown_port += 1
+                return out
+            for name, obs in feed.observations(record).items():
+                out.extend(self.estimators[name].observe(obs))
+        elif isinstance(record, MagneticRecord):
+            entry = self.magnetic_feeds.get(port)
+            if entry is None:
+                self.stats.unknown_port += 1
+                return out
+            name, mfeed = entry
+            out.extend(self.estimators[name].observe(mfeed.observation(record, maybe_lost)))
+        self.stats.poses += len(out)
+        for p in out:
+            self.stats.per_object[p.object] += 1
+        return out
+
+    def reset_port(self, port: str) -> None:
+        """The device on `port` was restarted: its clock mapping starts again."""
+        if port in self.laser_feeds:
+            self.laser_feeds[port].clock.reset()
+        if port in self.magnetic_feeds:
+            self.magnetic_feeds[port][1].clock.reset()
