@@ -2,30 +2,42 @@
 
 Each component receiver (a hand, a tool) gets a constant-velocity body whose
 frame of reference is the transmitter, fed by that receiver's readings
-alone. It gives the component a velocity and takes the edge off the
-magnetic noise far from the transmitter (range^4), and it lets a reading be
-carried to any instant. Its world pose is then the object filter's
-transmitter at the same instant composed with it (eq. 1 with the fixture and
-reference receiver folded into the transmitter estimate).
+alone. It gives the component a velocity, takes the edge off the magnetic
+noise far from the transmitter (range^4), and lets a reading be carried to
+any instant. Its world pose is then the object filter's transmitter at the
+same instant composed with it (eq. 1, with the fixture and the reference
+receiver folded into the transmitter estimate).
 
-The rotation error is a left perturbation in the transmitter frame, so the
-measurement Jacobian is the identity and the update is a 6x12 linear one;
-filterpy's `KalmanFilter` would do it at several times the cost per call
-(the notes measured 26-37 µs), which matters at 200 readings per second per
-tracked object times many objects, so the few lines are written here.
+The noise is isotropic and the process noise too, so the three axes of
+position share one 2x2 (position, velocity) covariance, and the three axes
+of rotation one 2x2 (angle, rate) covariance; the rotation error is a left
+perturbation in the transmitter frame, whose small-step transition mixes the
+axes only at second order (|w| dt <= 0.1 rad at 300 deg/s). That makes the
+update a handful of scalar operations instead of a 12-state matrix update;
+filterpy's `KalmanFilter` would spend 26-37 µs per call on the general form
+(the field notes), at 200 readings per second per tracked object.
 """
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
-from hybridd.fusion.motion import BODY_DIM, Body, noise_block, transition_block
-from hybridd.fusion.object_filter import CHI2_3_999
-from hybridd.fusion.so3 import log_so3
+from hybridd.fusion.motion import Body
+from hybridd.fusion.so3 import exp_so3, log_so3
 
-_H = np.zeros((6, BODY_DIM))
-_H[0:3, 0:3] = np.eye(3)
-_H[3:6, 3:6] = np.eye(3)
+CHI2_3_999 = 16.266
+
+
+def _cv_predict(P: tuple[float, float, float], dt: float, q: float) -> tuple[float, float, float]:
+    """(var x, cov xv, var v) of a constant-velocity pair after dt with white accel PSD q."""
+    pxx, pxv, pvv = P
+    return (
+        pxx + 2 * dt * pxv + dt * dt * pvv + q * dt**3 / 3,
+        pxv + dt * pvv + q * dt * dt / 2,
+        pvv + q * dt,
+    )
 
 
 class ComponentFilter:
@@ -35,51 +47,73 @@ class ComponentFilter:
         self.accel_psd = accel_psd
         self.angacc_psd = angacc_psd
         self.body: Body | None = None
-        self.P = np.zeros((BODY_DIM, BODY_DIM))
+        self.Pp = (0.0, 0.0, 0.0)  # per axis: var p, cov pv, var v (m, m/s)
+        self.Pr = (0.0, 0.0, 0.0)  # per axis: var theta, cov theta-w, var w (rad, rad/s)
         self.t_ns = 0
-        self.rejected = 0
+        self.downweighted = 0
 
-    def predicted(self, t_ns: int) -> tuple[Body, np.ndarray]:
-        """State and covariance at `t_ns` without changing the filter."""
+    def predicted(self, t_ns: int) -> tuple[Body, float, float]:
+        """State at `t_ns`, with the per-axis variance of its rotation and of its position."""
         assert self.body is not None
         dt = (t_ns - self.t_ns) * 1e-9
         if dt <= 0:
-            return self.body, self.P
-        b = self.body.copy()
-        F = transition_block(b.advance(dt), dt)
-        return b, F @ self.P @ F.T + noise_block(dt, self.accel_psd, self.angacc_psd)
+            return self.body, self.Pr[0], self.Pp[0]
+        return (
+            self.body.predicted(dt),
+            _cv_predict(self.Pr, dt, self.angacc_psd)[0],
+            _cv_predict(self.Pp, dt, self.accel_psd)[0],
+        )
 
     def update(
         self, t_ns: int, R_tx_rx: np.ndarray, p_tx_rx: np.ndarray, sig_p: float, sig_r: float
     ) -> bool:
-        """Fold in one reading; False when it fell outside the gate (and was down-weighted)."""
-        if self.body is None:
-            self._start(t_ns, R_tx_rx, p_tx_rx, sig_p, sig_r)
-            return True
-        self.body, self.P = self.predicted(t_ns)
-        self.body = self.body.copy()
-        self.t_ns = max(self.t_ns, t_ns)
-        y = np.concatenate([log_so3(R_tx_rx @ self.body.R.T), p_tx_rx - self.body.p])
-        Rm = np.diag([sig_r * sig_r] * 3 + [sig_p * sig_p] * 3)
-        S = self.P[:6, :6] + Rm
-        d2_rot = float(y[:3] @ np.linalg.solve(S[:3, :3], y[:3]))
-        d2_pos = float(y[3:] @ np.linalg.solve(S[3:, 3:], y[3:]))
-        worst = max(d2_rot, d2_pos)
-        if worst > CHI2_3_999:
-            # hands move faster than any motion model predicts: a reading off the
-            # prediction is believed, only less (its noise inflated to the gate's edge)
-            self.rejected += 1
-            Rm = Rm * (worst / CHI2_3_999)
-            S = self.P[:6, :6] + Rm
-        K = self.P[:, :6] @ np.linalg.inv(S)  # P H^T S^-1, H selecting [dtheta, dp]
-        dx = K @ y
-        IKH = np.eye(BODY_DIM) - K @ _H
-        self.P = IKH @ self.P @ IKH.T + K @ Rm @ K.T
-        self.body.inject(dx)
-        return worst <= CHI2_3_999
+        """Fold in one reading; False when it fell outside the gate (and was down-weighted).
 
-    def _start(self, t_ns: int, R: np.ndarray, p: np.ndarray, sig_p: float, sig_r: float) -> None:
-        self.body = Body(R.copy(), p.copy(), np.zeros(3), np.zeros(3))
-        self.P = np.diag([sig_r**2] * 3 + [sig_p**2] * 3 + [2.0**2] * 3 + [10.0**2] * 3)
-        self.t_ns = t_ns
-        self.rejected = 0
+        Hands move faster than any motion model predicts, so a reading off
+        the prediction is believed, only less: its noise is inflated until
+        it sits on the 99.9 % gate.
+        """
+        if self.body is None:
+            self.body = Body(R_tx_rx.copy(), np.array(p_tx_rx, float), np.zeros(3), np.zeros(3))
+            self.Pp = (sig_p * sig_p, 0.0, 2.0**2)
+            self.Pr = (sig_r * sig_r, 0.0, 10.0**2)
+            self.t_ns = t_ns
+            return True
+        dt = (t_ns - self.t_ns) * 1e-9
+        b = self.body
+        if dt > 0:
+            b.R = exp_so3(b.w * dt) @ b.R
+            b.p = b.p + b.v * dt
+            self.Pp = _cv_predict(self.Pp, dt, self.accel_psd)
+            self.Pr = _cv_predict(self.Pr, dt, self.angacc_psd)
+            self.t_ns = t_ns
+        y_r = log_so3(R_tx_rx @ b.R.T)
+        y_p = p_tx_rx - b.p
+        ok = True
+        for kind in (0, 1):
+            y = y_r if kind == 0 else y_p
+            pxx, pxv, pvv = self.Pr if kind == 0 else self.Pp
+            var = sig_r * sig_r if kind == 0 else sig_p * sig_p
+            s = pxx + var
+            d2 = float(y @ y) / s
+            if d2 > CHI2_3_999:
+                ok = False
+                var *= d2 / CHI2_3_999
+                s = pxx + var
+            k0, k1 = pxx / s, pxv / s
+            new_P = (pxx - k0 * pxx, pxv - k0 * pxv, pvv - k1 * pxv)
+            if kind == 0:
+                b.R = exp_so3(k0 * y) @ b.R
+                b.w = b.w + k1 * y
+                self.Pr = new_P
+            else:
+                b.p = b.p + k0 * y
+                b.v = b.v + k1 * y
+                self.Pp = new_P
+        if not ok:
+            self.downweighted += 1
+        return ok
+
+    @property
+    def pos_sigma_m(self) -> float:
+        return math.sqrt(max(self.Pp[0], 0.0))

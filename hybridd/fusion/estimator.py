@@ -28,7 +28,6 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from hybridd.fusion.component_filter import ComponentFilter
-from hybridd.fusion.motion import noise_block, transition_block
 from hybridd.fusion.noise import MagneticNoiseModel
 from hybridd.fusion.object_filter import ObjectFilter, ProcessNoise
 from hybridd.fusion.observations import (
@@ -40,6 +39,15 @@ from hybridd.fusion.observations import (
 )
 from hybridd.fusion.so3 import skew
 from hybridd.geometry.fixture import FixtureGeometry, TooFewTranspondersError
+
+_DIAG3 = np.arange(3)
+
+
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    return np.array(
+        [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
+    )
+
 
 HEAD = "head"
 
@@ -86,7 +94,7 @@ class EstimatorStats:
     refrx_readings: int = 0
     refrx_downweighted: int = 0
     component_readings: int = 0
-    component_rejected: int = 0
+    component_downweighted: int = 0
     replayed: int = 0
     too_late: int = 0
     distortion_level: float = 0.0  # EWMA of the reference reading's gate excess
@@ -262,7 +270,7 @@ class ObjectEstimator:
         self.stats.component_readings += 1
         sig_p, sig_r = self.config.magnetic.sigmas(obs.p_tx_rx_m)
         if not comp.update(obs.t_ns, obs.R_tx_rx, obs.p_tx_rx_m, sig_p, sig_r):
-            self.stats.component_rejected += 1
+            self.stats.component_downweighted += 1
         f = self.filter
         if not f.initialised or comp.body is None:
             return []
@@ -272,31 +280,33 @@ class ObjectEstimator:
         f = self.filter
         assert f.tx is not None
         dt = (t_ns - f.t_ns) * 1e-9
-        tx = f.tx.predicted(dt) if dt > 0 else f.tx
-        P_tx = f.tx_cov()
-        if dt > 0:  # the transmitter's uncertainty grows to t_ns like the filter's would
-            n = f.noise
-            m = f.tx_moving
-            F = transition_block(np.eye(3), dt)
-            P_tx = F @ P_tx @ F.T + noise_block(
-                dt,
-                n.tx_accel_still + m * (n.tx_accel_moving - n.tx_accel_still),
-                n.tx_angacc_still + m * (n.tx_angacc_moving - n.tx_angacc_still),
-            )
-        body, P_c = comp.predicted(t_ns)
+        P = f.P
+        P_tx = P[12:18, 12:18]  # transmitter [rotation, position]
+        if dt > 0:
+            tx = f.tx.predicted(dt)
+            # the pose block grown to t_ns as the filter's prediction would grow it
+            n, m = f.noise, f.tx_moving
+            qa = n.tx_accel_still + m * (n.tx_accel_moving - n.tx_accel_still)
+            qw = n.tx_angacc_still + m * (n.tx_angacc_moving - n.tx_angacc_still)
+            cross = P[12:18, 18:24]
+            P_tx = P_tx + dt * (cross + cross.T) + (dt * dt) * P[18:24, 18:24]
+            d3 = dt**3 / 3.0
+            P_tx[_DIAG3, _DIAG3] += qw * d3
+            P_tx[_DIAG3 + 3, _DIAG3 + 3] += qa * d3
+        else:
+            tx = f.tx
+        body, var_rot, var_pos = comp.predicted(t_ns)
         R_wc = tx.R @ body.R
         lever = tx.R @ body.p
         p_wc = tx.p + lever
-        v_wc = tx.v + np.cross(tx.w, lever) + tx.R @ body.v
+        v_wc = tx.v + _cross(tx.w, lever) + tx.R @ body.v
         w_wc = tx.w + tx.R @ body.w
-        J_tx = np.zeros((6, 6))
-        J_tx[:3, :3] = np.eye(3)
+        J_tx = np.eye(6)
         J_tx[3:, :3] = -skew(lever)
-        J_tx[3:, 3:] = np.eye(3)
-        J_c = np.zeros((6, 6))
-        J_c[:3, :3] = tx.R
-        J_c[3:, 3:] = tx.R
-        cov = J_tx @ P_tx[:6, :6] @ J_tx.T + J_c @ P_c[:6, :6] @ J_c.T
+        cov = J_tx @ P_tx @ J_tx.T
+        # the component's own covariance is isotropic per block: rotating it changes nothing
+        cov[_DIAG3, _DIAG3] += var_rot
+        cov[_DIAG3 + 3, _DIAG3 + 3] += var_pos
         return self._estimate(name, t_ns, R_wc, p_wc, v_wc, w_wc, cov)
 
     # ------------------------------------------------------------ outputs

@@ -34,7 +34,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from hybridd.fusion.motion import BODY_DIM, Body, noise_block, transition_block
+from hybridd.fusion.motion import BODY_DIM, Body
 from hybridd.fusion.so3 import exp_so3, log_so3, orthonormalize, skew
 
 DIM = 2 * BODY_DIM
@@ -49,15 +49,15 @@ CHI2_3_999 = 16.266  # 3 degrees of freedom, 99.9 %
 class ProcessNoise:
     """White-acceleration spectral densities of the two bodies."""
 
-    fixture_accel: float = 30.0  # (m/s^2)^2 / Hz: a head walking, bending, turning
-    fixture_angacc: float = 400.0  # (rad/s^2)^2 / Hz
-    tx_accel_moving: float = 8.0  # the lower back while walking
-    tx_angacc_moving: float = 20.0
+    fixture_accel: float = 1.0  # (m/s^2)^2 / Hz: a head walking, bending, turning
+    fixture_angacc: float = 20.0  # (rad/s^2)^2 / Hz
+    tx_accel_moving: float = 0.2  # the lower back while walking
+    tx_angacc_moving: float = 0.2
     tx_accel_still: float = 2e-5  # the lower back of a worker standing or bent
     tx_angacc_still: float = 2e-3
     tx_moving_speed_m_s: float = 0.3  # the transmitter counts as moving above this
-    fixture_w_tau_s: float = 0.5  # angular velocity relaxation time constants
-    tx_w_tau_s: float = 0.3
+    fixture_w_tau_s: float = 0.2  # angular velocity relaxation time constants
+    tx_w_tau_s: float = 0.1
 
 
 @dataclass(slots=True)
@@ -81,6 +81,7 @@ class ObjectFilter:
         self.t_ns = 0
         self.tx_moving = 1.0  # 0 still .. 1 walking, from the transmitter's speed
         self.freeze_motion = False  # during an outage the motion class is not re-estimated
+        self._updates = 0
 
     # ------------------------------------------------------------ state
 
@@ -156,20 +157,24 @@ class ObjectFilter:
         Q = np.zeros((DIM, DIM))
         decay_f = math.exp(-dt / n.fixture_w_tau_s)
         step_f = self.fixture.advance(dt, decay_f)
-        F[FIX, FIX] = transition_block(step_f, dt, decay_f)
-        Q[FIX, FIX] = noise_block(dt, n.fixture_accel, n.fixture_angacc)
+        _fill_body(F, Q, 0, step_f, dt, decay_f, n.fixture_accel, n.fixture_angacc)
         if self.tx is not None:
             if not self.freeze_motion:
                 # only while the laser pins the transmitter is its speed worth believing;
                 # re-estimated in an outage it would feed on itself
-                speed = float(np.linalg.norm(self.tx.v))
-                self.tx_moving = min(1.0, (speed / n.tx_moving_speed_m_s) ** 2)
+                v = self.tx.v
+                speed2 = float(v[0] * v[0] + v[1] * v[1] + v[2] * v[2])
+                self.tx_moving = min(1.0, speed2 / n.tx_moving_speed_m_s**2)
             m = self.tx_moving
             decay_t = math.exp(-dt / n.tx_w_tau_s)
             step_t = self.tx.advance(dt, decay_t)
-            F[TX, TX] = transition_block(step_t, dt, decay_t)
-            Q[TX, TX] = noise_block(
+            _fill_body(
+                F,
+                Q,
+                12,
+                step_t,
                 dt,
+                decay_t,
                 n.tx_accel_still + m * (n.tx_accel_moving - n.tx_accel_still),
                 n.tx_angacc_still + m * (n.tx_angacc_moving - n.tx_angacc_still),
             )
@@ -182,11 +187,10 @@ class ObjectFilter:
         P = self.P
         PHt = P @ H.T
         S = H @ PHt + Rm
-        K = np.linalg.solve(S, PHt.T).T
+        K = PHt @ np.linalg.inv(S)
         dx = K @ y
-        IKH = np.eye(DIM) - K @ H
-        self.P = IKH @ P @ IKH.T + K @ Rm @ K.T
-        self.P = 0.5 * (self.P + self.P.T)
+        P = P - K @ PHt.T
+        self.P = 0.5 * (P + P.T)
         assert self.fixture is not None
         self.fixture.inject(dx[FIX])
         if self.tx is not None:
@@ -220,7 +224,6 @@ class ObjectFilter:
             return ok
         rows = np.repeat(ok, 3)
         self._apply(H[rows], y[rows], np.eye(int(rows.sum())) * var)
-        f.R = orthonormalize(f.R) if not _is_orthonormal(f.R) else f.R
         return ok
 
     def predicted_refrx(self) -> tuple[np.ndarray, np.ndarray]:
@@ -291,9 +294,9 @@ class ObjectFilter:
                 inflation *= d2 / CHI2_3_999
         Rm = np.diag([var_r * inflation] * 3 + [var_p * inflation] * 3)
         self._apply(H, y, Rm)
-        for body in (f, t):
-            if not _is_orthonormal(body.R):
-                body.R = orthonormalize(body.R)
+        self._updates += 1
+        if self._updates % 1024 == 0:  # rounding creeps into the rotations over many steps
+            f.R, t.R = orthonormalize(f.R), orthonormalize(t.R)
         return GateResult(True, d2_rot, d2_pos, inflation)
 
     # ------------------------------------------------------------ outputs
@@ -308,8 +311,36 @@ class ObjectFilter:
         return self.P[TX, TX].copy()
 
 
-def _is_orthonormal(R: np.ndarray) -> bool:
-    return abs(float(np.linalg.det(R)) - 1.0) < 1e-9 and math.isfinite(float(R[0, 0]))
+_I3_IDX = np.arange(3)
+
+
+def _fill_body(
+    F: np.ndarray,
+    Q: np.ndarray,
+    off: int,
+    step_R: np.ndarray,
+    dt: float,
+    decay: float,
+    accel_psd: float,
+    angacc_psd: float,
+) -> None:
+    """Write one body's transition and process noise blocks at offset `off` (0 or 12).
+
+    The same matrices as `motion.transition_block` and `motion.noise_block`,
+    written in place: this runs at every measurement.
+    """
+    i = _I3_IDX + off
+    F[off : off + 3, off : off + 3] = step_R
+    F[i, i + 9] = dt
+    F[i + 3, i + 6] = dt
+    F[i + 9, i + 9] = decay
+    d1, d2, d3 = dt, dt * dt / 2.0, dt**3 / 3.0
+    Q[i + 3, i + 3] = accel_psd * d3
+    Q[i + 3, i + 6] = Q[i + 6, i + 3] = accel_psd * d2
+    Q[i + 6, i + 6] = accel_psd * d1
+    Q[i, i] = angacc_psd * d3
+    Q[i, i + 9] = Q[i + 9, i] = angacc_psd * d2
+    Q[i + 9, i + 9] = angacc_psd * d1
 
 
 __all__ = ["CHI2_3_999", "DIM", "GateResult", "ObjectFilter", "ProcessNoise", "exp_so3"]

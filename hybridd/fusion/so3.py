@@ -24,7 +24,7 @@ def skew(v: np.ndarray) -> np.ndarray:
 
 
 def exp_so3(phi: np.ndarray) -> np.ndarray:
-    """Rotation matrix of the rotation vector `phi` (radians)."""
+    """Rotation matrix of the rotation vector `phi` (radians), Rodrigues' formula entry by entry."""
     x, y, z = float(phi[0]), float(phi[1]), float(phi[2])
     th2 = x * x + y * y + z * z
     if th2 < 1e-16:
@@ -32,8 +32,12 @@ def exp_so3(phi: np.ndarray) -> np.ndarray:
     th = math.sqrt(th2)
     a = math.sin(th) / th
     b = (1.0 - math.cos(th)) / th2
-    K = np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
-    return _I3 + a * K + b * (K @ K)
+    bxy, bxz, byz = b * x * y, b * x * z, b * y * z
+    return np.array([
+        [1.0 - b * (y * y + z * z), bxy - a * z, bxz + a * y],
+        [bxy + a * z, 1.0 - b * (x * x + z * z), byz - a * x],
+        [bxz - a * y, byz + a * x, 1.0 - b * (x * x + y * y)],
+    ])
 
 
 def log_so3(R: np.ndarray) -> np.ndarray:
@@ -43,13 +47,13 @@ def log_so3(R: np.ndarray) -> np.ndarray:
     w = np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
     if c > 0.999999:  # small angle: sin(th) ~ th
         return 0.5 * w
-    th = math.acos(c)
+    th = math.atan2(0.5 * math.sqrt(float(w @ w)), c)  # better conditioned than acos
     if c > -0.99:
         return w * (0.5 * th / math.sin(th))
     # near 180 degrees: the symmetric part gives the axis
     B = 0.5 * (R + R.T) - c * _I3
     i = int(np.argmax(np.diag(B)))
-    axis = B[:, i] / math.sqrt(max(B[i, i], 1e-300))
+    axis = B[:, i] / np.linalg.norm(B[:, i])
     if np.dot(axis, w) < 0:
         axis = -axis
     return axis * th

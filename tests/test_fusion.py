@@ -1,0 +1,195 @@
+"""The estimator: its algebra, gating, time order, reacquisition and determinism."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from filterpy.common import Q_continuous_white_noise
+from scipy.spatial.transform import Rotation
+
+from hybridd.emulator.scenario import Scenario
+from hybridd.evaluation.replay import emulated_session, estimator_config_for_truth, replay
+from hybridd.evaluation.replay import tracker_for_truth as make_tracker
+from hybridd.fusion.estimator import EstimatorConfig, ObjectEstimator
+from hybridd.fusion.motion import Body, noise_block
+from hybridd.fusion.object_filter import DIM, ObjectFilter
+from hybridd.fusion.observations import LaserObservation, MagneticObservation
+from hybridd.fusion.so3 import exp_so3, log_so3, quat_to_matrix
+from hybridd.geometry.fixture import FixtureGeometry
+
+
+def test_so3_helpers_agree_with_scipy():
+    rng = np.random.default_rng(0)
+    for v in [*rng.normal(size=(100, 3)) * 1.5, np.array([0, 0, math.pi - 1e-7]), np.zeros(3)]:
+        R = Rotation.from_rotvec(v)
+        np.testing.assert_allclose(exp_so3(v), R.as_matrix(), atol=1e-12)
+        np.testing.assert_allclose(exp_so3(log_so3(R.as_matrix())), R.as_matrix(), atol=1e-9)
+        w, x, y, z = R.as_quat(scalar_first=True)
+        np.testing.assert_allclose(quat_to_matrix(w, x, y, z), R.as_matrix(), atol=1e-12)
+
+
+def test_process_noise_is_filterpys_continuous_white_noise():
+    dt, qa, qw = 0.013, 3.0, 40.0
+    Q = noise_block(dt, qa, qw)
+    ref_a = Q_continuous_white_noise(dim=2, dt=dt, spectral_density=qa)
+    ref_w = Q_continuous_white_noise(dim=2, dt=dt, spectral_density=qw)
+    for axis in range(3):
+        p, v, th, w = 3 + axis, 6 + axis, axis, 9 + axis
+        np.testing.assert_allclose(Q[np.ix_([p, v], [p, v])], ref_a)
+        np.testing.assert_allclose(Q[np.ix_([th, w], [th, w])], ref_w)
+
+
+def _random_filter(seed: int) -> tuple[ObjectFilter, np.ndarray]:
+    rng = np.random.default_rng(seed)
+    X = np.eye(4)
+    X[:3, :3] = Rotation.random(random_state=seed).as_matrix()
+    X[:3, 3] = [0.03, -0.02, -0.06]
+    f = ObjectFilter(X)
+    f.fixture = Body(
+        Rotation.random(random_state=seed + 1).as_matrix(),
+        rng.normal(size=3),
+        np.zeros(3),
+        np.zeros(3),
+    )
+    f.tx = Body(
+        Rotation.random(random_state=seed + 2).as_matrix(),
+        rng.normal(size=3),
+        np.zeros(3),
+        np.zeros(3),
+    )
+    f.P = np.eye(DIM)
+    return f, X
+
+
+def test_reference_reading_jacobian_matches_finite_differences():
+    f, X = _random_filter(3)
+    R0, p0 = f.predicted_refrx()
+    captured = {}
+    f._apply = lambda H, y, Rm: captured.update(H=H)  # type: ignore[method-assign]
+    f.refrx(R0, p0, 0.001, 0.001, robust=True)
+    eps = 1e-7
+    H_num = np.zeros((6, DIM))
+    for j in range(DIM):
+        g = ObjectFilter(X)
+        g.fixture, g.tx = f.fixture.copy(), f.tx.copy()
+        dx = np.zeros(DIM)
+        dx[j] = eps
+        g.fixture.inject(dx[:12])
+        g.tx.inject(dx[12:])
+        R1, p1 = g.predicted_refrx()
+        H_num[:3, j] = log_so3(R0.T @ R1) / eps
+        H_num[3:, j] = (p1 - p0) / eps
+    np.testing.assert_allclose(captured["H"], H_num, atol=1e-6)
+
+
+def _config(sc: Scenario) -> EstimatorConfig:
+    return EstimatorConfig(
+        X_fixture_refrx=sc.site.X_fixture_refrx,
+        fixture=FixtureGeometry(sc.fixture_pts_m, (1, 2, 3)),
+    )
+
+
+def _synthetic(sc: Scenario, t0_s: float, t1_s: float, drop_laser=None, seed: int = 0):
+    """Observations from the truth (small noise), in the order a host receives them."""
+    rng = np.random.default_rng(seed)
+    T0 = 10**12
+    Twb = sc.site.T_world_beacon
+    out = []
+    for k in range(int((t1_s - t0_s) / 0.022)):
+        t = t0_s + k * 0.022
+        if drop_laser is not None and drop_laser(t):
+            continue
+        pts = sc.pts_beacon_m(np.array([t]))[0] @ Twb[:3, :3].T + Twb[:3, 3]
+        pts = pts + rng.normal(scale=0.0002, size=pts.shape)
+        out.append((t + 0.012, LaserObservation(T0 + round(t * 1e9), (1, 2, 3), pts, 3)))
+    for j in range(int((t1_s - t0_s) / 0.005)):
+        t = t0_s + j * 0.005
+        a = 1 + j % 3
+        T = sc.rx_poses(np.array([t]))[a][0]
+        R = Rotation.from_rotvec(rng.normal(scale=0.002, size=3)).as_matrix() @ T[:3, :3]
+        p = T[:3, 3] + rng.normal(scale=0.0005, size=3)
+        out.append((t + 0.004, MagneticObservation(T0 + round(t * 1e9), a, R, p)))
+    out.sort(key=lambda x: x[0])
+    return T0, [o for _, o in out]
+
+
+def test_late_laser_cycles_give_the_state_of_time_ordered_processing():
+    sc = Scenario(seconds=10.0, seed=2)
+    _, arrival = _synthetic(sc, 1.0, 4.0)
+    by_time = sorted(arrival, key=lambda o: o.t_ns)
+    a = ObjectEstimator("w", _config(sc))
+    b = ObjectEstimator("w", _config(sc))
+    for o in arrival:
+        a.observe(o)
+    for o in by_time:
+        b.observe(o)
+    assert a.stats.replayed > 50  # the laser really did arrive late
+    assert b.stats.replayed == 0
+    np.testing.assert_allclose(a.filter.fixture.p, b.filter.fixture.p, atol=1e-9)
+    np.testing.assert_allclose(a.filter.tx.p, b.filter.tx.p, atol=1e-9)
+    np.testing.assert_allclose(a.filter.P, b.filter.P, atol=1e-12)
+
+
+def test_gating_rejects_a_stray_single_pt_but_accepts_a_rigid_fix():
+    sc = Scenario(seconds=10.0, seed=2)
+    _, obs = _synthetic(sc, 1.0, 2.0)
+    est = ObjectEstimator("w", _config(sc))
+    for o in obs:
+        est.observe(o)
+    t = est.filter.t_ns + 22_000_000
+    f = est.filter.fixture
+    pts = f.p + sc.fixture_pts_m @ f.R.T
+    stray = LaserObservation(t, (1,), pts[:1] + [0.05, 0.0, 0.0], 1)
+    est.observe(stray)
+    assert est.stats.laser_pts_rejected == 1
+    # all three PTs, rigid, 30 mm away from the prediction: accepted (a reacquisition)
+    moved = LaserObservation(t + 22_000_000, (1, 2, 3), pts + [0.0, 0.03, 0.0], 3)
+    p_before = est.filter.fixture.p.copy()
+    est.observe(moved)
+    assert np.linalg.norm(est.filter.fixture.p - p_before) > 0.02
+    # three PTs that are not the fixture (a reflection moved one): dropped
+    bent = pts + [0.0, 0.03, 0.0]
+    bent[2] += [0.02, 0.0, 0.0]
+    est.observe(LaserObservation(t + 44_000_000, (1, 2, 3), bent, 3))
+    assert est.last_laser_ns == t + 22_000_000
+
+
+@pytest.fixture(scope="module")
+def long_session():
+    return emulated_session(seconds=92.0, seed=1)
+
+
+def test_replay_is_deterministic_bit_for_bit(long_session):
+    short = emulated_session(seconds=8.0, seed=4)
+    a = replay(short, make_tracker(short.header))
+    b = replay(short, make_tracker(short.header))
+    assert len(a) == len(b) > 1000
+    for x, y in zip(a, b, strict=True):
+        assert x.t_ns == y.t_ns and x.component == y.component and x.source == y.source
+        assert np.array_equal(x.p_world_m, y.p_world_m) and np.array_equal(x.cov, y.cov)
+
+
+def test_laser_is_reacquired_after_the_10_s_outage(long_session):
+    sc = Scenario(seconds=92.0, seed=1)
+    outage = max(sc.outages, key=lambda o: o.seconds)
+    assert outage.seconds == pytest.approx(10.0)
+    poses = replay(long_session, make_tracker(long_session.header))
+    t0 = long_session.capture.t0_ns
+    head = [p for p in poses if p.component == "head"]
+    during = [p for p in head if outage.start_s + 1 < (p.t_ns - t0) / 1e9 < outage.end_s - 0.1]
+    assert during and all(p.source == "bridged" for p in during)
+    assert during[-1].bridged_ms > 8000
+    after = [p for p in head if outage.end_s + 0.1 < (p.t_ns - t0) / 1e9 < outage.end_s + 0.5]
+    assert after and all(p.source == "laser" for p in after)
+    t_s = np.array([(p.t_ns - t0) / 1e9 for p in after])
+    truth = sc.body(t_s)["fixture"][:, :3, 3]
+    err_mm = np.linalg.norm(np.array([p.p_world_m for p in after]) - truth, axis=1) * 1000
+    assert np.median(err_mm) < 3.0
+
+
+def test_config_for_the_emulated_site_names_the_hands(long_session):
+    cfg = estimator_config_for_truth(long_session.header)
+    assert cfg.components == {2: "left_hand", 3: "right_hand"}
+    assert cfg.fixture.ids == (1, 2, 3)
