@@ -13,13 +13,16 @@ poses): with column vectors, the paper's `T_XY` is the INVERSE of ours,
     paper T_TT = inv(X)                   = T_refrx_fixture
 
 i.e. the paper's `T_XY` maps frame-X coordinates into frame Y ("from B to
-PT"). The same equations also hold with every matrix transposed (the paper
-read with row vectors, `x^T M`), which is the same statement. Eq (1) as
-printed, `x = T_MT^-1 T_TT T_BT T_WB x_m`, is consistent with the transpose
-(row-vector) reading only: under the inverse mapping its product is
-`T_transmitter_world`, i.e. it maps world coordinates to transmitter
-coordinates, the opposite of what the text says it does. Our eq (1) below is
-the one that composes (inner frame names meet).
+PT"), and its `T_Pab`, `T_Rab` are our `B_ba`, `A_ba`. The only other
+assignment under which eqs (2)-(6) hold is every matrix transposed (the
+paper read with row vectors), the same statement. Eq (1) as printed,
+`x = T_MT^-1 T_TT T_BT T_WB x_m`, composes under neither reading with x_m on
+the right: its product is `T_transmitter_world` under the inverse mapping
+(it maps world coordinates to transmitter ones, the opposite of what the
+text says) and `T_world_transmitter^T` under the transpose (right only as
+`x^T = x_m^T (product)`, row vectors). Our eq (1) below is the one that
+composes (inner frame names meet); `T_world_rx` includes the receiver's own
+orientation, which the paper's point form leaves out.
 
 Every function broadcasts over leading axes of (..., 4, 4) stacks.
 """

@@ -1,0 +1,109 @@
+"""Still windows in the two pose streams, and the averaged station poses in each.
+
+Precalibration sets the fixture down at stations (stop and go). A station
+is a span where BOTH streams are still: the fixture in the beacon frame and
+the reference receiver relative to the transmitter turn slower than
+`max_rot_deg_s` and move slower than `max_speed_mm_s`, for at least
+`min_still_s`. Speeds are measured between poses averaged over `smooth_s`
+(sensor noise would otherwise look like motion), on a common 20 Hz grid.
+Each window is trimmed by `smooth_s / 2` at both ends, and the poses of each
+stream inside it are averaged (`mean_pose`: chordal rotation mean, mean
+position), which makes the streams' time offset irrelevant for the
+stations as long as it is much shorter than the trim.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from hybridd.geometry.averaging import mean_pose
+
+GRID_HZ = 20.0
+
+
+@dataclass(frozen=True, slots=True)
+class StillWindow:
+    """One station: its time span (ns) and each stream's averaged pose and sample count."""
+
+    start_ns: int
+    end_ns: int
+    T_beacon_fixture: np.ndarray
+    T_transmitter_refrx: np.ndarray
+    n_laser: int
+    n_magnetic: int
+
+    @property
+    def seconds(self) -> float:
+        return (self.end_ns - self.start_ns) / 1e9
+
+
+def _smoothed_speeds(
+    t_ns: np.ndarray, T_a_b: np.ndarray, grid_ns: np.ndarray, half_ns: int
+) -> tuple[np.ndarray, np.ndarray]:
+    """(rad/s, m/s) on the grid between poses averaged over [g - half, g) and [g, g + half)."""
+    rot = np.full(len(grid_ns), np.inf)
+    lin = np.full(len(grid_ns), np.inf)
+    lo = np.searchsorted(t_ns, grid_ns - half_ns)
+    mid = np.searchsorted(t_ns, grid_ns)
+    hi = np.searchsorted(t_ns, grid_ns + half_ns)
+    dt_s = half_ns / 1e9
+    for k in range(len(grid_ns)):
+        if mid[k] - lo[k] < 2 or hi[k] - mid[k] < 2:
+            continue
+        before = T_a_b[lo[k] : mid[k]]
+        after = T_a_b[mid[k] : hi[k]]
+        Rb = Rotation.from_matrix(before[:, :3, :3]).mean()
+        Ra = Rotation.from_matrix(after[:, :3, :3]).mean()
+        rot[k] = (Rb.inv() * Ra).magnitude() / dt_s
+        lin[k] = np.linalg.norm(after[:, :3, 3].mean(0) - before[:, :3, 3].mean(0)) / dt_s
+    return rot, lin
+
+
+def still_windows(
+    t_laser_ns: np.ndarray,
+    T_beacon_fixture: np.ndarray,
+    t_magnetic_ns: np.ndarray,
+    T_transmitter_refrx: np.ndarray,
+    *,
+    max_rot_deg_s: float = 2.0,
+    max_speed_mm_s: float = 5.0,
+    min_still_s: float = 1.0,
+    smooth_s: float = 1.0,
+) -> list[StillWindow]:
+    """Spans where both streams are still for `min_still_s`, with their averaged poses."""
+    tl = np.asarray(t_laser_ns, np.int64)
+    tm = np.asarray(t_magnetic_ns, np.int64)
+    lo, hi = max(tl[0], tm[0]), min(tl[-1], tm[-1])
+    step = round(1e9 / GRID_HZ)
+    grid = np.arange(lo, hi, step, dtype=np.int64)
+    half = round(smooth_s * 1e9 / 2)
+    rl, vl = _smoothed_speeds(tl, T_beacon_fixture, grid, half)
+    rm, vm = _smoothed_speeds(tm, T_transmitter_refrx, grid, half)
+    max_rot = np.radians(max_rot_deg_s)
+    max_lin = max_speed_mm_s / 1000.0
+    still = (rl < max_rot) & (rm < max_rot) & (vl < max_lin) & (vm < max_lin)
+    edges = np.flatnonzero(np.diff(np.concatenate([[0], still.astype(int), [0]])))
+    out: list[StillWindow] = []
+    trim = round(smooth_s * 1e9 / 2)
+    for a, b in zip(edges[::2], edges[1::2], strict=True):
+        start, end = int(grid[a]) + trim, int(grid[b - 1]) - trim
+        if (end - start) / 1e9 < min_still_s:
+            continue
+        ml = (tl >= start) & (tl <= end)
+        mm = (tm >= start) & (tm <= end)
+        if ml.sum() < 2 or mm.sum() < 2:
+            continue
+        out.append(
+            StillWindow(
+                start,
+                end,
+                mean_pose(T_beacon_fixture[ml]),
+                mean_pose(T_transmitter_refrx[mm]),
+                int(ml.sum()),
+                int(mm.sum()),
+            )
+        )
+    return out

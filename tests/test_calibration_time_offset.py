@@ -1,0 +1,99 @@
+"""Time offset between the streams during the walk; still windows and stations in the
+calibration scenario, end to end through the solver."""
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from hybridd.calibration import SensorNoise, calibrate, estimate_time_offset, still_windows
+from hybridd.emulator.measurements import sample_laser, sample_magnetic
+from hybridd.emulator.scenario import LASER_SIGMA_M, Scenario
+from hybridd.geometry import FixtureGeometry, T_from_Rp, TooFewTranspondersError, pose_error
+
+LASER_HZ, MAGNETIC_HZ = 45.0, 66.0
+T0_NS = 1_000_000_000_000
+
+
+def _streams(scenario: Scenario, seed: int):
+    """Laser fixture poses (registered from noisy PTs, skipped when fewer than 3 are seen)
+    and magnetic refrx poses, each on its own clock, stamped in ns."""
+    rng = np.random.default_rng(seed)
+    t_l = np.arange(0.0, scenario.seconds, 1 / LASER_HZ)
+    block = sample_laser(scenario, t_l, rng)
+    geo = FixtureGeometry(scenario.fixture_pts_m, (1, 2, 3))
+    keep, T_bf = [], []
+    for k in range(len(t_l)):
+        try:
+            fix = geo.register(block.pts_m[k], block.status[k] == "V", sigma_m=LASER_SIGMA_M)
+        except TooFewTranspondersError:
+            continue
+        keep.append(k)
+        T_bf.append(fix.T_beacon_fixture)
+    t_m = np.arange(0.004, scenario.seconds, 1 / MAGNETIC_HZ)
+    t_m = t_m + rng.normal(0.0, 2e-4, len(t_m))  # arrival jitter
+    mag = sample_magnetic(scenario, t_m, np.ones(len(t_m), int), rng)
+    R = Rotation.from_quat(mag.quat_wxyz, scalar_first=True).as_matrix()
+    T_tr = T_from_Rp(R, mag.pos_m)
+    ns = lambda t: T0_NS + np.round(np.asarray(t) * 1e9).astype(np.int64)  # noqa: E731
+    return ns(t_l[keep]), np.array(T_bf), ns(t_m), T_tr
+
+
+@pytest.fixture(scope="module")
+def walk_streams():
+    return _streams(Scenario("default", seconds=120.0, seed=1), seed=5)
+
+
+@pytest.mark.parametrize("offset_ms", [7.3, -4.1])
+def test_recovers_an_emulated_offset_during_the_walk(walk_streams, offset_ms):
+    t_l, T_bf, t_m, T_tr = walk_streams
+    late = t_m + round(offset_ms * 1e6)  # magnetic stamps late by offset_ms
+    est = estimate_time_offset(t_l, T_bf, late, T_tr)
+    assert abs(est.offset_ms - offset_ms) < 1.0, est
+    assert est.correlation > 0.8 and est.overlap_s > 100
+
+
+def test_offset_sign_convention(walk_streams):
+    """Correcting the magnetic stamps by the estimate leaves (close to) no offset."""
+    t_l, T_bf, t_m, T_tr = walk_streams
+    late = t_m + 25_000_000
+    est = estimate_time_offset(t_l, T_bf, late, T_tr)
+    again = estimate_time_offset(t_l, T_bf, late - round(est.offset_ms * 1e6), T_tr)
+    assert est.offset_ms > 20 and abs(again.offset_ms) < 0.3
+
+
+@pytest.fixture(scope="module")
+def calibration_run():
+    sc = Scenario("calibration", seconds=61.0, seed=4)
+    return sc, _streams(sc, seed=6)
+
+
+def test_still_windows_find_every_station(calibration_run):
+    sc, (t_l, T_bf, t_m, T_tr) = calibration_run
+    windows = still_windows(t_l, T_bf, t_m, T_tr)
+    truth = sc.station_windows_s
+    assert len(windows) == len(truth)
+    for w, (a, b) in zip(windows, truth, strict=True):
+        start_s, end_s = (w.start_ns - T0_NS) / 1e9, (w.end_ns - T0_NS) / 1e9
+        # inside the still span (the first station is still from t = 0, the last to the end)
+        assert start_s >= a or a == truth[0][0]
+        assert end_s <= b or b == truth[-1][1]
+        assert w.seconds >= 1.0
+        assert w.n_laser > 40 and w.n_magnetic > 60
+
+
+def test_stations_from_the_emulator_calibrate_x(calibration_run):
+    """End to end: averaged still windows -> solver -> the site's true X.
+
+    The magnetic static field distortion (up to 3 mm / 0.5 deg, the same at a
+    station for the whole window) does not average out: it is told to the
+    solver as the magnetic sigma.
+    """
+    sc, (t_l, T_bf, t_m, T_tr) = calibration_run
+    windows = still_windows(t_l, T_bf, t_m, T_tr)
+    Tb = np.array([w.T_beacon_fixture for w in windows])
+    Ta = np.array([w.T_transmitter_refrx for w in windows])
+    r = calibrate(Tb, Ta, laser=SensorNoise(0.01, 0.02), magnetic=SensorNoise(0.3, 2.0))
+    rot_deg, trans_mm = pose_error(r.X_fixture_refrx, sc.site.X_fixture_refrx)
+    assert rot_deg < 0.3 and trans_mm < 1.5
+    assert rot_deg < 3 * r.sigma_rot_deg and trans_mm < 3 * r.sigma_trans_mm
+    assert not r.outlier.any()
