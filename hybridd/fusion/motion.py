@@ -46,16 +46,19 @@ class Body:
         """The nominal state `dt_s` later under constant velocity."""
         return Body(exp_so3(self.w * dt_s) @ self.R, self.p + self.v * dt_s, self.v, self.w)
 
-    def advance(self, dt_s: float, w_decay: float = 1.0) -> np.ndarray:
+    def advance(self, dt_s: float, w_decay: float = 1.0, v_decay: float = 1.0) -> np.ndarray:
         """Move the nominal state on by `dt_s`; return the rotation step Exp(w dt).
 
-        `w_decay` (exp(-dt/tau)) lets the angular velocity relax towards zero.
+        `w_decay` and `v_decay` (exp(-dt/tau)) let the angular and the linear
+        velocity relax towards zero.
         """
         step = exp_so3(self.w * dt_s)
         self.R = step @ self.R
         self.p = self.p + self.v * dt_s
         if w_decay != 1.0:
             self.w = self.w * w_decay
+        if v_decay != 1.0:
+            self.v = self.v * v_decay
         return step
 
     def inject(self, dx: np.ndarray) -> None:

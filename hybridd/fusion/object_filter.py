@@ -49,8 +49,12 @@ CHI2_3_999 = 16.266  # 3 degrees of freedom, 99.9 %
 class ProcessNoise:
     """White-acceleration spectral densities of the two bodies."""
 
-    fixture_accel: float = 1.0  # (m/s^2)^2 / Hz: a head walking, bending, turning
+    fixture_accel: float = 1.0  # (m/s^2)^2 / Hz: a head walking and turning, laser in sight
     fixture_angacc: float = 20.0  # (rad/s^2)^2 / Hz
+    # in an outage only the magnetic readings follow the head (a worker bends, turns):
+    # a stiff motion model would lag them
+    fixture_accel_outage: float = 30.0
+    fixture_angacc_outage: float = 300.0
     tx_accel_moving: float = 0.2  # the lower back while walking
     tx_angacc_moving: float = 0.2
     tx_accel_still: float = 2e-5  # the lower back of a worker standing or bent
@@ -58,6 +62,9 @@ class ProcessNoise:
     tx_moving_speed_m_s: float = 0.3  # the transmitter counts as moving above this
     fixture_w_tau_s: float = 0.2  # angular velocity relaxation time constants
     tx_w_tau_s: float = 0.1
+    # in an outage the transmitter is taken to come to rest (the seed paper's assumption):
+    # its velocity, estimated from noisy readings, must not be extrapolated for seconds
+    tx_v_tau_outage_s: float = 0.3
 
 
 @dataclass(slots=True)
@@ -157,7 +164,12 @@ class ObjectFilter:
         Q = np.zeros((DIM, DIM))
         decay_f = math.exp(-dt / n.fixture_w_tau_s)
         step_f = self.fixture.advance(dt, decay_f)
-        _fill_body(F, Q, 0, step_f, dt, decay_f, n.fixture_accel, n.fixture_angacc)
+        qa_f, qw_f = (
+            (n.fixture_accel_outage, n.fixture_angacc_outage)
+            if self.freeze_motion
+            else (n.fixture_accel, n.fixture_angacc)
+        )
+        _fill_body(F, Q, 0, step_f, dt, decay_f, 1.0, qa_f, qw_f)
         if self.tx is not None:
             if not self.freeze_motion:
                 # only while the laser pins the transmitter is its speed worth believing;
@@ -167,7 +179,8 @@ class ObjectFilter:
                 self.tx_moving = min(1.0, speed2 / n.tx_moving_speed_m_s**2)
             m = self.tx_moving
             decay_t = math.exp(-dt / n.tx_w_tau_s)
-            step_t = self.tx.advance(dt, decay_t)
+            v_decay = math.exp(-dt / n.tx_v_tau_outage_s) if self.freeze_motion else 1.0
+            step_t = self.tx.advance(dt, decay_t, v_decay)
             _fill_body(
                 F,
                 Q,
@@ -175,6 +188,7 @@ class ObjectFilter:
                 step_t,
                 dt,
                 decay_t,
+                v_decay,
                 n.tx_accel_still + m * (n.tx_accel_moving - n.tx_accel_still),
                 n.tx_angacc_still + m * (n.tx_angacc_moving - n.tx_angacc_still),
             )
@@ -321,6 +335,7 @@ def _fill_body(
     step_R: np.ndarray,
     dt: float,
     decay: float,
+    v_decay: float,
     accel_psd: float,
     angacc_psd: float,
 ) -> None:
@@ -334,6 +349,7 @@ def _fill_body(
     F[i, i + 9] = dt
     F[i + 3, i + 6] = dt
     F[i + 9, i + 9] = decay
+    F[i + 6, i + 6] = v_decay
     d1, d2, d3 = dt, dt * dt / 2.0, dt**3 / 3.0
     Q[i + 3, i + 3] = accel_psd * d3
     Q[i + 3, i + 6] = Q[i + 6, i + 3] = accel_psd * d2

@@ -33,11 +33,13 @@ def exp_so3(phi: np.ndarray) -> np.ndarray:
     a = math.sin(th) / th
     b = (1.0 - math.cos(th)) / th2
     bxy, bxz, byz = b * x * y, b * x * z, b * y * z
-    return np.array([
-        [1.0 - b * (y * y + z * z), bxy - a * z, bxz + a * y],
-        [bxy + a * z, 1.0 - b * (x * x + z * z), byz - a * x],
-        [bxz - a * y, byz + a * x, 1.0 - b * (x * x + y * y)],
-    ])
+    return np.array(
+        [
+            [1.0 - b * (y * y + z * z), bxy - a * z, bxz + a * y],
+            [bxy + a * z, 1.0 - b * (x * x + z * z), byz - a * x],
+            [bxz - a * y, byz + a * x, 1.0 - b * (x * x + y * y)],
+        ]
+    )
 
 
 def log_so3(R: np.ndarray) -> np.ndarray:
