@@ -14,9 +14,9 @@ import sys
 from collections.abc import Sequence
 
 from hybridd import __version__
-from hybridd.cli import decode, demo, probe, simulate
+from hybridd.cli import calibrate, decode, demo, probe, simulate
 
-COMMANDS = (simulate, decode, probe, demo)
+COMMANDS = (simulate, decode, probe, demo, calibrate)
 
 
 def build_parser() -> argparse.ArgumentParser:

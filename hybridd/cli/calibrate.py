@@ -1,0 +1,274 @@
+"""`hybridd calibrate`: X = T_fixture_refrx by AX = ZB, offline or live.
+
+Offline, from a file of stations, one JSON object a line:
+`{"laser": {"T": 4x4}, "magnetic": {"T": 4x4}}` (`T_beacon_fixture` and
+`T_transmitter_refrx`, metres).
+
+Live, against the devices: set the fixture down at a station, hold it still
+until the station is counted, move it to the next with a rotation about
+another axis; the command stops when the expected accuracy reaches the
+target (after at least `--min-stations`), at `--max-seconds`, or on Ctrl-C,
+and solves with what it has.
+
+Both write the calibration file the daemon's configuration points to (TOML)
+and print a report: residual per station, outliers, expected accuracy.
+Exit status 0 on success, 1 if no calibration could be computed (the reason
+says what motion to add), 2 for bad input files.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import contextlib
+import json
+import signal
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from hybridd.calibration import calfile
+from hybridd.calibration.errors import CalibrationError
+from hybridd.calibration.handeye import HandEyeResult, calibrate
+from hybridd.calibration.live import LASER_STATION_NOISE, StationCollector
+from hybridd.calibration.noise import SensorNoise
+from hybridd.cli._loop import run as run_loop
+from hybridd.cli.decode import parse_addresses
+from hybridd.drivers import DriverOptions, make_driver
+from hybridd.emulator.scenario import fixture_points_m
+from hybridd.fusion.so3 import quat_to_matrix
+from hybridd.geometry.fixture import FixtureGeometry
+from hybridd.protocols.serial_line import byte_ns
+from hybridd.records import LaserCycle, MagneticRecord
+from hybridd.timebase import LaserClock, SlotClock
+from hybridd.transport.serial_port import PortSettings, SerialPort
+
+
+def add_parser(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "calibrate",
+        help="precalibrate X = T_fixture_refrx (AX = ZB)",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    p.add_argument("--out", type=Path, required=True, help="calibration file to write (TOML)")
+    p.add_argument("--stations", type=Path, help="offline: stations file (JSON lines)")
+    p.add_argument("--laser", help="live: the laser controller's port")
+    p.add_argument("--magnetic", help="live: the magnetic tracker's port")
+    p.add_argument("--baud", type=int, default=115200)
+    p.add_argument("--addresses", default="1,2,3", help="live: the tracker's receivers")
+    p.add_argument("--reference", type=int, default=1, help="live: the fixture's receiver")
+    p.add_argument(
+        "--fixture-pts",
+        type=Path,
+        default=None,
+        help='live: JSON {"ids": [...], "pts_m": [[x,y,z],...]} in the fixture frame '
+        "(default: three PTs, ids 1-3, on a 200 mm equilateral triangle)",
+    )
+    p.add_argument("--min-stations", type=int, default=6)
+    p.add_argument("--max-seconds", type=float, default=300.0)
+    p.add_argument("--target-deg", type=float, default=0.1, help="stop at this 1-sigma rotation")
+    p.add_argument("--target-mm", type=float, default=0.5, help="stop at this 1-sigma translation")
+    p.add_argument(
+        "--method",
+        default="robust",
+        choices=["robust", "weighted", "park_martin", "andreff", "daniilidis"],
+        help="solver (park_martin with --pairs consecutive is the paper's)",
+    )
+    p.add_argument("--pairs", default="all", choices=["all", "consecutive"])
+    p.add_argument(
+        "--laser-noise",
+        nargs=2,
+        type=float,
+        metavar=("DEG", "MM"),
+        default=(LASER_STATION_NOISE.rot_deg, LASER_STATION_NOISE.trans_mm),
+    )
+    p.add_argument(
+        "--magnetic-noise",
+        nargs=2,
+        type=float,
+        metavar=("DEG", "MM"),
+        default=None,
+        help="a station's magnetic pose noise (default: judged from the residuals)",
+    )
+    p.set_defaults(func=run)
+
+
+def report(r: HandEyeResult) -> str:
+    lines = [
+        f"method {r.method} ({r.pairs} pairs), {r.n_stations} stations, "
+        f"{int(np.sum(r.used))} used, {r.iterations} iterations"
+    ]
+    lines.append("station  rot deg  trans mm  mahalanobis^2  ")
+    for i in range(r.n_stations):
+        flag = "OUTLIER" if r.outlier[i] else ("" if r.used[i] else "not used")
+        lines.append(
+            f"{i:7d}  {r.residual_rot_deg[i]:7.3f}  {r.residual_trans_mm[i]:8.3f}  "
+            f"{r.mahalanobis2[i]:13.2f}  {flag}"
+        )
+    lines.append(
+        f"expected accuracy of X (1 sigma): {r.sigma_rot_deg:.3f} deg, {r.sigma_trans_mm:.3f} mm"
+    )
+    lines.extend(f"note: {n}" for n in r.notes)
+    return "\n".join(lines)
+
+
+def _noise(pair: list[float] | None) -> SensorNoise | None:
+    return None if pair is None else SensorNoise(*pair)
+
+
+def _write(args: argparse.Namespace, r: HandEyeResult) -> int:
+    calfile.write(args.out, calfile.CalibrationFile.from_result(r))
+    print(report(r))
+    print(f"wrote {args.out}")
+    return 0
+
+
+def _load_stations(path: Path) -> tuple[np.ndarray, np.ndarray]:
+    T_bf, T_tr = [], []
+    with open(path) as fh:
+        for n, line in enumerate(fh, 1):
+            if not line.strip():
+                continue
+            try:
+                d = json.loads(line)
+                a = np.array(d["laser"]["T"], float)
+                b = np.array(d["magnetic"]["T"], float)
+            except (ValueError, KeyError, TypeError) as exc:
+                raise SystemExit(
+                    f"hybridd calibrate: {path}:{n}: not a station ({type(exc).__name__}: {exc})"
+                ) from None
+            if a.shape != (4, 4) or b.shape != (4, 4):
+                raise SystemExit(
+                    f"hybridd calibrate: {path}:{n}: laser.T and magnetic.T must be 4x4"
+                )
+            T_bf.append(a)
+            T_tr.append(b)
+    return np.array(T_bf), np.array(T_tr)
+
+
+def _offline(args: argparse.Namespace) -> int:
+    try:
+        T_bf, T_tr = _load_stations(args.stations)
+    except OSError as exc:
+        print(f"hybridd calibrate: {exc}", file=sys.stderr)
+        return 2
+    except SystemExit as exc:
+        print(exc, file=sys.stderr)
+        return 2
+    try:
+        r = calibrate(
+            T_bf,
+            T_tr,
+            laser=SensorNoise(*args.laser_noise),
+            magnetic=_noise(args.magnetic_noise),
+            method=args.method,
+            pairs=args.pairs,
+        )
+    except CalibrationError as exc:
+        print(f"hybridd calibrate: {exc}", file=sys.stderr)
+        return 1
+    return _write(args, r)
+
+
+def _fixture(args: argparse.Namespace) -> FixtureGeometry:
+    if args.fixture_pts is None:
+        return FixtureGeometry(fixture_points_m(), (1, 2, 3))
+    d = json.loads(args.fixture_pts.read_text())
+    return FixtureGeometry(np.array(d["pts_m"], float), tuple(int(i) for i in d["ids"]))
+
+
+async def _live(args: argparse.Namespace) -> int:
+    addresses = parse_addresses(args.addresses)
+    collector = StationCollector(
+        _fixture(args),
+        reference_address=args.reference,
+        laser_noise=SensorNoise(*args.laser_noise),
+        magnetic_noise=_noise(args.magnetic_noise),
+        min_stations=args.min_stations,
+        target_rot_deg=args.target_deg,
+        target_trans_mm=args.target_mm,
+    )
+    b = byte_ns(args.baud)
+    laser_clock = LaserClock(2_000_000, b)
+    slot_clock = SlotClock(addresses, 5_000_000, 2_500_000, b, 15)
+
+    def on_laser(ev: object) -> None:
+        if isinstance(ev, LaserCycle):
+            pts = {f.pt_id: f.pos_m for f in ev.fixes if f.status == "V" and f.pos_m}
+            collector.add_laser(laser_clock.epoch_ns(ev), pts)
+
+    def on_magnetic(ev: object) -> None:
+        if isinstance(ev, MagneticRecord):
+            T = np.eye(4)
+            T[:3, :3] = quat_to_matrix(*ev.quat_wxyz)
+            T[:3, 3] = ev.pos_m
+            collector.add_magnetic(slot_clock.measured_ns(ev), ev.address, T)
+
+    ports = []
+    for name, url, opts, handler in (
+        ("laser", args.laser, DriverOptions("lbt1", baudrate=args.baud), on_laser),
+        (
+            "magnetic",
+            args.magnetic,
+            DriverOptions("ascension", baudrate=args.baud, addresses=addresses),
+            on_magnetic,
+        ),
+    ):
+        d = make_driver(opts)
+        ports.append(
+            SerialPort(
+                PortSettings(name, url, args.baud),
+                d.decoder,
+                d.startup,
+                handler,
+                shutdown=d.shutdown,
+            )
+        )
+    stop = asyncio.Event()
+    loop = asyncio.get_running_loop()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        loop.add_signal_handler(sig, stop.set)
+    tasks = [asyncio.create_task(p.run()) for p in ports]
+    deadline = time.monotonic() + args.max_seconds
+    windows: list = []
+    last_count = -1
+    try:
+        while not stop.is_set() and time.monotonic() < deadline:
+            with contextlib.suppress(TimeoutError):
+                await asyncio.wait_for(stop.wait(), 1.0)
+            windows = collector.stations()
+            prog = collector.progress(windows, time.monotonic_ns())
+            state = "still" if prog.still_now else "moving / waiting"
+            if prog.stations != last_count or prog.done:
+                print(f"[{state}] station {prog.stations} captured; {prog.hint}", flush=True)
+                last_count = prog.stations
+            if prog.done:
+                break
+    finally:
+        for t in tasks:
+            t.cancel()
+        for t in tasks:
+            with contextlib.suppress(asyncio.CancelledError):
+                await t
+    windows = collector.stations()
+    try:
+        r = collector.solve(windows)
+    except CalibrationError as exc:
+        print(f"hybridd calibrate: {len(windows)} stations: {exc}", file=sys.stderr)
+        return 1
+    return _write(args, r)
+
+
+def run(args: argparse.Namespace) -> int:
+    if args.stations is not None:
+        return _offline(args)
+    if not (args.laser and args.magnetic):
+        print(
+            "hybridd calibrate: give --stations FILE, or --laser PORT and --magnetic PORT",
+            file=sys.stderr,
+        )
+        return 2
+    return run_loop(_live(args))

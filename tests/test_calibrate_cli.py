@@ -1,0 +1,102 @@
+"""`hybridd calibrate`, offline from a stations file and live against the emulated devices."""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import subprocess
+import sys
+
+import numpy as np
+import uvloop
+from e2e_helpers import start_simulator
+from scipy.spatial.transform import Rotation
+
+from hybridd.calibration import calfile
+from hybridd.calibration.synthetic import random_stations
+
+
+def hybridd(*args: str, timeout: float = 120) -> subprocess.CompletedProcess:
+    return subprocess.run(
+        [sys.executable, "-m", "hybridd", *args], capture_output=True, timeout=timeout, text=True
+    )
+
+
+def _X_error(X_est: np.ndarray, X_true: np.ndarray) -> tuple[float, float]:
+    d = np.linalg.inv(X_true) @ X_est
+    return (
+        float(np.degrees(Rotation.from_matrix(d[:3, :3]).magnitude())),
+        float(np.linalg.norm(X_est[:3, 3] - X_true[:3, 3]) * 1000),
+    )
+
+
+def test_offline_stations_file_gives_the_calibration_file(tmp_path):
+    st = random_stations(10, np.random.default_rng(5))
+    path = tmp_path / "stations.jsonl"
+    with open(path, "w") as fh:
+        for a, b in zip(st.T_beacon_fixture, st.T_transmitter_refrx, strict=True):
+            fh.write(json.dumps({"laser": {"T": a.tolist()}, "magnetic": {"T": b.tolist()}}) + "\n")
+    out = hybridd("calibrate", "--stations", str(path), "--out", str(tmp_path / "cal.toml"))
+    assert out.returncode == 0, out.stderr
+    assert "expected accuracy of X" in out.stdout
+    cal = calfile.read(tmp_path / "cal.toml")
+    rot, trans = _X_error(cal.X_fixture_refrx, st.X_fixture_refrx)
+    assert rot < 1e-6 and trans < 1e-6
+
+
+def test_offline_degenerate_stations_say_what_motion_to_add(tmp_path):
+    path = tmp_path / "two.jsonl"
+    T = np.eye(4).tolist()
+    path.write_text(
+        "".join(json.dumps({"laser": {"T": T}, "magnetic": {"T": T}}) + "\n" for _ in range(2))
+    )
+    out = hybridd("calibrate", "--stations", str(path), "--out", str(tmp_path / "cal.toml"))
+    assert out.returncode == 1
+    assert "station" in out.stderr
+    assert not (tmp_path / "cal.toml").exists()
+
+
+def test_offline_bad_file_exits_2_naming_the_line(tmp_path):
+    path = tmp_path / "bad.jsonl"
+    path.write_text('{"laser": {"T": [[1]]}}\n')
+    out = hybridd("calibrate", "--stations", str(path), "--out", str(tmp_path / "cal.toml"))
+    assert out.returncode == 2
+    assert "bad.jsonl:1" in out.stderr
+
+
+def test_live_calibration_against_the_emulated_stations(tmp_path):
+    async def main():
+        sim = await start_simulator(
+            tmp_path / "sim", "--scenario", "calibration", "--seconds", "48", "--seed", "3"
+        )
+        proc = await asyncio.create_subprocess_exec(
+            sys.executable,
+            "-m",
+            "hybridd",
+            "calibrate",
+            "--laser",
+            sim.ports["laser"],
+            "--magnetic",
+            sim.ports["magnetic"],
+            "--out",
+            str(tmp_path / "cal.toml"),
+            "--max-seconds",
+            "45",
+            "--min-stations",
+            "12",
+            stdout=asyncio.subprocess.PIPE,
+            stderr=asyncio.subprocess.PIPE,
+        )
+        out, err = await asyncio.wait_for(proc.communicate(), 90)
+        truth = await sim.stop()
+        return proc.returncode, out.decode(), err.decode(), truth
+
+    rc, out, err, truth = uvloop.run(main())
+    assert rc == 0, err
+    assert "station 8 captured" in out
+    cal = calfile.read(tmp_path / "cal.toml")
+    X_true = np.array(truth[0]["X_fixture_refrx"])
+    rot, trans = _X_error(cal.X_fixture_refrx, X_true)
+    # the true X lies within the accuracy the report predicts (3 sigma)
+    assert rot <= 3 * cal.rot_deg_1sigma and trans <= 3 * cal.trans_mm_1sigma
+    assert rot < 0.3 and trans < 2.0
