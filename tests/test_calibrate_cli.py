@@ -100,3 +100,36 @@ def test_live_calibration_against_the_emulated_stations(tmp_path):
     # the true X lies within the accuracy the report predicts (3 sigma)
     assert rot <= 3 * cal.rot_deg_1sigma and trans <= 3 * cal.trans_mm_1sigma
     assert rot < 0.3 and trans < 2.0
+
+
+def test_live_time_offset_of_the_emulated_streams(tmp_path):
+    """The emulator's latencies are what the clocks assume: the offset is within 1 ms of 0."""
+
+    async def main():
+        sim = await start_simulator(tmp_path / "sim", "--seconds", "30", "--seed", "2")
+        proc = await asyncio.create_subprocess_exec(
+            sys.executable,
+            "-m",
+            "hybridd",
+            "calibrate",
+            "--time-offset",
+            "--laser",
+            sim.ports["laser"],
+            "--magnetic",
+            sim.ports["magnetic"],
+            "--out",
+            str(tmp_path / "unused.toml"),
+            "--max-seconds",
+            "14",
+            stdout=asyncio.subprocess.PIPE,
+            stderr=asyncio.subprocess.PIPE,
+        )
+        out, err = await asyncio.wait_for(proc.communicate(), 60)
+        await sim.stop()
+        return proc.returncode, out.decode(), err.decode()
+
+    rc, out, err = uvloop.run(main())
+    assert rc == 0, err
+    result = json.loads(out.splitlines()[0])
+    assert abs(result["offset_ms"]) < 1.0
+    assert result["correlation"] > 0.5

@@ -34,6 +34,7 @@ from hybridd.calibration.errors import CalibrationError
 from hybridd.calibration.handeye import HandEyeResult, calibrate
 from hybridd.calibration.live import LASER_STATION_NOISE, StationCollector
 from hybridd.calibration.noise import SensorNoise
+from hybridd.calibration.time_offset import estimate_time_offset
 from hybridd.cli._loop import run as run_loop
 from hybridd.cli.decode import parse_addresses
 from hybridd.drivers import DriverOptions, make_driver
@@ -66,6 +67,12 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         default=None,
         help='live: JSON {"ids": [...], "pts_m": [[x,y,z],...]} in the fixture frame '
         "(default: three PTs, ids 1-3, on a 200 mm equilateral triangle)",
+    )
+    p.add_argument(
+        "--time-offset",
+        action="store_true",
+        help="live: instead of X, measure the magnetic stream's time offset to the "
+        "laser's while the fixture is moved about (for the latency settings)",
     )
     p.add_argument("--min-stations", type=int, default=6)
     p.add_argument("--max-seconds", type=float, default=300.0)
@@ -236,7 +243,10 @@ async def _live(args: argparse.Namespace) -> int:
     windows: list = []
     last_count = -1
     try:
-        while not stop.is_set() and time.monotonic() < deadline:
+        while args.time_offset and not stop.is_set() and time.monotonic() < deadline:
+            with contextlib.suppress(TimeoutError):
+                await asyncio.wait_for(stop.wait(), 1.0)
+        while not args.time_offset and not stop.is_set() and time.monotonic() < deadline:
             with contextlib.suppress(TimeoutError):
                 await asyncio.wait_for(stop.wait(), 1.0)
             windows = collector.stations()
@@ -253,6 +263,8 @@ async def _live(args: argparse.Namespace) -> int:
         for t in tasks:
             with contextlib.suppress(asyncio.CancelledError):
                 await t
+    if args.time_offset:
+        return _report_offset(collector)
     windows = collector.stations()
     try:
         r = collector.solve(windows)
@@ -260,6 +272,33 @@ async def _live(args: argparse.Namespace) -> int:
         print(f"hybridd calibrate: {len(windows)} stations: {exc}", file=sys.stderr)
         return 1
     return _write(args, r)
+
+
+def _report_offset(collector: StationCollector) -> int:
+    try:
+        est = estimate_time_offset(
+            np.array(collector.t_laser_ns),
+            np.array(collector.T_beacon_fixture),
+            np.array(collector.t_magnetic_ns),
+            np.array(collector.T_transmitter_refrx),
+        )
+    except (ValueError, IndexError) as exc:
+        print(f"hybridd calibrate: no time offset: {exc}", file=sys.stderr)
+        return 1
+    print(
+        json.dumps(
+            {
+                "offset_ms": round(est.offset_ms, 3),
+                "correlation": round(est.correlation, 3),
+                "overlap_s": round(est.overlap_s, 1),
+            }
+        )
+    )
+    print(
+        f"magnetic stamps are late by {est.offset_ms:+.2f} ms against the laser's "
+        f"(correlation {est.correlation:.2f}): add it to the magnetic latency_ms"
+    )
+    return 0
 
 
 def run(args: argparse.Namespace) -> int:
