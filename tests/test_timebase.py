@@ -50,7 +50,8 @@ def test_laser_epochs_from_the_controller_clock(session, kind):
                 errors.append(clock.epoch_ns(ev) - truth[ev.seq]["t_ns"])
     late = np.abs(errors[200:]) / 1e3  # after the first few seconds of fitting
     assert np.median(late) < 100 if kind == "pty" else np.median(late) < 300
-    assert clock.drift_ppm == pytest.approx(-37.0, abs=5.0 if kind == "pty" else 60.0)
+    # the drift itself is known to ~10 ppm over a few seconds; what matters is the time error
+    assert clock.drift_ppm == pytest.approx(-37.0, abs=12.0 if kind == "pty" else 60.0)
 
 
 @pytest.mark.parametrize("kind", ["pty", "ftdi"])

@@ -317,15 +317,14 @@ class ObjectFilter:
 
     def fixture_cov6(self) -> np.ndarray:
         """Fixture pose covariance, [rotation, position], world frame."""
-        idx = np.r_[0:3, 3:6]
-        return self.P[np.ix_(idx, idx)].copy()
+        return self.P[:6, :6].copy()
 
     def tx_cov(self) -> np.ndarray:
         """Transmitter 12x12 block."""
         return self.P[TX, TX].copy()
 
 
-_I3_IDX = np.arange(3)
+_I3 = np.eye(3)
 
 
 def _fill_body(
@@ -342,21 +341,23 @@ def _fill_body(
     """Write one body's transition and process noise blocks at offset `off` (0 or 12).
 
     The same matrices as `motion.transition_block` and `motion.noise_block`,
-    written in place: this runs at every measurement.
+    written in place with slices (fancy indexing costs several times more):
+    this runs at every measurement.
     """
-    i = _I3_IDX + off
-    F[off : off + 3, off : off + 3] = step_R
-    F[i, i + 9] = dt
-    F[i + 3, i + 6] = dt
-    F[i + 9, i + 9] = decay
-    F[i + 6, i + 6] = v_decay
+    o = off
+    F[o : o + 3, o : o + 3] = step_R
+    F[o : o + 3, o + 9 : o + 12] = _I3 * dt
+    F[o + 3 : o + 6, o + 6 : o + 9] = _I3 * dt
+    F[o + 9 : o + 12, o + 9 : o + 12] = _I3 * decay
+    if v_decay != 1.0:
+        F[o + 6 : o + 9, o + 6 : o + 9] = _I3 * v_decay
     d1, d2, d3 = dt, dt * dt / 2.0, dt**3 / 3.0
-    Q[i + 3, i + 3] = accel_psd * d3
-    Q[i + 3, i + 6] = Q[i + 6, i + 3] = accel_psd * d2
-    Q[i + 6, i + 6] = accel_psd * d1
-    Q[i, i] = angacc_psd * d3
-    Q[i, i + 9] = Q[i + 9, i] = angacc_psd * d2
-    Q[i + 9, i + 9] = angacc_psd * d1
+    Q[o + 3 : o + 6, o + 3 : o + 6] = _I3 * (accel_psd * d3)
+    Q[o + 3 : o + 6, o + 6 : o + 9] = Q[o + 6 : o + 9, o + 3 : o + 6] = _I3 * (accel_psd * d2)
+    Q[o + 6 : o + 9, o + 6 : o + 9] = _I3 * (accel_psd * d1)
+    Q[o : o + 3, o : o + 3] = _I3 * (angacc_psd * d3)
+    Q[o : o + 3, o + 9 : o + 12] = Q[o + 9 : o + 12, o : o + 3] = _I3 * (angacc_psd * d2)
+    Q[o + 9 : o + 12, o + 9 : o + 12] = _I3 * (angacc_psd * d1)
 
 
 __all__ = ["CHI2_3_999", "DIM", "GateResult", "ObjectFilter", "ProcessNoise", "exp_so3"]
