@@ -5,7 +5,8 @@ on the real wire format, the real start-up sequences) and `replay` feeds the
 chunks, merged in arrival order, through each port's decoder into a
 `Tracker`, as the daemon would live. `tracker_for_truth` builds the tracker
 the emulated site calls for from the ground truth's header (site survey,
-fixture geometry, the true X or a calibrated one).
+fixture geometry, the true X or a calibrated one), with the main estimator
+or a baseline (`mode`, see `hybridd.evaluation.modes`).
 """
 
 from __future__ import annotations
@@ -19,6 +20,7 @@ import numpy as np
 from hybridd.drivers import DriverOptions, make_driver
 from hybridd.emulator.offline import Capture, capture
 from hybridd.emulator.shopfloor import ShopFloorOptions
+from hybridd.evaluation.modes import ModeTracker
 from hybridd.fusion.estimator import EstimatorConfig
 from hybridd.fusion.observations import PoseEstimate
 from hybridd.fusion.tracker import LaserSpec, ObjectSpec, Tracker
@@ -79,7 +81,14 @@ def estimator_config_for_truth(
     return replace(cfg, **overrides) if overrides else cfg
 
 
-def tracker_for_truth(header: dict, config: EstimatorConfig | None = None) -> Tracker:
+def tracker_for_truth(
+    header: dict,
+    config: EstimatorConfig | None = None,
+    mode: str = "hybridd",
+    options: object | None = None,
+) -> Tracker:
+    """The emulated site's tracker; `mode` picks the estimator ("hybridd", "paper", "hold"),
+    `options` a baseline's settings."""
     addresses = tuple(int(a) for a in header["receivers"])
     laser = LaserSpec(
         port="laser",
@@ -95,7 +104,9 @@ def tracker_for_truth(header: dict, config: EstimatorConfig | None = None) -> Tr
         slot_ns=int(header["magnetic"]["slot_ns"]),
         latency_ns=int(header["magnetic"]["measure_to_slot_end_ns"]),
     )
-    return Tracker([laser], [obj])
+    if mode == "hybridd" and options is None:
+        return Tracker([laser], [obj])
+    return ModeTracker([laser], [obj], mode, options)
 
 
 def replay(
