@@ -5,9 +5,9 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from hybridd.emulator.scenario import fixture_points_m
-from hybridd.evaluation.modes import ModeTracker, make_estimator
 from hybridd.fusion.estimator import EstimatorConfig, ObjectEstimator
 from hybridd.fusion.hold import HoldEstimator
+from hybridd.fusion.modes import ModeTracker, make_estimator
 from hybridd.fusion.observations import LaserObservation, MagneticObservation
 from hybridd.fusion.paper import PaperEstimator, PaperOptions
 from hybridd.geometry import T_from_Rp, T_inv, los_recovery

@@ -2,7 +2,7 @@
 
 - `replay`: an emulated session's bytes through the real decoders into a tracker;
 - `modes`: the estimator factory (`make_estimator`: "hybridd", "paper", "hold")
-  and `ModeTracker`;
+  and `ModeTracker` (from `hybridd.fusion.modes`);
 - `truth`: the scenario behind a session, its clock, which body is which;
 - `oracle`: eq. (6) with the true X and noise-free readings (and the
   true-transmitter reference for components);

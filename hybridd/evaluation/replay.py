@@ -6,7 +6,7 @@ chunks, merged in arrival order, through each port's decoder into a
 `Tracker`, as the daemon would live. `tracker_for_truth` builds the tracker
 the emulated site calls for from the ground truth's header (site survey,
 fixture geometry, the true X or a calibrated one), with the main estimator
-or a baseline (`mode`, see `hybridd.evaluation.modes`).
+or a baseline (`mode`, see `hybridd.fusion.modes`).
 """
 
 from __future__ import annotations
@@ -20,8 +20,8 @@ import numpy as np
 from hybridd.drivers import DriverOptions, make_driver
 from hybridd.emulator.offline import Capture, capture
 from hybridd.emulator.shopfloor import ShopFloorOptions
-from hybridd.evaluation.modes import ModeTracker
 from hybridd.fusion.estimator import EstimatorConfig
+from hybridd.fusion.modes import ModeTracker
 from hybridd.fusion.observations import PoseEstimate
 from hybridd.fusion.tracker import LaserSpec, ObjectSpec, Tracker
 from hybridd.geometry.fixture import FixtureGeometry

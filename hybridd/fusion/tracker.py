@@ -10,7 +10,7 @@ poses, because nothing here reads a clock.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -59,8 +59,13 @@ class TrackerStats:
 class Tracker:
     """Dispatch records to objects; collect their poses."""
 
-    def __init__(self, lasers: Sequence[LaserSpec], objects: Sequence[ObjectSpec]) -> None:
-        self.estimators = {o.name: ObjectEstimator(o.name, o.estimator) for o in objects}
+    def __init__(
+        self,
+        lasers: Sequence[LaserSpec],
+        objects: Sequence[ObjectSpec],
+        estimator_factory: Callable[[str, EstimatorConfig], ObjectEstimator] = ObjectEstimator,
+    ) -> None:
+        self.estimators = {o.name: estimator_factory(o.name, o.estimator) for o in objects}
         self.laser_feeds: dict[str, LaserFeed] = {}
         for spec in lasers:
             served = {o.name: o.pt_ids for o in objects if not o.lasers or spec.port in o.lasers}

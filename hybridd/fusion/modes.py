@@ -6,9 +6,8 @@ main `ObjectEstimator`, `"paper"` the seed paper's scheme
 (`hybridd.fusion.hold`). All three share the interface the `Tracker` uses,
 `observe(obs) -> list[PoseEstimate]`.
 
-`Tracker` builds `ObjectEstimator`s itself; until it takes a factory,
-`ModeTracker` builds one as usual and then swaps every object's estimator
-for the chosen mode's (the discarded estimators were never fed).
+The daemon's `[estimator] mode` and the benchmarks' side-by-side runs both
+pick estimators here; `ModeTracker` is a `Tracker` built with this factory.
 """
 
 from __future__ import annotations
@@ -68,9 +67,7 @@ class ModeTracker(Tracker):
         mode: str = "hybridd",
         options: object | None = None,
     ) -> None:
-        super().__init__(lasers, objects)
+        super().__init__(
+            lasers, objects, estimator_factory=lambda n, c: make_estimator(mode, n, c, options)
+        )
         self.mode = mode
-        if mode != "hybridd" or options is not None:
-            self.estimators = {
-                o.name: make_estimator(mode, o.name, o.estimator, options) for o in objects
-            }
