@@ -211,6 +211,7 @@ class ObjectEstimator:
             self.stats.laser_pts_rejected += int((~accepted).sum())
         if accepted.any():
             self.last_laser_ns = obs.t_ns
+            f.end_outage()
         if publish and obs.t_ns > self.last_head_ns and f.fixture is not None:
             return [self._head_estimate(obs.t_ns)]
         return []
@@ -332,6 +333,9 @@ class ObjectEstimator:
         cov: np.ndarray,
     ) -> PoseEstimate:
         source, bridged_ms = self.source_at(t_ns)
+        drift = self.filter.drift_cov(p) if source != "laser" else None
+        if drift is not None:
+            cov = cov + drift
         limit = self.config.limits.get(name, AccuracyLimit())
         ok = np.trace(cov[3:, 3:]) <= limit.pos_m**2 and np.trace(cov[:3, :3]) <= limit.rot_rad**2
         return PoseEstimate(

@@ -65,6 +65,11 @@ class ProcessNoise:
     # in an outage the transmitter is taken to come to rest (the seed paper's assumption):
     # its velocity, estimated from noisy readings, must not be extrapolated for seconds
     tx_v_tau_outage_s: float = 0.3
+    # ... and to drift, in an outage, within bounds (a bending worker's lower back moves
+    # up to ~15 mm and 3 degrees): the uncertainty grows quickly, then saturates
+    tx_drift_pos_m: float = 0.008  # per axis
+    tx_drift_rot_rad: float = math.radians(1.5)  # per axis
+    tx_drift_tau_s: float = 0.4
 
 
 @dataclass(slots=True)
@@ -89,6 +94,8 @@ class ObjectFilter:
         self.tx_moving = 1.0  # 0 still .. 1 walking, from the transmitter's speed
         self.freeze_motion = False  # during an outage the motion class is not re-estimated
         self._updates = 0
+        self.drift_rot_var = 0.0  # unobservable transmitter drift in an outage, per axis
+        self.drift_pos_var = 0.0
 
     # ------------------------------------------------------------ state
 
@@ -104,10 +111,12 @@ class ObjectFilter:
             self.t_ns,
             self.tx_moving,
             self.freeze_motion,
+            self.drift_rot_var,
+            self.drift_pos_var,
         )
 
     def restore(self, snap: tuple) -> None:
-        f, t, P, t_ns, moving, freeze = snap
+        f, t, P, t_ns, moving, freeze, self.drift_rot_var, self.drift_pos_var = snap
         self.fixture = None if f is None else f.copy()
         self.tx = None if t is None else t.copy()
         self.P = P.copy()
@@ -193,7 +202,40 @@ class ObjectFilter:
                 n.tx_angacc_still + m * (n.tx_angacc_moving - n.tx_angacc_still),
             )
         self.P = F @ self.P @ F.T + Q
+        if self.tx is not None and self.freeze_motion:
+            self._bounded_drift(dt)
         self.t_ns = t_ns
+
+    def _bounded_drift(self, dt: float) -> None:
+        """Grow the transmitter's unobservable drift variance towards its bound (outage only).
+
+        Kept apart from P: nothing in an outage can tell this drift from the
+        head's own motion, so it must not steer the estimate (in P it would
+        let the transmitter soak up the head's bending); it only widens the
+        covariance every published pose carries (`drift_cov`).
+        """
+        n = self.noise
+        k = min(1.0, 2.0 * dt / n.tx_drift_tau_s)
+        self.drift_rot_var += k * (n.tx_drift_rot_rad**2 - self.drift_rot_var)
+        self.drift_pos_var += k * (n.tx_drift_pos_m**2 - self.drift_pos_var)
+
+    def end_outage(self) -> None:
+        """The laser sees the fixture again: the drift is measured, not guessed, from now on."""
+        self.drift_rot_var = 0.0
+        self.drift_pos_var = 0.0
+
+    def drift_cov(self, p_world: np.ndarray) -> np.ndarray | None:
+        """The drift's covariance at a point riding on the transmitter (6x6), or None."""
+        if self.tx is None or self.drift_rot_var == 0.0:
+            return None
+        lever = p_world - self.tx.p
+        L = skew(lever)
+        C = np.zeros((6, 6))
+        C[:3, :3] = np.eye(3) * self.drift_rot_var
+        C[:3, 3:] = C[:3, :3] @ L  # cov(dtheta, -L dtheta)^T pattern: rot x (lever)
+        C[3:, :3] = C[:3, 3:].T
+        C[3:, 3:] = self.drift_rot_var * (L @ L.T) + np.eye(3) * self.drift_pos_var
+        return C
 
     # ------------------------------------------------------------ updates
 
