@@ -67,7 +67,7 @@ def test_reference_reading_jacobian_matches_finite_differences():
     f, X = _random_filter(3)
     R0, p0 = f.predicted_refrx()
     captured = {}
-    f._apply = lambda H, y, Rm: captured.update(H=H)  # type: ignore[method-assign]
+    f._apply = lambda H, y, Rm, *_: captured.update(H=H)  # type: ignore[method-assign]
     f.refrx(R0, p0, 0.001, 0.001, robust=True)
     eps = 1e-7
     H_num = np.zeros((6, DIM))
@@ -76,8 +76,7 @@ def test_reference_reading_jacobian_matches_finite_differences():
         g.fixture, g.tx = f.fixture.copy(), f.tx.copy()
         dx = np.zeros(DIM)
         dx[j] = eps
-        g.fixture.inject(dx[:12])
-        g.tx.inject(dx[12:])
+        g.inject(dx)
         R1, p1 = g.predicted_refrx()
         H_num[:3, j] = log_so3(R0.T @ R1) / eps
         H_num[3:, j] = (p1 - p0) / eps

@@ -29,7 +29,7 @@ import numpy as np
 
 from hybridd.fusion.component_filter import ComponentFilter
 from hybridd.fusion.noise import MagneticNoiseModel
-from hybridd.fusion.object_filter import ObjectFilter, ProcessNoise
+from hybridd.fusion.object_filter import FIX, T_POSE, T_VEL, ObjectFilter, ProcessNoise
 from hybridd.fusion.observations import (
     LaserObservation,
     MagneticObservation,
@@ -77,6 +77,14 @@ class EstimatorConfig:
     max_bridge_s: float = 30.0
     history_ns: int = 250_000_000
     reacquire_after_ns: int = 150_000_000  # an absence this long ends with a trusted fix
+    # while the laser sees the fixture fully, head poses come from the laser alone (a
+    # reference reading, 2 mm of noise at the head's range, only blurs them)
+    head_from_laser: bool = True
+    head_process: ProcessNoise = field(
+        default_factory=lambda: ProcessNoise(
+            fixture_accel=0.1, fixture_angacc=2.0, fixture_jerk=50.0, fixture_angjerk=500.0
+        )
+    )
 
 
 @dataclass(slots=True)
@@ -107,9 +115,12 @@ class ObjectEstimator:
         self.name = name
         self.config = config
         self.filter = ObjectFilter(config.X_fixture_refrx, config.process)
+        # the same fixture model fed by the laser alone: the head between laser epochs
+        self.laser_only = ObjectFilter(config.X_fixture_refrx, config.head_process)
         self.components = {a: ComponentFilter() for a in config.components}
         self.history: deque[_Entry] = deque()
         self.last_laser_ns: int | None = None
+        self.last_full_fix_ns: int | None = None  # the last rigid fix from three or more PTs
         self.last_head_ns = -1
         self.stats = EstimatorStats()
         self._pt_index = {pid: i for i, pid in enumerate(config.fixture.ids)}
@@ -204,6 +215,8 @@ class ObjectEstimator:
             )
             self.stats.reacquisitions += publish and absent
             accepted = f.laser_points(s, pts, cfg.laser_sigma_m, gate=False)
+            self.last_full_fix_ns = obs.t_ns
+            self._laser_only(obs.t_ns, s, pts)
         elif len(idx) >= 3:
             return []  # three PTs that do not fit the fixture: a reflection or a moved PT
         else:
@@ -215,6 +228,24 @@ class ObjectEstimator:
         if publish and obs.t_ns > self.last_head_ns and f.fixture is not None:
             return [self._head_estimate(obs.t_ns)]
         return []
+
+    def _laser_only(self, t_ns: int, s: np.ndarray, pts: np.ndarray) -> None:
+        """Feed a rigid fix to the laser-only fixture filter (restarted after a gap)."""
+        lo = self.laser_only
+        f = self.filter
+        if lo.fixture is None or t_ns - lo.t_ns > self.config.laser_fresh_ns:
+            # (re)start from the main filter, which has just taken this fix: it knows the
+            # head's velocity through the gap, a fresh start would not
+            assert f.fixture is not None
+            lo.fixture = f.fixture.copy()
+            lo.f_acc, lo.f_alpha = f.f_acc.copy(), f.f_alpha.copy()
+            lo.P[FIX, FIX] = f.P[FIX, FIX]
+            lo.t_ns = f.t_ns
+            return
+        if t_ns <= lo.t_ns:
+            return  # a cycle it has already had (the main filter replaying its history)
+        lo.predict(t_ns)
+        lo.laser_points(s, pts, self.config.laser_sigma_m, gate=False)
 
     def _rigid(self, idx: list[int], pts_world: np.ndarray) -> bool:
         """Do the seen PTs keep the fixture's distances (no reflection, no moved PT)?"""
@@ -282,15 +313,15 @@ class ObjectEstimator:
         assert f.tx is not None
         dt = (t_ns - f.t_ns) * 1e-9
         P = f.P
-        P_tx = P[12:18, 12:18]  # transmitter [rotation, position]
+        P_tx = P[T_POSE, T_POSE]  # transmitter [rotation, position]
         if dt > 0:
             tx = f.tx.predicted(dt)
             # the pose block grown to t_ns as the filter's prediction would grow it
             n, m = f.noise, f.tx_moving
             qa = n.tx_accel_still + m * (n.tx_accel_moving - n.tx_accel_still)
             qw = n.tx_angacc_still + m * (n.tx_angacc_moving - n.tx_angacc_still)
-            cross = P[12:18, 18:24]
-            P_tx = P_tx + dt * (cross + cross.T) + (dt * dt) * P[18:24, 18:24]
+            cross = P[T_POSE, T_VEL]
+            P_tx = P_tx + dt * (cross + cross.T) + (dt * dt) * P[T_VEL, T_VEL]
             d3 = dt**3 / 3.0
             P_tx[_DIAG3, _DIAG3] += qw * d3
             P_tx[_DIAG3 + 3, _DIAG3 + 3] += qa * d3
@@ -313,14 +344,16 @@ class ObjectEstimator:
     # ------------------------------------------------------------ outputs
 
     def _head_estimate(self, t_ns: int) -> PoseEstimate:
-        f = self.filter
-        assert f.fixture is not None
         self.last_head_ns = max(self.last_head_ns, t_ns)
-        b = f.fixture
-        dt = (t_ns - f.t_ns) * 1e-9
-        if dt > 0:
-            b = b.predicted(dt)
-        return self._estimate(self.config.head_name, t_ns, b.R, b.p, b.v, b.w, f.fixture_cov6())
+        f = self.filter
+        lo = self.laser_only
+        full = (
+            self.last_full_fix_ns is not None
+            and t_ns - self.last_full_fix_ns <= self.config.laser_fresh_ns
+        )
+        src = lo if (self.config.head_from_laser and full and lo.fixture is not None) else f
+        body, cov = src.fixture_at(t_ns)
+        return self._estimate(self.config.head_name, t_ns, body.R, body.p, body.v, body.w, cov)
 
     def _estimate(
         self,

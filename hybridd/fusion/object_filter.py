@@ -1,10 +1,16 @@
 """The per-object error-state Kalman filter: the fixture and the transmitter, both in the world.
 
 This is the design notes' generalisation of the seed paper's eq. (6). Two
-constant-velocity bodies share one 24-dimensional error state:
+rigid bodies share one 30-dimensional error state:
 
 - the fixture (the paper's PT frame, on the worker's head), seen by the laser
-  one PT at a time: `p_world = p_f + R_f @ s_i`;
+  one PT at a time: `p_world = p_f + R_f @ s_i`; it carries its linear and
+  angular acceleration (first-order Gauss-Markov, Singer's model), because
+  most head poses are published at magnetic readings 10 to 30 ms after the
+  last laser epoch has arrived, and a head's acceleration (bob, turns) is
+  what a constant-velocity extrapolation over that gap gets wrong; in an
+  outage the accelerations relax quickly (the magnetic readings are too
+  noisy to differentiate twice);
 - the magnetic transmitter (on the worker's back), seen only through the
   reference receiver on the fixture: `T_tx_refrx = inv(T_world_tx) @ T_world_fixture @ X`.
 
@@ -37,10 +43,14 @@ import numpy as np
 from hybridd.fusion.motion import BODY_DIM, Body
 from hybridd.fusion.so3 import exp_so3, log_so3, orthonormalize, skew
 
-DIM = 2 * BODY_DIM
+FIX_DIM = BODY_DIM + 6  # the fixture also carries its linear and angular acceleration
+TX0 = FIX_DIM  # where the transmitter's block starts
+DIM = FIX_DIM + BODY_DIM
 F_TH, F_P, F_V, F_W = slice(0, 3), slice(3, 6), slice(6, 9), slice(9, 12)
-T_TH, T_P, T_V, T_W = slice(12, 15), slice(15, 18), slice(18, 21), slice(21, 24)
-FIX, TX = slice(0, 12), slice(12, 24)
+F_A, F_AL = slice(12, 15), slice(15, 18)
+T_TH, T_P, T_V, T_W = (slice(TX0 + k, TX0 + k + 3) for k in (0, 3, 6, 9))
+T_POSE, T_VEL = slice(TX0, TX0 + 6), slice(TX0 + 6, TX0 + 12)
+FIX, TX = slice(0, FIX_DIM), slice(TX0, DIM)
 
 CHI2_3_999 = 16.266  # 3 degrees of freedom, 99.9 %
 
@@ -65,6 +75,10 @@ class ProcessNoise:
     # in an outage the transmitter is taken to come to rest (the seed paper's assumption):
     # its velocity, estimated from noisy readings, must not be extrapolated for seconds
     tx_v_tau_outage_s: float = 0.3
+    fixture_jerk: float = 400.0  # (m/s^3)^2 / Hz, drives the fixture's acceleration
+    fixture_angjerk: float = 4000.0  # (rad/s^3)^2 / Hz
+    fixture_acc_tau_s: float = 0.3  # acceleration correlation time, laser in sight
+    fixture_acc_tau_outage_s: float = 0.03
     # ... and to drift, in an outage, within bounds (a bending worker's lower back moves
     # up to ~15 mm and 3 degrees): the uncertainty grows quickly, then saturates
     tx_drift_pos_m: float = 0.008  # per axis
@@ -88,6 +102,8 @@ class ObjectFilter:
         self.p_X = X_fixture_refrx[:3, 3].copy()
         self.noise = noise or ProcessNoise()
         self.fixture: Body | None = None
+        self.f_acc = np.zeros(3)  # fixture linear acceleration, world, m/s^2
+        self.f_alpha = np.zeros(3)  # fixture angular acceleration, world, rad/s^2
         self.tx: Body | None = None
         self.P = np.zeros((DIM, DIM))
         self.t_ns = 0
@@ -105,6 +121,8 @@ class ObjectFilter:
 
     def snapshot(self) -> tuple:
         return (
+            self.f_acc,
+            self.f_alpha,
             None if self.fixture is None else self.fixture.copy(),
             None if self.tx is None else self.tx.copy(),
             self.P.copy(),
@@ -116,7 +134,18 @@ class ObjectFilter:
         )
 
     def restore(self, snap: tuple) -> None:
-        f, t, P, t_ns, moving, freeze, self.drift_rot_var, self.drift_pos_var = snap
+        (
+            self.f_acc,
+            self.f_alpha,
+            f,
+            t,
+            P,
+            t_ns,
+            moving,
+            freeze,
+            self.drift_rot_var,
+            self.drift_pos_var,
+        ) = snap
         self.fixture = None if f is None else f.copy()
         self.tx = None if t is None else t.copy()
         self.P = P.copy()
@@ -135,6 +164,10 @@ class ObjectFilter:
         self.P[F_P, F_TH] = cov6[3:, :3]
         self.P[F_V, F_V] = np.eye(3) * 1.0**2
         self.P[F_W, F_W] = np.eye(3) * 2.0**2
+        self.P[F_A, F_A] = np.eye(3) * 3.0**2
+        self.P[F_AL, F_AL] = np.eye(3) * 10.0**2
+        self.f_acc = np.zeros(3)
+        self.f_alpha = np.zeros(3)
         if self.tx is None:
             self.t_ns = t_ns
 
@@ -172,13 +205,33 @@ class ObjectFilter:
         F = np.eye(DIM)
         Q = np.zeros((DIM, DIM))
         decay_f = math.exp(-dt / n.fixture_w_tau_s)
-        step_f = self.fixture.advance(dt, decay_f)
+        tau_a = n.fixture_acc_tau_outage_s if self.freeze_motion else n.fixture_acc_tau_s
+        decay_a = math.exp(-dt / tau_a)
+        f = self.fixture
+        half = 0.5 * dt * dt
+        # accelerations first: the constant-velocity step below then uses the mid-step rates
+        f.p = f.p + self.f_acc * half
+        f.v = f.v + self.f_acc * dt
+        f.R = exp_so3(self.f_alpha * half) @ f.R
+        f.w = f.w + self.f_alpha * dt
+        self.f_acc = self.f_acc * decay_a
+        self.f_alpha = self.f_alpha * decay_a
+        step_f = f.advance(dt, decay_f)
         qa_f, qw_f = (
             (n.fixture_accel_outage, n.fixture_angacc_outage)
             if self.freeze_motion
             else (n.fixture_accel, n.fixture_angacc)
         )
         _fill_body(F, Q, 0, step_f, dt, decay_f, 1.0, qa_f, qw_f)
+        eye = _I3
+        F[F_TH, F_AL] = eye * half
+        F[F_P, F_A] = eye * half
+        F[F_V, F_A] = eye * dt
+        F[F_W, F_AL] = eye * dt
+        F[F_A, F_A] = eye * decay_a
+        F[F_AL, F_AL] = eye * decay_a
+        Q[F_A, F_A] = eye * (n.fixture_jerk * dt)
+        Q[F_AL, F_AL] = eye * (n.fixture_angjerk * dt)
         if self.tx is not None:
             if not self.freeze_motion:
                 # only while the laser pins the transmitter is its speed worth believing;
@@ -193,7 +246,7 @@ class ObjectFilter:
             _fill_body(
                 F,
                 Q,
-                12,
+                TX0,
                 step_t,
                 dt,
                 decay_t,
@@ -239,16 +292,31 @@ class ObjectFilter:
 
     # ------------------------------------------------------------ updates
 
-    def _apply(self, H: np.ndarray, y: np.ndarray, Rm: np.ndarray) -> None:
+    def _apply(
+        self, H: np.ndarray, y: np.ndarray, Rm: np.ndarray, consider_fixture: bool = False
+    ) -> None:
         P = self.P
         PHt = P @ H.T
         S = H @ PHt + Rm
         K = PHt @ np.linalg.inv(S)
+        if consider_fixture:
+            # Schmidt ("consider") update: the reading corrects the transmitter only; the
+            # fixture's uncertainty is accounted for but its estimate left to the laser
+            K[FIX, :] = 0.0
+            IKH = np.eye(DIM) - K @ H
+            P = IKH @ P @ IKH.T + K @ Rm @ K.T
+        else:
+            P = P - K @ PHt.T
         dx = K @ y
-        P = P - K @ PHt.T
         self.P = 0.5 * (P + P.T)
+        self.inject(dx)
+
+    def inject(self, dx: np.ndarray) -> None:
+        """Fold a full error-state estimate into the nominal state."""
         assert self.fixture is not None
-        self.fixture.inject(dx[FIX])
+        self.fixture.inject(dx[:BODY_DIM])
+        self.f_acc = self.f_acc + dx[F_A]
+        self.f_alpha = self.f_alpha + dx[F_AL]
         if self.tx is not None:
             self.tx.inject(dx[TX])
 
@@ -297,6 +365,7 @@ class ObjectFilter:
         sig_p: float,
         sig_r: float,
         robust: bool,
+        consider_fixture: bool = False,
     ) -> GateResult:
         """Update with a reference-receiver reading.
 
@@ -349,13 +418,47 @@ class ObjectFilter:
                     break
                 inflation *= d2 / CHI2_3_999
         Rm = np.diag([var_r * inflation] * 3 + [var_p * inflation] * 3)
-        self._apply(H, y, Rm)
+        self._apply(H, y, Rm, consider_fixture)
         self._updates += 1
         if self._updates % 1024 == 0:  # rounding creeps into the rotations over many steps
             f.R, t.R = orthonormalize(f.R), orthonormalize(t.R)
         return GateResult(True, d2_rot, d2_pos, inflation)
 
     # ------------------------------------------------------------ outputs
+
+    def fixture_at(self, t_ns: int) -> tuple[Body, np.ndarray]:
+        """The fixture (and its pose covariance) predicted to `t_ns`, the filter untouched."""
+        assert self.fixture is not None
+        f = self.fixture
+        dt = (t_ns - self.t_ns) * 1e-9
+        if dt <= 0:
+            return f, self.P[:6, :6].copy()
+        n = self.noise
+        half = 0.5 * dt * dt
+        R = exp_so3(f.w * dt + self.f_alpha * half) @ f.R
+        body = Body(
+            R, f.p + f.v * dt + self.f_acc * half, f.v + self.f_acc * dt, f.w + self.f_alpha * dt
+        )
+        F = np.eye(FIX_DIM)
+        Q = np.zeros((FIX_DIM, FIX_DIM))
+        tau_a = n.fixture_acc_tau_outage_s if self.freeze_motion else n.fixture_acc_tau_s
+        decay_a = math.exp(-dt / tau_a)
+        qa, qw = (
+            (n.fixture_accel_outage, n.fixture_angacc_outage)
+            if self.freeze_motion
+            else (n.fixture_accel, n.fixture_angacc)
+        )
+        _fill_body(F, Q, 0, np.eye(3), dt, math.exp(-dt / n.fixture_w_tau_s), 1.0, qa, qw)
+        F[F_TH, F_AL] = _I3 * half
+        F[F_P, F_A] = _I3 * half
+        F[F_V, F_A] = _I3 * dt
+        F[F_W, F_AL] = _I3 * dt
+        F[F_A, F_A] = _I3 * decay_a
+        F[F_AL, F_AL] = _I3 * decay_a
+        Q[F_A, F_A] = _I3 * (n.fixture_jerk * dt)
+        Q[F_AL, F_AL] = _I3 * (n.fixture_angjerk * dt)
+        Pf = F @ self.P[FIX, FIX] @ F.T + Q
+        return body, Pf[:6, :6]
 
     def fixture_cov6(self) -> np.ndarray:
         """Fixture pose covariance, [rotation, position], world frame."""
@@ -380,7 +483,7 @@ def _fill_body(
     accel_psd: float,
     angacc_psd: float,
 ) -> None:
-    """Write one body's transition and process noise blocks at offset `off` (0 or 12).
+    """Write one body's transition and process noise blocks at offset `off` (0 or TX0).
 
     The same matrices as `motion.transition_block` and `motion.noise_block`,
     written in place with slices (fancy indexing costs several times more):
