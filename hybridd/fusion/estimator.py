@@ -265,11 +265,7 @@ class ObjectEstimator:
             return None
         if not fix.consistent:
             return None
-        R = fix.T_beacon_fixture[:3, :3]
-        A = np.zeros((6, 6))
-        A[:3, :3] = R
-        A[3:, 3:] = R
-        return R, fix.T_beacon_fixture[:3, 3], A @ fix.cov_fixture @ A.T
+        return fix.T_beacon_fixture[:3, :3], fix.T_beacon_fixture[:3, 3], fix.cov_beacon()
 
     def _reference(self, obs: MagneticObservation, publish: bool) -> list[PoseEstimate]:
         f = self.filter

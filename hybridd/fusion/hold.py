@@ -70,11 +70,7 @@ def laser_fix(config: EstimatorConfig, obs: LaserObservation) -> LaserFix | None
         return None
     if not fix.consistent:
         return None
-    R = fix.T_beacon_fixture[:3, :3]
-    A = np.zeros((6, 6))
-    A[:3, :3] = R
-    A[3:, 3:] = R
-    return LaserFix(obs.t_ns, fix.T_beacon_fixture.copy(), A @ fix.cov_fixture @ A.T)
+    return LaserFix(obs.t_ns, fix.T_beacon_fixture.copy(), fix.cov_beacon())
 
 
 def source_of(config: EstimatorConfig, age_ns: int | None) -> tuple[Source, float]:

@@ -223,15 +223,7 @@ class ObjectFilter:
             else (n.fixture_accel, n.fixture_angacc)
         )
         _fill_body(F, Q, 0, step_f, dt, decay_f, 1.0, qa_f, qw_f)
-        eye = _I3
-        F[F_TH, F_AL] = eye * half
-        F[F_P, F_A] = eye * half
-        F[F_V, F_A] = eye * dt
-        F[F_W, F_AL] = eye * dt
-        F[F_A, F_A] = eye * decay_a
-        F[F_AL, F_AL] = eye * decay_a
-        Q[F_A, F_A] = eye * (n.fixture_jerk * dt)
-        Q[F_AL, F_AL] = eye * (n.fixture_angjerk * dt)
+        _fill_accelerations(F, Q, dt, decay_a, n)
         if self.tx is not None:
             if not self.freeze_motion:
                 # only while the laser pins the transmitter is its speed worth believing;
@@ -449,14 +441,7 @@ class ObjectFilter:
             else (n.fixture_accel, n.fixture_angacc)
         )
         _fill_body(F, Q, 0, np.eye(3), dt, math.exp(-dt / n.fixture_w_tau_s), 1.0, qa, qw)
-        F[F_TH, F_AL] = _I3 * half
-        F[F_P, F_A] = _I3 * half
-        F[F_V, F_A] = _I3 * dt
-        F[F_W, F_AL] = _I3 * dt
-        F[F_A, F_A] = _I3 * decay_a
-        F[F_AL, F_AL] = _I3 * decay_a
-        Q[F_A, F_A] = _I3 * (n.fixture_jerk * dt)
-        Q[F_AL, F_AL] = _I3 * (n.fixture_angjerk * dt)
+        _fill_accelerations(F, Q, dt, decay_a, n)
         Pf = F @ self.P[FIX, FIX] @ F.T + Q
         return body, Pf[:6, :6]
 
@@ -470,6 +455,21 @@ class ObjectFilter:
 
 
 _I3 = np.eye(3)
+
+
+def _fill_accelerations(
+    F: np.ndarray, Q: np.ndarray, dt: float, decay: float, n: ProcessNoise
+) -> None:
+    """Write the fixture's acceleration couplings and their (white jerk) noise."""
+    half = 0.5 * dt * dt
+    F[F_TH, F_AL] = _I3 * half
+    F[F_P, F_A] = _I3 * half
+    F[F_V, F_A] = _I3 * dt
+    F[F_W, F_AL] = _I3 * dt
+    F[F_A, F_A] = _I3 * decay
+    F[F_AL, F_AL] = _I3 * decay
+    Q[F_A, F_A] = _I3 * (n.fixture_jerk * dt)
+    Q[F_AL, F_AL] = _I3 * (n.fixture_angjerk * dt)
 
 
 def _fill_body(

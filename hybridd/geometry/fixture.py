@@ -84,6 +84,18 @@ class FixtureFix:
     def n_visible(self) -> int:
         return len(self.ids_used)
 
+    def cov_beacon(self) -> np.ndarray:
+        """The same covariance as a left perturbation in the beacon (parent) frame.
+
+        `T_true = T @ Exp(xi)` equals `Exp(Ad(T) xi) @ T`; to first order the
+        rotation and translation errors just turn with `R_beacon_fixture`.
+        """
+        R = self.T_beacon_fixture[:3, :3]
+        A = np.zeros((6, 6))
+        A[:3, :3] = R
+        A[3:, 3:] = R
+        return A @ self.cov_fixture @ A.T
+
 
 @dataclass(frozen=True, slots=True)
 class FixtureGeometry:
