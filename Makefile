@@ -27,6 +27,8 @@ lint: $(STAMP)
 
 bench: $(STAMP)
 	$(BIN)/python bench/decode.py
+	$(BIN)/python bench/latency.py
+	$(BIN)/python bench/load.py --objects 5 --seconds 10
 
 clean:
 	rm -rf $(VENV) build *.egg-info

@@ -103,13 +103,17 @@ def test_probe_of_a_missing_port_exits_1_with_the_reason(tmp_path):
 
 
 def test_demo_runs_the_shop_floor_and_stops_by_itself():
-    out = hybridd("demo", "--seconds", "3", "--plain", timeout=60)
+    out = hybridd("demo", "--seconds", "3", "--plain", "--no-scouting", timeout=60)
     assert out.returncode == 0, out.stderr.decode()
     status = [json.loads(x) for x in out.stdout.decode().splitlines() if x.startswith("{")]
     assert status, out.stdout.decode()
     last = status[-1]
     assert last["laser"]["state"] == "streaming" and last["laser"]["records"] > 50
     assert last["magnetic"]["state"] == "streaming" and last["magnetic"]["records"] > 150
+    # the daemon ran in the demo: every component published, with its error against the truth
+    comps = last["components"]
+    assert set(comps) == {"worker1/head", "worker1/left_hand", "worker1/right_hand"}
+    assert all(c["published"] > 20 and c["median_err_mm"] is not None for c in comps.values())
 
 
 def test_simulate_refuses_too_many_receivers():

@@ -14,9 +14,19 @@ import sys
 from collections.abc import Sequence
 
 from hybridd import __version__
-from hybridd.cli import calibrate, decode, demo, probe, simulate
+from hybridd.cli import (
+    calibrate,
+    check_config,
+    config_schema,
+    decode,
+    demo,
+    echo,
+    probe,
+    run,
+    simulate,
+)
 
-COMMANDS = (simulate, decode, probe, demo, calibrate)
+COMMANDS = (run, check_config, config_schema, echo, simulate, decode, probe, demo, calibrate)
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -1,9 +1,14 @@
-"""`hybridd demo`: the emulated shop floor read through the real transport, live.
+"""`hybridd demo`: the emulated shop floor and the daemon, live, in one command.
 
 Starts the emulated laser controller and magnetic tracker on
-pseudo-terminals, opens them as the daemon would (start-up sequences,
-stamping, watchdog), and shows every source's records as they arrive: rate,
-jitter, error counters and the latest values. Until Ctrl-C or `--seconds`.
+pseudo-terminals, writes a configuration for them (shown at the end), and
+runs the real daemon against it in the same process: serial transport,
+start-up sequences, tracker, Zenoh publisher (an embedded peer; `hybridd
+echo` in another terminal sees the poses). The live view shows, per
+component, the published pose, its source (laser, bridged, magnetic-only),
+its error against the emulator's ground truth, the predicted error, the
+outage timer and the rate; per port its state and counters. Until Ctrl-C or
+`--seconds`. `--plain` prints one JSON line per second instead.
 """
 
 from __future__ import annotations
@@ -12,29 +17,34 @@ import argparse
 import asyncio
 import contextlib
 import json
+import math
 import signal
 import sys
 import tempfile
 import time
+from collections import deque
 from pathlib import Path
 
-from rich.console import Console
+import numpy as np
+from rich.console import Console, Group
 from rich.live import Live
 from rich.table import Table
+from scipy.spatial.transform import Rotation
 
 from hybridd.cli._loop import run as run_loop
 from hybridd.cli.simulate import add_scenario_arguments, options_from_args
-from hybridd.drivers import DriverOptions, make_driver
-from hybridd.emulator.scenario import component_name
+from hybridd.config.emulated import emulated_config
+from hybridd.config.load import load_config
+from hybridd.config.toml_out import dumps
 from hybridd.emulator.shopfloor import ShopFloor
-from hybridd.records import LaserCycle, MagneticRecord
-from hybridd.transport.serial_port import PortSettings, SerialPort
+
+DEFAULT_SCENARIO_S = 4 * 3600.0  # without --seconds: until Ctrl-C (or four hours)
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "demo",
-        help="the emulated shop floor, read live",
+        help="the emulated shop floor and the daemon, live",
         description=__doc__,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
@@ -45,129 +55,184 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         action="store_true",
         help="print a JSON summary line per second instead of the live view",
     )
+    p.add_argument(
+        "--listen",
+        action="append",
+        default=[],
+        metavar="ENDPOINT",
+        help="Zenoh endpoint to listen on (default: Zenoh's own, found by scouting)",
+    )
+    p.add_argument("--no-scouting", action="store_true", help="Zenoh scouting off")
+    p.add_argument("--encoding", choices=["json", "binary"], default="json")
     p.set_defaults(func=run)
 
 
-class Latest:
-    """The newest record and the count per source."""
+class Truth:
+    """Errors of the latest published poses against the emulator's ground truth."""
 
-    def __init__(self) -> None:
-        self.records: dict[str, object] = {}
-        self.counts: dict[str, int] = {}
+    def __init__(self, floor: ShopFloor, parts: dict[tuple[str, str], str]) -> None:
+        self.floor = floor
+        self.parts = parts  # (object, component) -> truth body part
+        self.pos_mm: dict[tuple[str, str], deque[float]] = {k: deque(maxlen=200) for k in parts}
+        self.last: dict[tuple[str, str], tuple[float, float]] = {}
 
-    def __call__(self, event: object) -> None:
-        if isinstance(event, MagneticRecord):
-            key = f"rx{event.address}"
-        elif isinstance(event, LaserCycle):
-            key = "laser"
-        else:
-            key = type(event).__name__
-        self.records[key] = event
-        self.counts[key] = self.counts.get(key, 0) + 1
+    def update(self, latest: dict[tuple[str, str], object]) -> None:
+        for key, m in latest.items():
+            if m is None or key not in self.parts:
+                continue
+            t_s = (m.t_mono_ns - self.floor.t0_ns) / 1e9  # type: ignore[attr-defined]
+            T = self.floor.scenario.body(np.array([t_s]))[self.parts[key]][0]
+            e_pos = float(np.linalg.norm(np.asarray(m.pos_m) - T[:3, 3])) * 1e3  # type: ignore[attr-defined]
+            q = m.quat_wxyz  # type: ignore[attr-defined]
+            R = Rotation.from_quat([q[1], q[2], q[3], q[0]])
+            e_rot = float(np.degrees((R.inv() * Rotation.from_matrix(T[:3, :3])).magnitude()))
+            self.last[key] = (e_pos, e_rot)
+            self.pos_mm[key].append(e_pos)
 
-
-def _describe(event: object) -> str:
-    if isinstance(event, LaserCycle):
-        fixes = " ".join(
-            f"{f.pt_id}:{f.status}"
-            + (f"({f.pos_m[0]:8.3f},{f.pos_m[1]:8.3f},{f.pos_m[2]:6.3f})" if f.pos_m else "")
-            for f in event.fixes
-        )
-        return f"seq {event.seq} t_us {event.t_us}  {fixes}"
-    if isinstance(event, MagneticRecord):
-        p, q = event.pos_m, event.quat_wxyz
-        return (
-            f"pos_m ({p[0]:+.4f}, {p[1]:+.4f}, {p[2]:+.4f})  "
-            f"q ({q[0]:+.4f}, {q[1]:+.4f}, {q[2]:+.4f}, {q[3]:+.4f})"
-        )
-    return repr(event)
+    def median_mm(self, key: tuple[str, str]) -> float:
+        v = self.pos_mm.get(key)
+        return float(np.median(v)) if v else math.nan
 
 
-def _table(ports: dict[str, SerialPort], latest: Latest, t0_ns: int) -> Table:
-    table = Table(
+def _fmt(x: float | None, spec: str) -> str:
+    return "-" if x is None or (isinstance(x, float) and math.isnan(x)) else format(x, spec)
+
+
+def _view(daemon, truth: Truth, t0_ns: int, config_path: Path) -> Group:
+    status = daemon.status()
+    comps = Table(
         title=f"hybridd demo: emulated shop floor, {(time.monotonic_ns() - t0_ns) / 1e9:6.1f} s"
     )
-    for col in ("port", "source", "state", "records", "rate Hz", "jitter ms", "errors", "latest"):
-        table.add_column(col)
-    for name, port in ports.items():
-        st = port.stats
-        c = st.decoder
-        errors = c.crc_errors + c.malformed + c.phase_errors + c.address_errors + c.lost_cycles
-        for source, timing in sorted(st.sources.items()) or [("-", None)]:
-            label = (
-                source
-                if source == "laser"
-                else f"{source} ({component_name(int(source[2:]))})"
-                if source.startswith("rx")
-                else source
-            )
-            table.add_row(
-                name,
-                label,
-                st.state,
-                str(latest.counts.get(source, 0)),
-                f"{timing.rate_hz():.2f}" if timing else "-",
-                f"{timing.jitter_ms():.2f}" if timing else "-",
-                str(errors),
-                _describe(latest.records[source]) if source in latest.records else "",
-            )
-    return table
+    for col in ("object/component", "source", "outage ms", "position m (world)", "err mm",
+                "median mm", "err deg", "pred mm", "ok", "rate Hz", "published"):  # fmt: skip
+        comps.add_column(
+            col, justify="right" if col not in ("object/component", "source") else "left"
+        )
+    for (obj, comp), cs in daemon.components.items():
+        m = cs.last
+        e_pos, e_rot = truth.last.get((obj, comp), (math.nan, math.nan))
+        pred = math.sqrt(max(sum(m.cov[i * 7] for i in range(3, 6)), 0.0)) * 1e3 if m else None
+        colour = {"laser": "green", "bridged": "yellow", "magnetic-only": "red"}.get(
+            m.source if m else "", "white"
+        )
+        comps.add_row(
+            f"{obj}/{comp}",
+            f"[{colour}]{m.source}[/]" if m else "-",
+            _fmt(m.bridged_ms if m else None, ".0f"),
+            " ".join(f"{v:8.3f}" for v in m.pos_m) if m else "-",
+            _fmt(e_pos, ".1f"),
+            _fmt(truth.median_mm((obj, comp)), ".1f"),
+            _fmt(e_rot, ".2f"),
+            _fmt(pred, ".1f"),
+            ("yes" if m.accuracy_ok else "[red]no[/]") if m else "-",
+            f"{cs.timing.rate_hz():.1f}",
+            str(cs.seq),
+        )
+    ports = Table(title="ports")
+    for col in ("port", "state", "records", "rate Hz per source", "errors", "reconnects"):
+        ports.add_column(col)
+    for name, p in status["ports"].items():  # type: ignore[union-attr]
+        errors = sum(p[k] for k in ("crc_errors", "malformed", "phase_errors", "address_errors"))
+        rates = " ".join(f"{s}:{v['rate_hz']:.1f}" for s, v in p["sources"].items())
+        ports.add_row(name, p["state"], str(p["records"]), rates, str(errors), str(p["reconnects"]))
+    q, cpu = status["queue"], status["cpu"]
+    foot = (
+        f"queue dropped {q['dropped']}  ·  published {status['output']['published']}  ·  "  # type: ignore[index]
+        f"CPU {cpu['percent']:.0f} %  ·  keys {daemon.keys.base}/<object>/<component>/pose  ·  "  # type: ignore[index]
+        f"config {config_path}  ·  Ctrl-C to stop"
+    )
+    return Group(comps, ports, foot)
+
+
+def _plain(daemon, truth: Truth, t0_ns: int, port_names: dict[str, str]) -> str:
+    status = daemon.status(sample_cpu=True)
+    doc: dict[str, object] = {"t_s": round((time.monotonic_ns() - t0_ns) / 1e9, 3)}
+    for emulated, port in port_names.items():  # the emulator's names: "laser", "magnetic"
+        doc[emulated] = status["ports"][port]  # type: ignore[index]
+    doc["components"] = {
+        f"{o}/{c}": {
+            "published": cs.seq,
+            "rate_hz": round(cs.timing.rate_hz(), 2),
+            "source": cs.last.source if cs.last else None,
+            "err_mm": round(truth.last[(o, c)][0], 2) if (o, c) in truth.last else None,
+            "median_err_mm": round(truth.median_mm((o, c)), 2) if (o, c) in truth.last else None,
+        }
+        for (o, c), cs in daemon.components.items()
+    }
+    doc["queue_dropped"] = status["queue"]["dropped"]  # type: ignore[index]
+    return json.dumps(doc)
 
 
 async def _main(args: argparse.Namespace) -> int:
+    from hybridd.daemon.app import Daemon
+    from hybridd.daemon.sd_notify import Notifier
+
     seconds = args.seconds
-    args.seconds = seconds if seconds is not None else 24 * 3600.0
+    args.seconds = seconds if seconds is not None else DEFAULT_SCENARIO_S
     directory = Path(tempfile.mkdtemp(prefix="hybridd-demo-"))
     opts = options_from_args(args, directory)
     stop = asyncio.Event()
     loop = asyncio.get_running_loop()
     for sig in (signal.SIGINT, signal.SIGTERM):
         loop.add_signal_handler(sig, stop.set)
-    latest = Latest()
     console = Console()
     async with ShopFloor(opts) as floor:
-        ports = {}
-        specs = {
-            "laser": DriverOptions(protocol="lbt1", baudrate=opts.laser_baud),
-            "magnetic": DriverOptions(
-                protocol="ascension",
-                baudrate=opts.magnetic_baud,
-                addresses=floor.scenario.addresses,
-            ),
-        }
-        for name, spec in specs.items():
-            driver = make_driver(spec)
-            ports[name] = SerialPort(
-                PortSettings(name=name, url=floor.ports[name], baudrate=spec.baudrate),
-                driver.decoder,
-                driver.startup,
-                latest,
-                shutdown=driver.shutdown,
-            )
-        tasks = [asyncio.create_task(p.run()) for p in ports.values()]
+        doc = emulated_config(
+            floor.ports,
+            receivers=opts.receivers,
+            listen=args.listen,
+            scouting=not args.no_scouting,
+            encoding=args.encoding,
+            laser_baud=opts.laser_baud,
+            magnetic_baud=opts.magnetic_baud,
+        )
+        config_path = directory / "hybridd.toml"
+        config_path.write_text(dumps(doc))
+        daemon = Daemon(load_config(config_path), Notifier(env={}))
+        parts = {}
+        for obj in daemon.cfg.object:
+            parts[(obj.name, obj.fixture.component)] = "fixture"
+            for c in obj.component:
+                parts[(obj.name, c.name)] = f"rx{c.address}"
+        truth = Truth(floor, parts)
+        port_names = {"laser": "laser", "magnetic": "worker1/magnetic"}
+        task = asyncio.create_task(daemon.run(stop))
         deadline = None if seconds is None else time.monotonic() + seconds
+
+        def running() -> bool:
+            return (
+                not stop.is_set()
+                and not task.done()
+                and (deadline is None or time.monotonic() < deadline)
+            )
+
+        def latest() -> dict:
+            return {k: cs.last for k, cs in daemon.components.items()}
+
         try:
             if args.plain or not sys.stdout.isatty():
-                while not stop.is_set() and (deadline is None or time.monotonic() < deadline):
+                while running():
                     with contextlib.suppress(TimeoutError):
-                        await asyncio.wait_for(stop.wait(), 1.0)
-                    print(json.dumps({n: p.stats.as_dict() for n, p in ports.items()}), flush=True)
+                        await asyncio.wait_for(stop.wait(), 0.25)
+                    truth.update(latest())
+                    if int(time.monotonic() * 4) % 4 == 0 or not running():
+                        print(_plain(daemon, truth, floor.t0_ns, port_names), flush=True)
             else:
                 with Live(
-                    _table(ports, latest, floor.t0_ns), console=console, refresh_per_second=4
+                    _view(daemon, truth, floor.t0_ns, config_path),
+                    console=console,
+                    refresh_per_second=4,
                 ) as live:
-                    while not stop.is_set() and (deadline is None or time.monotonic() < deadline):
+                    while running():
                         with contextlib.suppress(TimeoutError):
                             await asyncio.wait_for(stop.wait(), 0.25)
-                        live.update(_table(ports, latest, floor.t0_ns))
+                        truth.update(latest())
+                        live.update(_view(daemon, truth, floor.t0_ns, config_path))
         finally:
-            for t in tasks:
-                t.cancel()
-            for t in tasks:
-                with contextlib.suppress(asyncio.CancelledError):
-                    await t
-    console.print(f"ground truth: {floor.truth_path}")
-    return 0
+            stop.set()
+            rc = await task
+    console.print(f"configuration: {config_path}\nground truth: {floor.truth_path}")
+    return rc
 
 
 def run(args: argparse.Namespace) -> int:

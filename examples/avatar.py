@@ -1,0 +1,144 @@
+"""A small hybridd consumer: follow one worker's head and hands as a text avatar.
+
+Subscribes to `<prefix>/<site>/<object>/*/pose` and draws, every 0.2 s, a
+top view (1 character = 5 cm) and a side view (10 cm) of the worker around the head,
+with the source of each pose (laser / bridged / magnetic-only) and the
+outage timer. It needs only the `eclipse-zenoh` package: the JSON payload is
+read with `json`, the binary one with the `struct` layout hybridd documents.
+
+    python examples/avatar.py --connect tcp/127.0.0.1:7447 [--object worker1]
+    hybridd demo --listen tcp/127.0.0.1:7447    # in another terminal, for something to see
+
+`--once` prints a single frame as soon as the head and both hands are known
+(for scripts and tests).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import struct
+import sys
+import threading
+import time
+
+SOURCES = ("laser", "bridged", "magnetic-only", "stale")
+BINARY = struct.Struct("<BBBxQqq3d4d3f3ff21f")  # hybridd pose payload v1, see its README
+HALF_W, HALF_H = 16, 10  # characters either side of the head
+
+
+def decode(payload: bytes) -> dict:
+    """The fields this consumer uses, from either encoding."""
+    if payload[:1] == b"{":
+        d = json.loads(payload)
+        return {k: d[k] for k in ("pos_m", "quat_wxyz", "source", "bridged_ms", "seq")}
+    f = BINARY.unpack(payload)
+    bridged = f[19]
+    return {
+        "pos_m": list(f[6:9]),
+        "quat_wxyz": list(f[9:13]),
+        "source": SOURCES[f[1]],
+        "bridged_ms": None if math.isnan(bridged) else bridged,
+        "seq": f[3],
+    }
+
+
+def heading_rad(q: list[float]) -> float:
+    """Yaw of a (w, x, y, z) orientation about the world's z axis."""
+    w, x, y, z = q
+    return math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
+
+
+def render(parts: dict[str, dict], head: str = "head") -> str:
+    """Top view (x right, y up) and side view (x right, z up) around the head."""
+    h = parts[head]["pos_m"]
+    marks = {head: "H", "left_hand": "L", "right_hand": "R"}
+    lines = []
+    for title, axes, cell_m in (
+        ("top view (x, y)", (0, 1), 0.05),
+        ("side view (x, z)", (0, 2), 0.1),
+    ):
+        grid = [[" "] * (2 * HALF_W + 1) for _ in range(2 * HALF_H + 1)]
+        grid[HALF_H][HALF_W] = "+"
+        for name, part in parts.items():
+            p = part["pos_m"]
+            col = HALF_W + round((p[axes[0]] - h[axes[0]]) / cell_m)
+            row = HALF_H - round((p[axes[1]] - h[axes[1]]) / cell_m)
+            if 0 <= row < len(grid) and 0 <= col < len(grid[0]):
+                grid[row][col] = marks.get(name, "o")
+        if axes == (0, 1):  # the head's facing direction
+            yaw = heading_rad(parts[head]["quat_wxyz"])
+            col = HALF_W + round(3 * math.cos(yaw))
+            row = HALF_H - round(3 * math.sin(yaw))
+            if grid[row][col] == " ":
+                grid[row][col] = "*"
+        lines.append(f"  {title}, 1 char = {cell_m * 100:.0f} cm")
+        lines += ["  |" + "".join(r) + "|" for r in grid]
+    for name, part in sorted(parts.items()):
+        p = part["pos_m"]
+        b = part["bridged_ms"]
+        outage = "never seen by the laser" if b is None else f"outage {b:7.0f} ms"
+        lines.append(
+            f"  {name:>11}: ({p[0]:8.3f}, {p[1]:8.3f}, {p[2]:6.3f}) m  "
+            f"{part['source']:<13} {outage}  seq {part['seq']}"
+        )
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    import zenoh
+
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--connect", action="append", default=[], metavar="ENDPOINT")
+    ap.add_argument("--no-scouting", action="store_true")
+    ap.add_argument("--prefix", default="hybridd")
+    ap.add_argument("--site", default="shopfloor")
+    ap.add_argument("--object", default="worker1")
+    ap.add_argument("--once", action="store_true", help="print one frame and exit")
+    ap.add_argument("--timeout", type=float, default=30.0, help="--once: give up after S s")
+    args = ap.parse_args(argv)
+
+    conf = zenoh.Config()
+    if args.connect:
+        conf.insert_json5("connect/endpoints", json.dumps(args.connect))
+    if args.no_scouting:
+        conf.insert_json5("scouting/multicast/enabled", "false")
+        conf.insert_json5("scouting/gossip/enabled", "false")
+    parts: dict[str, dict] = {}
+    lock = threading.Lock()
+
+    def on_pose(sample: zenoh.Sample) -> None:
+        component = str(sample.key_expr).split("/")[-2]
+        with lock:
+            parts[component] = decode(sample.payload.to_bytes())
+
+    session = zenoh.open(conf)
+    try:
+        key = f"{args.prefix}/{args.site}/{args.object}/*/pose"
+        session.declare_subscriber(key, on_pose)
+        t_end = time.monotonic() + args.timeout
+        while True:
+            time.sleep(0.2)  # the frame rate
+            with lock:
+                snapshot = dict(parts)
+            ready = {"head", "left_hand", "right_hand"} <= snapshot.keys()
+            if args.once:
+                if ready:
+                    print(render(snapshot))
+                    return 0
+                if time.monotonic() > t_end:
+                    print(f"no poses on {key} within {args.timeout} s", file=sys.stderr)
+                    return 1
+                continue
+            if "head" in snapshot:
+                sys.stdout.write("\x1b[H\x1b[2J" + f"{key}\n" + render(snapshot) + "\n")
+                sys.stdout.flush()
+    except KeyboardInterrupt:
+        return 0
+    finally:
+        session.close()  # always: an open session with a callback hangs exit
+
+
+if __name__ == "__main__":
+    sys.exit(main())

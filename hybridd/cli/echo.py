@@ -1,0 +1,135 @@
+"""`hybridd echo [KEYEXPR]`: print what hybridd publishes, as JSON lines.
+
+Subscribes to KEYEXPR (default: every pose, `hybridd/**/pose`) and prints one
+JSON object a line: a pose (either encoding, decoded) with its `key`, or the
+status document. It joins late gracefully: the latest pose of every key
+arrives at once (advanced subscriber with history, served by the daemon's
+publisher caches). Connect it like any Zenoh peer (`--connect tcp/HOST:PORT`,
+scouting on by default), or give the daemon's `--config` to connect to its
+listen endpoints and use its key prefix and site.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import queue
+import sys
+import threading
+import time
+from pathlib import Path
+
+from hybridd.config.load import load_config
+from hybridd.config.problems import ConfigError
+
+
+def add_parser(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "echo",
+        help="print published poses as JSON lines",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    p.add_argument("key", nargs="?", default=None, help="key expression (default: all poses)")
+    p.add_argument("--connect", action="append", default=[], metavar="ENDPOINT")
+    p.add_argument("--listen", action="append", default=[], metavar="ENDPOINT")
+    p.add_argument("--mode", choices=["peer", "client"], default="peer")
+    p.add_argument("--no-scouting", action="store_true", help="multicast and gossip scouting off")
+    p.add_argument("--config", type=Path, help="the daemon's configuration: connect to it")
+    p.add_argument("--count", type=int, default=0, help="stop after N samples")
+    p.add_argument("--seconds", type=float, default=0.0, help="stop after S seconds")
+    p.set_defaults(func=run)
+
+
+def _from_daemon_config(args: argparse.Namespace) -> tuple[str, list[str]] | int:
+    try:
+        loaded = load_config(args.config, ports_must_exist=False)
+    except ConfigError as exc:
+        print(exc, file=sys.stderr)
+        return 2
+    z = loaded.config.zenoh
+    connect = [e.replace("0.0.0.0", "127.0.0.1").replace("[::]", "[::1]") for e in z.listen] + list(
+        z.connect
+    )
+    return f"{z.key_prefix}/{loaded.config.site.name}/*/*/pose", connect
+
+
+def line_of(key: str, payload: bytes) -> str | None:
+    """The JSON line for a sample: a decoded pose, a JSON document, or None."""
+    from hybridd.output.payload import PayloadError, decode
+
+    try:
+        return json.dumps({"key": key, **decode(payload, key).to_dict()})
+    except PayloadError:
+        pass
+    try:
+        doc = json.loads(payload)
+    except (UnicodeDecodeError, json.JSONDecodeError):
+        return None
+    return json.dumps({"key": key, **doc} if isinstance(doc, dict) else {"key": key, "value": doc})
+
+
+def run(args: argparse.Namespace) -> int:
+    import zenoh
+    import zenoh.ext as zext
+
+    key = args.key or "hybridd/**/pose"
+    connect = list(args.connect)
+    if args.config is not None:
+        got = _from_daemon_config(args)
+        if isinstance(got, int):
+            return got
+        key = args.key or got[0]
+        connect += got[1]
+    conf = zenoh.Config()
+    conf.insert_json5("mode", json.dumps(args.mode))
+    if connect:
+        conf.insert_json5("connect/endpoints", json.dumps(connect))
+    if args.listen:
+        conf.insert_json5("listen/endpoints", json.dumps(args.listen))
+    scouting = "false" if args.no_scouting else "true"
+    conf.insert_json5("scouting/multicast/enabled", scouting)
+    conf.insert_json5("scouting/gossip/enabled", scouting)
+    try:
+        session = zenoh.open(conf)
+    except zenoh.ZError as exc:
+        print(f"hybridd echo: cannot open a Zenoh session: {exc}", file=sys.stderr)
+        return 1
+    samples: queue.Queue[tuple[str, bytes]] = queue.Queue()
+    try:
+        sub = zext.declare_advanced_subscriber(
+            session,
+            key,
+            history=zext.HistoryConfig(detect_late_publishers=True, max_samples=1),
+        )
+
+        def pump() -> None:  # a channel handler, read off the main thread
+            while True:
+                try:
+                    s = sub.recv()
+                except Exception:
+                    return
+                samples.put((str(s.key_expr), s.payload.to_bytes()))
+
+        threading.Thread(target=pump, name="hybridd-echo", daemon=True).start()
+        deadline = time.monotonic() + args.seconds if args.seconds > 0 else None
+        n = 0
+        while args.count <= 0 or n < args.count:
+            timeout = None if deadline is None else deadline - time.monotonic()
+            if timeout is not None and timeout <= 0:
+                break
+            try:
+                k, payload = samples.get(timeout=timeout)
+            except queue.Empty:
+                break
+            text = line_of(k, payload)
+            if text is not None:
+                print(text, flush=True)
+                n += 1
+    except KeyboardInterrupt:
+        pass
+    except BrokenPipeError:  # | head
+        pass
+    finally:
+        session.close()
+    return 0

@@ -1,0 +1,188 @@
+"""Checks that span keys or look outside the file: names, addresses, files, ports.
+
+pydantic checks each key on its own (type, range, unknown keys); what needs
+several keys at once or the file system is here, each problem with the
+dotted key a user has to edit.
+
+Ports that do not exist: an error for `hybridd check-config` (the usual
+cause is a typo in a by-id path), but only a warning for `hybridd run`,
+which waits for the device with back-off (a USB adapter unplugged at boot
+is plugged in later; the status reports the port as disconnected until
+then). `ports_must_exist` selects which.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import Counter
+from pathlib import Path
+
+import numpy as np
+
+from hybridd.config.calibration import CalibrationFileError, load_calibration
+from hybridd.config.model import HybriddConfig, Transform
+from hybridd.config.problems import Problem
+
+
+def resolve(base_dir: Path, path: str) -> Path:
+    """A path from the file, relative to the file's own folder."""
+    p = Path(path).expanduser()
+    return p if p.is_absolute() else base_dir / p
+
+
+def is_device_path(port: str) -> bool:
+    """A file-system path (not a pyserial URL such as socket://host:port)."""
+    return "://" not in port
+
+
+def _quaternion(key: str, t: Transform) -> list[Problem]:
+    n = math.sqrt(sum(x * x for x in t.quaternion_wxyz))
+    if abs(n - 1.0) > 1e-3:
+        return [Problem(f"{key}.quaternion_wxyz", f"norm is {n:.6g}, not 1")]
+    return []
+
+
+def _duplicates(values: list) -> list:
+    return [v for v, n in Counter(values).items() if n > 1]
+
+
+def check(cfg: HybriddConfig, base_dir: Path, *, ports_must_exist: bool = True) -> list[Problem]:
+    """Every cross-key and file-system problem of a configuration that parsed."""
+    out: list[Problem] = []
+    laser_names = [laser.name for laser in cfg.laser]
+    for name in _duplicates(laser_names):
+        out.append(Problem("laser", f"duplicate laser name {name!r}"))
+    ports: list[tuple[str, str]] = []  # (key, port)
+    for i, laser in enumerate(cfg.laser):
+        out += _quaternion(f"laser[{i}].T_world_beacon", laser.T_world_beacon)
+        ports.append((f"laser[{i}].port", laser.port))
+    for name in _duplicates([o.name for o in cfg.object]):
+        out.append(Problem("object", f"duplicate object name {name!r}"))
+    pt_owner: dict[tuple[str, int], str] = {}
+    for i, obj in enumerate(cfg.object):
+        key = f"object[{i}]"
+        out += _object(cfg, key, obj, base_dir, laser_names)
+        ports.append((f"{key}.magnetic.port", obj.magnetic.port))
+        for laser in obj.lasers if obj.lasers is not None else laser_names:
+            for pt in obj.fixture.pt_ids:
+                other = pt_owner.setdefault((laser, pt), obj.name)
+                if other != obj.name:
+                    out.append(
+                        Problem(
+                            f"{key}.fixture.pt_ids",
+                            f"PT {pt} on laser {laser!r} also belongs to object {other!r}",
+                        )
+                    )
+    seen: dict[str, str] = {}
+    for key, port in ports:
+        if port in seen:
+            out.append(Problem(key, f"port {port} is also used by {seen[port]}"))
+        seen.setdefault(port, key)
+        if is_device_path(port) and not Path(port).exists():
+            if ports_must_exist:
+                out.append(
+                    Problem(
+                        key,
+                        f"port {port} does not exist (a typo in the path? not plugged in: "
+                        "--allow-missing-ports)",
+                    )
+                )
+            else:
+                out.append(
+                    Problem(key, f"port {port} does not exist yet; waiting for it", "warning")
+                )
+    out += _zenoh(cfg, base_dir)
+    if cfg.output.ros2:
+        out.append(Problem("output.ros2", "ROS 2 PoseStamped output is not yet implemented"))
+    return out
+
+
+def _object(
+    cfg: HybriddConfig, key: str, obj, base_dir: Path, laser_names: list[str]
+) -> list[Problem]:
+    out: list[Problem] = []
+    if obj.lasers is not None:
+        if not obj.lasers:
+            out.append(Problem(f"{key}.lasers", "empty: leave the key out to mean all lasers"))
+        for j, name in enumerate(obj.lasers):
+            if name not in laser_names:
+                out.append(
+                    Problem(
+                        f"{key}.lasers[{j}]",
+                        f"unknown laser {name!r} (known: {', '.join(laser_names)})",
+                    )
+                )
+    if (obj.calibration is None) == (obj.X_fixture_refrx is None):
+        out.append(
+            Problem(key, "give exactly one of calibration (a file) and X_fixture_refrx (inline)")
+        )
+    elif obj.calibration is not None:
+        path = resolve(base_dir, obj.calibration)
+        if not path.exists():
+            out.append(Problem(f"{key}.calibration", f"calibration file {path} does not exist"))
+        else:
+            try:
+                load_calibration(path)
+            except CalibrationFileError as exc:
+                out.append(Problem(f"{key}.calibration", str(exc)))
+    else:
+        out += _quaternion(f"{key}.X_fixture_refrx", obj.X_fixture_refrx)
+    fx = obj.fixture
+    if len(fx.pt_ids) < 3:
+        out.append(
+            Problem(
+                f"{key}.fixture.pt_ids", f"a fixture needs at least 3 PTs, got {len(fx.pt_ids)}"
+            )
+        )
+    if len(fx.pts_m) != len(fx.pt_ids):
+        out.append(
+            Problem(
+                f"{key}.fixture.pts_m",
+                f"{len(fx.pts_m)} positions for {len(fx.pt_ids)} pt_ids: give one per PT",
+            )
+        )
+    elif len(fx.pts_m) >= 3:
+        pts = np.asarray(fx.pts_m, float)
+        if np.linalg.matrix_rank(pts - pts.mean(axis=0), tol=1e-6) < 2:
+            out.append(Problem(f"{key}.fixture.pts_m", "the PTs are collinear: no orientation"))
+    for pt in _duplicates(fx.pt_ids):
+        out.append(Problem(f"{key}.fixture.pt_ids", f"duplicate PT id {pt}"))
+    mag = obj.magnetic
+    for a in _duplicates(mag.addresses):
+        out.append(Problem(f"{key}.magnetic.addresses", f"duplicate receiver address {a}"))
+    if mag.reference_address not in mag.addresses:
+        out.append(
+            Problem(
+                f"{key}.magnetic.reference_address",
+                f"address {mag.reference_address} is not in magnetic.addresses {mag.addresses}",
+            )
+        )
+    for name in _duplicates([c.name for c in obj.component] + [fx.component]):
+        out.append(Problem(f"{key}.component", f"duplicate component name {name!r}"))
+    for a in _duplicates([c.address for c in obj.component]):
+        out.append(Problem(f"{key}.component", f"two components on receiver address {a}"))
+    for j, comp in enumerate(obj.component):
+        ck = f"{key}.component[{j}].address"
+        if comp.address == mag.reference_address:
+            out.append(
+                Problem(ck, f"address {comp.address} is the reference receiver (on the fixture)")
+            )
+        elif comp.address not in mag.addresses:
+            out.append(Problem(ck, f"address {comp.address} is not in magnetic.addresses"))
+    return out
+
+
+def _zenoh(cfg: HybriddConfig, base_dir: Path) -> list[Problem]:
+    z = cfg.zenoh
+    out: list[Problem] = []
+    if z.mode == "client" and not z.connect and not z.scouting:
+        out.append(Problem("zenoh.connect", "a client needs connect endpoints (or scouting on)"))
+    for k, e in [*(("listen", e) for e in z.listen), *(("connect", e) for e in z.connect)]:
+        if "/" not in e:
+            out.append(Problem(f"zenoh.{k}", f"endpoint {e!r} is not PROTO/ADDRESS (tcp/...)"))
+    paths = {"zenoh.config_file": z.config_file}
+    paths |= {f"zenoh.tls.{k}": v for k, v in z.tls.model_dump().items() if isinstance(v, str)}
+    for k, v in paths.items():
+        if v is not None and not resolve(base_dir, v).exists():
+            out.append(Problem(k, f"file {resolve(base_dir, v)} does not exist"))
+    return out

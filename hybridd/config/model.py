@@ -1,0 +1,217 @@
+"""The configuration file, as pydantic models that mirror it one to one.
+
+One model per TOML table, one field per key, `extra="forbid"` everywhere so
+that a misspelt key is an error that names it, never a silently ignored
+line. Units are in the key names (`_m`, `_mm`, `_ms`, `_s`, `_deg`) and are
+converted to SI only when the configuration is turned into the tracker's
+specs (`hybridd.config.specs`). Field descriptions double as the JSON schema
+(`hybridd config-schema`); `config/hybridd.example.toml` documents every key
+again, with the example values of the emulated shop floor.
+
+Checks that span several keys (unknown laser names, duplicate addresses,
+files that must exist) are in `hybridd.config.checks`, where each problem
+is reported with its own dotted key.
+"""
+
+from __future__ import annotations
+
+from typing import Annotated, Literal
+
+from pydantic import BaseModel, ConfigDict, Field
+
+# a name that is one Zenoh key chunk: no '/', no wildcards, no leading '@' (verbatim chunks)
+Name = Annotated[
+    str,
+    Field(
+        pattern=r"^[A-Za-z0-9_][A-Za-z0-9_.\-]*$",
+        max_length=64,
+        description="letters, digits, '_', '.', '-' (one Zenoh key chunk)",
+    ),
+]
+KeyPrefix = Annotated[
+    str,
+    Field(
+        pattern=r"^[A-Za-z0-9_][A-Za-z0-9_.\-]*(/[A-Za-z0-9_][A-Za-z0-9_.\-]*)*$",
+        max_length=200,
+        description="one or more key chunks separated by '/'",
+    ),
+]
+Vec3 = Annotated[list[float], Field(min_length=3, max_length=3)]
+Quat = Annotated[list[float], Field(min_length=4, max_length=4)]
+Baud = Literal[9600, 19200, 38400, 57600, 115200, 230400, 460800, 921600]
+
+
+class Strict(BaseModel):
+    """Unknown keys are errors; values are not coerced from other types."""
+
+    model_config = ConfigDict(extra="forbid", strict=True, frozen=True)
+
+
+class Transform(Strict):
+    """A rigid transform T_a_b: the pose of frame b in frame a."""
+
+    translation_m: Vec3 = Field(description="position of b's origin in a, metres")
+    quaternion_wxyz: Quat = Field(
+        description="orientation of b in a, unit quaternion w x y z (normalised on load)"
+    )
+
+
+class Site(Strict):
+    name: Name = Field(description="the site's name, a key chunk of every key expression")
+
+
+class Laser(Strict):
+    """One LBT-1 laser beacon controller (one beacon pair) on a serial port."""
+
+    name: Name = Field(description="unique name, used in [[object]] lasers and in the status")
+    port: str = Field(min_length=1, description="device path (/dev/serial/by-id/...) or URL")
+    baud: Baud = Field(default=115200, description="line speed, bit/s (8N1)")
+    latency_ms: float = Field(
+        default=2.0, ge=0, le=100, description="cycle epoch to the first byte on the wire, ms"
+    )
+    silence_timeout_s: float = Field(
+        default=1.0, gt=0, le=60, description="no record for this long: restart the device"
+    )
+    T_world_beacon: Transform = Field(description="site survey: beacon A's pose in the world")
+
+
+class Fixture(Strict):
+    """The transponder fixture (the head): PT ids and positions in the fixture frame."""
+
+    component: Name = Field(default="head", description="component name of the fixture's pose")
+    pt_ids: list[Annotated[int, Field(ge=1, le=9999)]] = Field(
+        description="PT ids as the laser reports them, in the order of pts_m"
+    )
+    pts_m: list[Vec3] = Field(description="PT positions in the fixture frame, metres (>= 3)")
+    accuracy_limit_mm: float = Field(
+        default=10.0, gt=0, description="predicted RMS position error above which accuracy_ok=false"
+    )
+    accuracy_limit_deg: float = Field(
+        default=2.0, gt=0, description="predicted RMS rotation error above which accuracy_ok=false"
+    )
+
+
+class Magnetic(Strict):
+    """The object's Ascension-style magnetic tracker (one flock, group mode)."""
+
+    port: str = Field(min_length=1, description="device path or URL")
+    baud: Baud = Field(default=115200, description="line speed, bit/s (8N1)")
+    addresses: list[Annotated[int, Field(ge=1, le=126)]] = Field(
+        min_length=1, description="FBB addresses of every receiver, reference included"
+    )
+    reference_address: int = Field(
+        default=1, ge=1, le=126, description="the receiver fixed to the PT fixture (refrx)"
+    )
+    hemisphere: Literal["front", "aft", "upper", "lower", "left", "right"] = Field(
+        default="front", description="the transmitter hemisphere the receivers stay in"
+    )
+    latency_ms: float = Field(
+        default=2.5, ge=0, le=100, description="measurement instant to the end of its slot, ms"
+    )
+    slot_ms: float = Field(
+        default=5.0, gt=0, le=100, description="one receiver's measurement slot, ms"
+    )
+    silence_timeout_s: float = Field(
+        default=1.0, gt=0, le=60, description="no record for this long: restart the device"
+    )
+
+
+class Component(Strict):
+    """A tracked component carrying a magnetic receiver (a hand, a tool)."""
+
+    name: Name = Field(description="component name, a key chunk")
+    address: int = Field(ge=1, le=126, description="its receiver's FBB address")
+    accuracy_limit_mm: float = Field(default=10.0, gt=0, description="see [object.fixture]")
+    accuracy_limit_deg: float = Field(default=2.0, gt=0, description="see [object.fixture]")
+
+
+class Object(Strict):
+    """One tracked object (a worker): fixture, magnetic tracker, components."""
+
+    name: Name = Field(description="unique object name, a key chunk")
+    lasers: list[Name] | None = Field(
+        default=None, description="names of the lasers that can see it (default: all)"
+    )
+    calibration: str | None = Field(
+        default=None,
+        description="calibration TOML holding X = T_fixture_refrx (relative to this file)",
+    )
+    X_fixture_refrx: Transform | None = Field(
+        default=None, description="X inline instead of a calibration file (tests, bring-up)"
+    )
+    fixture: Fixture
+    magnetic: Magnetic
+    component: list[Component] = Field(default_factory=list, description="[[object.component]]")
+
+
+class MagneticNoise(Strict):
+    """Magnetic reading noise versus range from the transmitter (see fusion.noise)."""
+
+    pos_sigma_mm: float = Field(default=0.5, gt=0, description="per axis at ref_range_m")
+    rot_sigma_deg: float = Field(default=0.1, gt=0, description="per axis at ref_range_m")
+    ref_range_m: float = Field(default=0.5, gt=0)
+    pos_exponent: float = Field(default=4.0, ge=0, le=8)
+    rot_exponent: float = Field(default=3.0, ge=0, le=8)
+    pos_floor_mm: float = Field(default=0.2, ge=0)
+    rot_floor_deg: float = Field(default=0.03, ge=0)
+
+
+class Estimator(Strict):
+    mode: Literal["hybrid"] = Field(default="hybrid", description="the fusion; 'hybrid' only")
+    laser_sigma_mm: float = Field(default=0.2, gt=0, description="laser noise per axis per PT")
+    laser_fresh_ms: float = Field(
+        default=50.0, gt=0, description="the laser counts as seeing an object this long after a fix"
+    )
+    max_bridge_s: float = Field(
+        default=30.0, gt=0, description="an outage longer than this makes poses 'magnetic-only'"
+    )
+    magnetic: MagneticNoise = Field(default_factory=MagneticNoise)
+
+
+class Tls(Strict):
+    """Zenoh TLS (tls/... endpoints); paths to PEM files."""
+
+    root_ca_certificate: str | None = None
+    listen_certificate: str | None = None
+    listen_private_key: str | None = None
+    connect_certificate: str | None = None
+    connect_private_key: str | None = None
+    enable_mtls: bool = False
+
+
+class Zenoh(Strict):
+    mode: Literal["peer", "client", "router"] = Field(
+        default="peer", description="embedded peer (no router needed), client of a router, router"
+    )
+    listen: list[str] = Field(default_factory=list, description="endpoints, e.g. tcp/0.0.0.0:7447")
+    connect: list[str] = Field(default_factory=list, description="endpoints to connect to")
+    scouting: bool = Field(default=True, description="multicast and gossip scouting")
+    key_prefix: KeyPrefix = Field(default="hybridd", description="first chunk(s) of every key")
+    config_file: str | None = Field(
+        default=None, description="a Zenoh JSON5 config applied first (the keys here override it)"
+    )
+    tls: Tls = Field(default_factory=Tls)
+
+
+class Output(Strict):
+    encoding: Literal["json", "binary"] = Field(default="json", description="pose payloads")
+    status_hz: float = Field(default=1.0, gt=0, le=50, description="status publications per s")
+    queue_size: int = Field(
+        default=4096,
+        ge=16,
+        le=1_000_000,
+        description="poses waiting for the publisher; oldest drop",
+    )
+    express: bool = Field(default=True, description="send each pose at once, not batched")
+    ros2: bool = Field(default=False, description="also publish PoseStamped (not yet implemented)")
+
+
+class HybriddConfig(Strict):
+    """The whole file."""
+
+    site: Site
+    laser: list[Laser] = Field(min_length=1, description="[[laser]]: one per controller")
+    object: list[Object] = Field(min_length=1, description="[[object]]: one per tracked object")
+    estimator: Estimator = Field(default_factory=Estimator)
+    zenoh: Zenoh = Field(default_factory=Zenoh)
+    output: Output = Field(default_factory=Output)

@@ -1,0 +1,154 @@
+"""From the configuration file to what the daemon builds: tracker specs, drivers, ports.
+
+This is the one edge where the file's units (mm, ms, degrees) become SI
+(m, ns, rad), and where names become the port ids the tracker dispatches
+on: a laser's port id is its name, an object's magnetic tracker's is
+`<object>/magnetic` ('/' cannot occur in a name, so the two never clash).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, replace
+from pathlib import Path
+from typing import Literal
+
+import numpy as np
+
+from hybridd.config.calibration import load_calibration
+from hybridd.config.checks import resolve
+from hybridd.config.model import HybriddConfig, Object, Transform
+from hybridd.drivers import DriverOptions
+from hybridd.fusion.estimator import AccuracyLimit, EstimatorConfig
+from hybridd.fusion.noise import MagneticNoiseModel
+from hybridd.fusion.tracker import LaserSpec, ObjectSpec
+from hybridd.geometry.fixture import FixtureGeometry
+from hybridd.geometry.se3 import T_from_pose
+from hybridd.protocols.ascension.wire import DataFormat, record_size
+from hybridd.protocols.serial_line import byte_ns
+from hybridd.transport.serial_port import PortSettings
+
+
+@dataclass(frozen=True, slots=True)
+class PortPlan:
+    """One serial port to open: what is on it and who it serves."""
+
+    role: Literal["laser", "magnetic"]
+    object: str | None  # the object a magnetic tracker belongs to
+    settings: PortSettings
+    driver: DriverOptions
+
+
+@dataclass(frozen=True, slots=True)
+class Plan:
+    lasers: list[LaserSpec]
+    objects: list[ObjectSpec]
+    ports: list[PortPlan]
+
+
+def magnetic_port_id(object_name: str) -> str:
+    return f"{object_name}/magnetic"
+
+
+def transform(t: Transform) -> np.ndarray:
+    q = np.asarray(t.quaternion_wxyz, float)
+    return T_from_pose(t.translation_m, q / np.linalg.norm(q))
+
+
+def X_of(obj: Object, base_dir: Path) -> np.ndarray:
+    if obj.X_fixture_refrx is not None:
+        return transform(obj.X_fixture_refrx)
+    assert obj.calibration is not None
+    return load_calibration(resolve(base_dir, obj.calibration)).X_fixture_refrx
+
+
+def estimator_config(cfg: HybriddConfig, obj: Object, base_dir: Path) -> EstimatorConfig:
+    est = cfg.estimator
+    m = est.magnetic
+    fx = obj.fixture
+    limits = {
+        fx.component: AccuracyLimit(fx.accuracy_limit_mm / 1e3, math.radians(fx.accuracy_limit_deg))
+    }
+    for c in obj.component:
+        limits[c.name] = AccuracyLimit(
+            c.accuracy_limit_mm / 1e3, math.radians(c.accuracy_limit_deg)
+        )
+    base = EstimatorConfig(
+        X_fixture_refrx=X_of(obj, base_dir),
+        fixture=FixtureGeometry(np.asarray(fx.pts_m, float), tuple(fx.pt_ids)),
+    )
+    return replace(
+        base,
+        reference_address=obj.magnetic.reference_address,
+        components={c.address: c.name for c in obj.component},
+        head_name=fx.component,
+        laser_sigma_m=est.laser_sigma_mm / 1e3,
+        magnetic=MagneticNoiseModel(
+            pos_sigma_m=m.pos_sigma_mm / 1e3,
+            rot_sigma_rad=math.radians(m.rot_sigma_deg),
+            ref_range_m=m.ref_range_m,
+            pos_exponent=m.pos_exponent,
+            rot_exponent=m.rot_exponent,
+            pos_floor_m=m.pos_floor_mm / 1e3,
+            rot_floor_rad=math.radians(m.rot_floor_deg),
+        ),
+        limits=limits,
+        laser_fresh_ns=round(est.laser_fresh_ms * 1e6),
+        max_bridge_s=est.max_bridge_s,
+    )
+
+
+def plan(cfg: HybriddConfig, base_dir: Path) -> Plan:
+    """Tracker specs and ports of a checked configuration."""
+    lasers = [
+        LaserSpec(
+            port=laser.name,
+            T_world_beacon=transform(laser.T_world_beacon),
+            latency_ns=round(laser.latency_ms * 1e6),
+            byte_ns=byte_ns(laser.baud),
+        )
+        for laser in cfg.laser
+    ]
+    ports = [
+        PortPlan(
+            "laser",
+            None,
+            PortSettings(laser.name, laser.port, laser.baud, laser.silence_timeout_s),
+            DriverOptions("lbt1", baudrate=laser.baud),
+        )
+        for laser in cfg.laser
+    ]
+    objects = []
+    for obj in cfg.object:
+        mag = obj.magnetic
+        pid = magnetic_port_id(obj.name)
+        objects.append(
+            ObjectSpec(
+                name=obj.name,
+                magnetic_port=pid,
+                addresses=tuple(mag.addresses),
+                estimator=estimator_config(cfg, obj, base_dir),
+                pt_ids=tuple(obj.fixture.pt_ids),
+                lasers=tuple(obj.lasers or ()),
+                slot_ns=round(mag.slot_ms * 1e6),
+                latency_ns=round(mag.latency_ms * 1e6),
+                byte_ns=byte_ns(mag.baud),
+                record_bytes=record_size(
+                    DataFormat.POSITION_QUATERNION, button_mode=False, group_mode=True
+                ),
+            )
+        )
+        ports.append(
+            PortPlan(
+                "magnetic",
+                obj.name,
+                PortSettings(pid, mag.port, mag.baud, mag.silence_timeout_s),
+                DriverOptions(
+                    "ascension",
+                    baudrate=mag.baud,
+                    addresses=tuple(mag.addresses),
+                    hemisphere=mag.hemisphere,
+                ),
+            )
+        )
+    return Plan(lasers, objects, ports)

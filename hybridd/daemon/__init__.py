@@ -1,0 +1,1 @@
+"""`hybridd run`: the service that reads the ports, runs the tracker and publishes poses."""

@@ -1,0 +1,213 @@
+"""The daemon: ports, tracker, publisher, status, systemd, in one asyncio TaskGroup.
+
+    SerialPort (one per laser, one per object's magnetic tracker)
+        --on_event (sync)--> PosePipeline: Tracker.on_record --> bounded pose queue
+    publisher task: queue --> payload --> Zenoh put (one declared publisher per key)
+    status task: status document at status_hz and on every port state change
+    ready task: sd_notify READY=1 once every port streams and every object has a pose out
+    watchdog task: sd_notify WATCHDOG=1 every WatchdogSec/2, from the loop itself
+
+Every task belongs to one TaskGroup: a stop request (SIGTERM, SIGINT) or a
+task that fails unwinds them all (the ports write their devices' stop
+commands as they close), then the Zenoh session is closed under a time-out.
+A port restart (reconnect, silence, failed start-up) resets that port's
+clock mapping in the tracker: the device's clock started again.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import json
+import logging
+import time
+
+import zenoh
+
+from hybridd.config.load import Loaded
+from hybridd.config.specs import plan
+from hybridd.daemon.cpu import CpuMeter
+from hybridd.daemon.pipeline import ComponentState, PosePipeline
+from hybridd.daemon.publisher import PosePublisher
+from hybridd.daemon.sd_notify import Notifier, watchdog_interval_s
+from hybridd.daemon.status import status_document, summary
+from hybridd.drivers import make_driver
+from hybridd.fusion.tracker import Tracker
+from hybridd.output.keys import Keys
+from hybridd.output.publisher import ZenohOutput
+from hybridd.output.utc import utc_offset_ns
+from hybridd.output.zenoh_config import zenoh_config
+from hybridd.records import LaserCycle, MagneticRecord
+from hybridd.transport.serial_port import SerialPort
+
+log = logging.getLogger("hybridd.daemon")
+
+CLOSE_TIMEOUT_S = 0.5
+
+
+class _StopRequestedError(Exception):
+    """Raised in the TaskGroup's body to unwind every task."""
+
+
+class Daemon:
+    """Build with a checked configuration; `await run(stop)`; returns the exit status."""
+
+    def __init__(self, loaded: Loaded, notifier: Notifier | None = None) -> None:
+        cfg = loaded.config
+        self.cfg = cfg
+        self.config_path = loaded.path
+        self.plan = plan(cfg, loaded.base_dir)
+        self.tracker = Tracker(self.plan.lasers, self.plan.objects)
+        self.pipeline = PosePipeline(self.tracker, cfg.output.queue_size)
+        self.keys = Keys(cfg.zenoh.key_prefix, cfg.site.name)
+        self.components: dict[tuple[str, str], ComponentState] = {}
+        for obj in cfg.object:
+            for comp in [obj.fixture.component, *(c.name for c in obj.component)]:
+                self.components[(obj.name, comp)] = ComponentState()
+        self.output = ZenohOutput(
+            self.keys,
+            list(self.components),
+            cfg.output.encoding,
+            cfg.output.express,
+            zenoh_config(cfg.zenoh, loaded.base_dir),
+        )
+        self.notifier = notifier or Notifier()
+        self.ports: dict[str, SerialPort] = {}
+        for pp in self.plan.ports:
+            driver = make_driver(pp.driver)
+            name = pp.settings.name
+            self.ports[name] = SerialPort(
+                pp.settings,
+                driver.decoder,
+                driver.startup,
+                self._on_event(name, driver.decoder.counters),
+                shutdown=driver.shutdown,
+                on_state=self._on_state,
+            )
+        self.utc_offset_ns = utc_offset_ns()
+        self.publisher = PosePublisher(
+            self.pipeline,
+            self.output,
+            self.components,
+            cfg.site.name,
+            cfg.output.encoding,
+            self.utc_offset_ns,
+        )
+        self.t_start_ns = time.monotonic_ns()
+        self.ready = False
+        self.cpu = CpuMeter()
+        self._cpu_last: dict[str, float] = self.cpu.sample()
+        self._kick = asyncio.Event()
+        self.closed_cleanly = True
+
+    # ------------------------------------------------------------ callbacks (loop)
+
+    def _on_event(self, port: str, counters: object):
+        on_record = self.pipeline.on_record
+
+        def on_event(event: object) -> None:
+            if isinstance(event, LaserCycle | MagneticRecord):
+                on_record(port, event, counters.discarded_bytes)  # type: ignore[attr-defined]
+
+        return on_event
+
+    def _on_state(self, port: str, state: str) -> None:
+        if state == "starting":
+            self.pipeline.reset_port(port)
+        self._kick.set()
+
+    # ------------------------------------------------------------ tasks
+
+    def status(self, *, sample_cpu: bool = False) -> dict[str, object]:
+        if sample_cpu:
+            self._cpu_last = self.cpu.sample()
+        return status_document(self, time.monotonic_ns(), self._cpu_last)
+
+    async def _status(self) -> None:
+        period_s = 1.0 / self.cfg.output.status_hz
+        while True:
+            with contextlib.suppress(TimeoutError):
+                await asyncio.wait_for(self._kick.wait(), period_s)
+            self._kick.clear()
+            doc = self.status(sample_cpu=True)
+            self.output.put_status(json.dumps(doc, separators=(",", ":")).encode())
+            if self.ready:
+                self.notifier.status(summary(doc))
+
+    async def _ready(self) -> None:
+        objects = {o.name for o in self.cfg.object}
+        while True:
+            streaming = all(p.stats.state == "streaming" for p in self.ports.values())
+            with_pose = {o for (o, _), cs in self.components.items() if cs.seq > 0}
+            if streaming and with_pose >= objects:
+                break
+            await asyncio.sleep(0.05)
+        self.ready = True
+        log.info("ready: every port streams, every object has a pose out")
+        self.notifier.ready(summary(self.status()))
+        self._kick.set()
+
+    async def _watchdog(self) -> None:
+        interval_s = watchdog_interval_s()
+        if interval_s is None:
+            return
+        while True:
+            self.notifier.watchdog()
+            await asyncio.sleep(interval_s / 2)
+
+    # ------------------------------------------------------------ queries (answered on the loop)
+
+    def _state_bytes(self) -> bytes:
+        doc = {
+            "v": 1,
+            "status": self.status(),
+            "poses": {
+                o: {
+                    c: cs.last.to_dict()
+                    for (oo, c), cs in self.components.items()
+                    if oo == o and cs.last
+                }
+                for o in dict.fromkeys(o for o, _ in self.components)
+            },
+            "config_file": str(self.config_path),
+            "config": self.cfg.model_dump(mode="json"),
+        }
+        return json.dumps(doc, separators=(",", ":")).encode()
+
+    def _latest_poses(self, query_key: str) -> list[tuple[str, bytes]]:
+        ke = zenoh.KeyExpr(query_key)
+        out = []
+        for (o, c), cs in self.components.items():
+            k = self.keys.pose(o, c)
+            if cs.last_payload and ke.intersects(k):
+                out.append((k, cs.last_payload))
+        return out
+
+    # ------------------------------------------------------------ run
+
+    async def run(self, stop: asyncio.Event) -> int:
+        self.notifier.status("opening the Zenoh session")
+        try:
+            await self.output.open()
+        except (TimeoutError, zenoh.ZError) as exc:
+            log.error("cannot open the Zenoh session: %s", exc or "timed out")
+            await self.output.close(CLOSE_TIMEOUT_S)
+            return 1
+        try:
+            await self.output.serve(self._state_bytes, self._latest_poses)
+            self.notifier.status("starting the devices")
+            async with asyncio.TaskGroup() as tg:
+                for name, port in self.ports.items():
+                    tg.create_task(port.run(), name=f"port {name}")
+                tg.create_task(self.publisher.run(), name="publisher")
+                tg.create_task(self._status(), name="status")
+                tg.create_task(self._ready(), name="ready")
+                tg.create_task(self._watchdog(), name="watchdog")
+                await stop.wait()
+                raise _StopRequestedError
+        except* _StopRequestedError:
+            pass
+        finally:
+            self.notifier.stopping()
+            self.closed_cleanly = await self.output.close(CLOSE_TIMEOUT_S)
+        return 0

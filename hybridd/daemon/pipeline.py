@@ -1,0 +1,89 @@
+"""Records in, poses queued for the publisher: the estimator's side of the daemon.
+
+The serial ports call `on_record` synchronously from their read callbacks
+(the tracker is fast and deterministic, so records are applied in arrival
+order with no queue in front of it). The poses it returns go into a bounded
+queue towards the publisher: when the publisher falls behind, the oldest
+poses are dropped and counted, so the estimator is never slowed by its
+consumers. An exception from the tracker (a bug) is counted and logged, never
+raised into the transport, which would close the port.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+from collections import deque
+from dataclasses import dataclass, field
+
+from hybridd.fusion.observations import PoseEstimate
+from hybridd.fusion.tracker import Tracker
+from hybridd.transport.stats import SourceTiming
+
+log = logging.getLogger("hybridd.daemon")
+
+
+@dataclass(slots=True)
+class QueueStats:
+    capacity: int
+    enqueued: int = 0
+    dropped: int = 0
+    max_depth: int = 0
+
+    def as_dict(self, depth: int) -> dict[str, int]:
+        return {
+            "capacity": self.capacity,
+            "depth": depth,
+            "max_depth": self.max_depth,
+            "enqueued": self.enqueued,
+            "dropped": self.dropped,
+        }
+
+
+@dataclass(slots=True)
+class ComponentState:
+    """What has been published for one (object, component)."""
+
+    seq: int = 0  # the next sequence number
+    timing: SourceTiming = field(default_factory=SourceTiming)
+    last: PoseEstimate | None = None
+    last_payload: bytes = b""
+
+
+class PosePipeline:
+    def __init__(self, tracker: Tracker, capacity: int) -> None:
+        self.tracker = tracker
+        self.queue: deque[PoseEstimate] = deque()
+        self.capacity = capacity
+        self.stats = QueueStats(capacity)
+        self.tracker_errors = 0
+        self.wake = asyncio.Event()
+        self._last_discarded: dict[str, int] = {}
+
+    def on_record(self, port: str, record: object, discarded_bytes: int) -> None:
+        """One decoded record from `port`; `discarded_bytes` is its decoder's counter now."""
+        lost = discarded_bytes != self._last_discarded.get(port, discarded_bytes)
+        self._last_discarded[port] = discarded_bytes
+        try:
+            poses = self.tracker.on_record(port, record, maybe_lost=lost)
+        except Exception:
+            self.tracker_errors += 1
+            if self.tracker_errors <= 10 or self.tracker_errors % 1000 == 0:
+                log.exception("tracker failed on a record from %s (%d)", port, self.tracker_errors)
+            return
+        if not poses:
+            return
+        q = self.queue
+        for p in poses:
+            if len(q) >= self.capacity:
+                q.popleft()
+                self.stats.dropped += 1
+            q.append(p)
+        self.stats.enqueued += len(poses)
+        self.stats.max_depth = max(self.stats.max_depth, len(q))
+        self.wake.set()
+
+    def reset_port(self, port: str) -> None:
+        """The device on `port` (re)starts: its clock mapping and loss detection start again."""
+        self.tracker.reset_port(port)
+        self._last_discarded.pop(port, None)

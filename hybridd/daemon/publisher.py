@@ -1,0 +1,54 @@
+"""The publisher task: poses from the pipeline's queue to payloads to Zenoh puts.
+
+Runs on the event loop (a put with congestion control DROP never waits for
+the network, see hybridd.output.publisher). Keeps, per component, the next
+sequence number, the latest message and payload (for the state and pose
+queryables) and the publication rate.
+"""
+
+from __future__ import annotations
+
+from hybridd.daemon.pipeline import ComponentState, PosePipeline
+from hybridd.fusion.observations import PoseEstimate
+from hybridd.output.payload import Encoding, encode, message_of
+from hybridd.output.publisher import ZenohOutput
+
+
+class PosePublisher:
+    def __init__(
+        self,
+        pipeline: PosePipeline,
+        output: ZenohOutput,
+        components: dict[tuple[str, str], ComponentState],
+        site: str,
+        encoding: Encoding,
+        utc_offset_ns: int,
+    ) -> None:
+        self.pipeline = pipeline
+        self.output = output
+        self.components = components
+        self.site = site
+        self.encoding: Encoding = encoding
+        self.utc_offset_ns = utc_offset_ns
+        self.unknown = 0  # poses of components not in the configuration (a bug if not 0)
+
+    def publish_one(self, p: PoseEstimate) -> None:
+        cs = self.components.get((p.object, p.component))
+        if cs is None:
+            self.unknown += 1
+            return
+        msg = message_of(p, self.site, cs.seq, self.utc_offset_ns)
+        cs.seq += 1
+        payload = encode(msg, self.encoding)
+        cs.last = msg
+        cs.last_payload = payload
+        cs.timing.add(p.t_ns)
+        self.output.put_pose(p.object, p.component, payload)
+
+    async def run(self) -> None:
+        q, wake = self.pipeline.queue, self.pipeline.wake
+        while True:
+            await wake.wait()
+            wake.clear()
+            while q:
+                self.publish_one(q.popleft())

@@ -1,0 +1,107 @@
+"""The status document: what `<prefix>/<site>/status` carries and the state query returns.
+
+Version 1, JSON:
+
+    {"v": 1, "site", "t_mono_ns", "t_utc_ns", "uptime_s", "ready",
+     "ports": {PORT: {"role": "laser"|"magnetic", "object", "url", "state_for_s",
+                      ...the transport's counters (PortStats.as_dict): "state",
+                      "opens", "reconnects", "silences", "records", "crc_errors",
+                      ..., "sources": {SRC: {"rate_hz", "jitter_ms"}}}},
+     "objects": {OBJ: {"los": "laser"|"bridged"|"magnetic-only",
+                       "outage_ms": float|null,   # since the laser last saw it; 0 in LOS
+                       "poses": int, "estimator": {...EstimatorStats},
+                       "components": {COMP: {"published", "rate_hz", "source",
+                                             "accuracy_ok", "age_ms"}}}},
+     "tracker": {"records", "unknown_port", "poses", "errors"},
+     "queue": {"capacity", "depth", "max_depth", "enqueued", "dropped"},
+     "output": {"published", "put_errors", "status_published", "queries", "query_errors"},
+     "cpu": {"process_s", "percent", "max_rss_mib"}}
+
+Port names are the laser names and `<object>/magnetic`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Mapping
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from hybridd.daemon.app import Daemon
+
+VERSION = 1
+
+
+def _finite(x: float) -> float | None:
+    return None if math.isinf(x) or math.isnan(x) else round(x, 3)
+
+
+def status_document(d: Daemon, now_ns: int, cpu: Mapping[str, float]) -> dict[str, object]:
+    ports = {}
+    for pp in d.plan.ports:
+        name = pp.settings.name
+        st = d.ports[name].stats
+        ports[name] = {
+            "role": pp.role,
+            "object": pp.object,
+            "url": pp.settings.url,
+            "state_for_s": round((now_ns - st.state_since_ns) / 1e9, 3) if st.state_since_ns else 0,
+            **st.as_dict(),
+        }
+    objects = {}
+    for spec in d.plan.objects:
+        est = d.tracker.estimators[spec.name]
+        los, outage_ms = est.source_at(now_ns)
+        comps = {}
+        for (obj, comp), cs in d.components.items():
+            if obj != spec.name:
+                continue
+            last = cs.last
+            comps[comp] = {
+                "published": cs.seq,
+                "rate_hz": round(cs.timing.rate_hz(), 2),
+                "source": last.source if last else None,
+                "accuracy_ok": last.accuracy_ok if last else None,
+                "age_ms": round((now_ns - last.t_mono_ns) / 1e6, 1) if last else None,
+            }
+        objects[spec.name] = {
+            "los": los,
+            "outage_ms": _finite(outage_ms),
+            "poses": d.tracker.stats.per_object.get(spec.name, 0),
+            "estimator": dataclasses.asdict(est.stats),
+            "components": comps,
+        }
+    ts = d.tracker.stats
+    return {
+        "v": VERSION,
+        "site": d.cfg.site.name,
+        "t_mono_ns": now_ns,
+        "t_utc_ns": now_ns + d.utc_offset_ns,
+        "uptime_s": round((now_ns - d.t_start_ns) / 1e9, 3),
+        "ready": d.ready,
+        "ports": ports,
+        "objects": objects,
+        "tracker": {
+            "records": ts.records,
+            "unknown_port": ts.unknown_port,
+            "poses": ts.poses,
+            "errors": d.pipeline.tracker_errors,
+        },
+        "queue": d.pipeline.stats.as_dict(len(d.pipeline.queue)),
+        "output": d.output.stats.as_dict(),
+        "cpu": dict(cpu),
+    }
+
+
+def summary(doc: Mapping[str, object]) -> str:
+    """One line for `systemctl status` (sd_notify STATUS=)."""
+    ports = doc["ports"]
+    assert isinstance(ports, dict)
+    streaming = sum(1 for p in ports.values() if p["state"] == "streaming")
+    objects = doc["objects"]
+    assert isinstance(objects, dict)
+    los = ", ".join(f"{k}: {v['los']}" for k, v in objects.items())
+    out = doc["output"]
+    assert isinstance(out, dict)
+    return f"ports streaming {streaming}/{len(ports)}; {los}; published {out['published']}"

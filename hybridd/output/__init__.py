@@ -1,0 +1,1 @@
+"""What hybridd publishes: key expressions, pose payloads, the Zenoh session."""

@@ -1,0 +1,246 @@
+"""The daemon's Zenoh session: pose and status publishers, liveliness, queryables.
+
+- One declared publisher per pose key (and one for the status), congestion
+  control DROP so a slow subscriber never holds the estimator up, `express`
+  as configured. They are zenoh.ext advanced publishers with a one-sample
+  cache and publisher detection: an advanced subscriber with history (as
+  `hybridd echo` declares) gets the latest pose of every key the moment it
+  joins, even between two publications.
+- For plain subscribers and `z_get` tools, a queryable on
+  `<prefix>/<site>/*/*/pose` answers the latest pose of each matching key,
+  and one on `<prefix>/<site>/state` the whole current state.
+- Liveliness tokens for the daemon, each object and each component, for as
+  long as the session lives.
+
+Threads: opening, declaring and closing run in daemon threads
+(`in_thread`). A put on a declared publisher with DROP does not wait for
+the network (it queues the message, or drops it after Zenoh's
+`wait_before_drop`, 1 ms by default), so puts run on the event loop, which
+saves the hand-over to a thread on every pose. Queries are received on
+Zenoh channel handlers by two daemon threads (no Python callbacks run on
+Zenoh's threads, so nothing can hang interpreter exit); each asks the loop
+for the answer (`call_soon_threadsafe`) and replies from its own thread.
+The session is closed on every exit path, under a time-out.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import concurrent.futures
+import logging
+import threading
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+
+import zenoh
+import zenoh.ext as zext
+
+from hybridd.output.keys import Keys
+from hybridd.output.payload import Encoding
+from hybridd.output.threads import in_thread
+
+log = logging.getLogger("hybridd.output")
+
+JSON = zenoh.Encoding.APPLICATION_JSON
+POSE_BINARY = zenoh.Encoding.APPLICATION_OCTET_STREAM.with_schema("hybridd.pose.v1")
+
+
+@dataclass(slots=True)
+class OutputStats:
+    published: int = 0
+    put_errors: int = 0
+    status_published: int = 0
+    queries: int = 0
+    query_errors: int = 0
+
+    def as_dict(self) -> dict[str, int]:
+        return {
+            "published": self.published,
+            "put_errors": self.put_errors,
+            "status_published": self.status_published,
+            "queries": self.queries,
+            "query_errors": self.query_errors,
+        }
+
+
+@dataclass(slots=True)
+class _Declared:
+    session: zenoh.Session
+    poses: dict[tuple[str, str], zext.AdvancedPublisher]
+    status: zext.AdvancedPublisher
+    tokens: list[zenoh.LivelinessToken]
+    queryables: list[zenoh.Queryable] = field(default_factory=list)
+
+
+# the loop-side answers the query threads ask for
+StateAnswer = Callable[[], bytes]
+PoseAnswer = Callable[[str], list[tuple[str, bytes]]]  # query key -> [(key, payload)]
+
+
+class ZenohOutput:
+    """Open with `await open()`, publish from the loop, `await close()` on every path."""
+
+    def __init__(
+        self,
+        keys: Keys,
+        components: Sequence[tuple[str, str]],  # (object, component)
+        encoding: Encoding,
+        express: bool,
+        conf: zenoh.Config,
+    ) -> None:
+        self.keys = keys
+        self.components = list(components)
+        self.encoding: Encoding = encoding
+        self.express = express
+        self.conf = conf
+        self.stats = OutputStats()
+        self._d: _Declared | None = None
+        self._threads: list[threading.Thread] = []
+
+    # ------------------------------------------------------------ life cycle
+
+    def _open_sync(self) -> _Declared:
+        session = zenoh.open(self.conf)
+        try:
+            drop = zenoh.CongestionControl.DROP
+            enc = JSON if self.encoding == "json" else POSE_BINARY
+
+            def advanced(key: str, encoding: zenoh.Encoding) -> zext.AdvancedPublisher:
+                return zext.declare_advanced_publisher(
+                    session,
+                    key,
+                    encoding=encoding,
+                    congestion_control=drop,
+                    express=self.express,
+                    cache=zext.CacheConfig(1),
+                    publisher_detection=True,
+                )
+
+            poses = {(o, c): advanced(self.keys.pose(o, c), enc) for o, c in self.components}
+            status = advanced(self.keys.status, JSON)
+            liveliness = session.liveliness()
+            tokens = [liveliness.declare_token(self.keys.alive("daemon"))]
+            for obj in dict.fromkeys(o for o, _ in self.components):
+                tokens.append(liveliness.declare_token(self.keys.alive(obj)))
+            for o, c in self.components:
+                tokens.append(liveliness.declare_token(self.keys.alive(o, c)))
+            return _Declared(session, poses, status, tokens)
+        except BaseException:
+            session.close()
+            raise
+
+    async def open(self, timeout_s: float = 10.0) -> None:
+        self._d = await in_thread(self._open_sync, timeout_s, "hybridd-zenoh-open")
+
+    async def close(self, timeout_s: float = 0.5) -> bool:
+        """Close the session (tokens, publishers, queryables with it); False on time-out."""
+        d, self._d = self._d, None
+        if d is None:
+            return True
+        try:
+            await in_thread(d.session.close, timeout_s, "hybridd-zenoh-close")
+        except TimeoutError:
+            log.warning("the Zenoh session did not close within %.1f s", timeout_s)
+            return False
+        except Exception as exc:  # closing must not fail the shutdown
+            log.warning("closing the Zenoh session: %s", exc)
+        return True
+
+    @property
+    def is_open(self) -> bool:
+        return self._d is not None
+
+    # ------------------------------------------------------------ publishing (loop)
+
+    def put_pose(self, obj: str, component: str, payload: bytes) -> None:
+        d = self._d
+        if d is None:
+            return
+        pub = d.poses.get((obj, component))
+        if pub is None:
+            return
+        try:
+            pub.put(payload)
+            self.stats.published += 1
+        except zenoh.ZError as exc:
+            self.stats.put_errors += 1
+            log.debug("put %s/%s: %s", obj, component, exc)
+
+    def put_status(self, payload: bytes) -> None:
+        d = self._d
+        if d is None:
+            return
+        try:
+            d.status.put(payload)
+            self.stats.status_published += 1
+        except zenoh.ZError as exc:
+            self.stats.put_errors += 1
+            log.debug("put status: %s", exc)
+
+    # ------------------------------------------------------------ queries (threads)
+
+    async def serve(self, state: StateAnswer, poses: PoseAnswer, timeout_s: float = 5.0) -> None:
+        """Declare the queryables and start the threads that answer them."""
+        d = self._d
+        assert d is not None
+        loop = asyncio.get_running_loop()
+
+        def declare() -> list[zenoh.Queryable]:
+            return [
+                d.session.declare_queryable(self.keys.state),
+                d.session.declare_queryable(self.keys.poses),
+            ]
+
+        state_q, pose_q = await in_thread(declare, timeout_s, "hybridd-zenoh-declare")
+        d.queryables += [state_q, pose_q]
+
+        def ask(fn: Callable[[], object]) -> object:
+            fut: concurrent.futures.Future[object] = concurrent.futures.Future()
+
+            def run() -> None:
+                try:
+                    fut.set_result(fn())
+                except BaseException as exc:
+                    fut.set_exception(exc)
+
+            loop.call_soon_threadsafe(run)
+            return fut.result(timeout=2.0)
+
+        def answer_state(q: zenoh.Query) -> None:
+            q.reply(self.keys.state, ask(state), encoding=JSON)  # type: ignore[arg-type]
+
+        def answer_poses(q: zenoh.Query) -> None:
+            key = str(q.key_expr)
+            replies = ask(lambda: poses(key))
+            for k, payload in replies:  # type: ignore[attr-defined]
+                q.reply(k, payload, encoding=JSON if self.encoding == "json" else POSE_BINARY)
+
+        for queryable, answer, name in (
+            (state_q, answer_state, "hybridd-query-state"),
+            (pose_q, answer_poses, "hybridd-query-poses"),
+        ):
+            t = threading.Thread(
+                target=self._serve_forever, args=(queryable, answer), name=name, daemon=True
+            )
+            t.start()
+            self._threads.append(t)
+
+    def _serve_forever(
+        self, queryable: zenoh.Queryable, answer: Callable[[zenoh.Query], None]
+    ) -> None:
+        while True:
+            try:
+                query = queryable.recv()
+            except zenoh.ZError:  # the channel closed with the session
+                return
+            except Exception:
+                return
+            self.stats.queries += 1
+            try:
+                with query:  # leaving the block finalises the replies
+                    answer(query)
+            except RuntimeError:  # the loop is gone: shutting down
+                return
+            except Exception as exc:
+                self.stats.query_errors += 1
+                log.warning("answering %s: %s", query.key_expr, exc)

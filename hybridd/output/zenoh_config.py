@@ -1,0 +1,43 @@
+"""The Zenoh session configuration from the [zenoh] table.
+
+Only the settings a site usually needs are keys of hybridd's file; anything
+else goes in a Zenoh JSON5 file named by `zenoh.config_file`, applied
+first. Timestamping is always on: the advanced publishers (the late-joiner
+cache) need it, and every sample then carries a Zenoh (HLC) timestamp of
+its publication.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import zenoh
+
+from hybridd.config.checks import resolve
+from hybridd.config.model import Zenoh
+
+
+def zenoh_config(z: Zenoh, base_dir: Path) -> zenoh.Config:
+    conf = (
+        zenoh.Config.from_file(str(resolve(base_dir, z.config_file)))
+        if z.config_file
+        else (zenoh.Config())
+    )
+    conf.insert_json5("mode", json.dumps(z.mode))
+    if z.listen:
+        conf.insert_json5("listen/endpoints", json.dumps(z.listen))
+    if z.connect:
+        conf.insert_json5("connect/endpoints", json.dumps(z.connect))
+    conf.insert_json5("scouting/multicast/enabled", json.dumps(z.scouting))
+    conf.insert_json5("scouting/gossip/enabled", json.dumps(z.scouting))
+    conf.insert_json5("timestamping/enabled", "true")
+    tls = z.tls.model_dump()
+    for key, value in tls.items():
+        if isinstance(value, str):
+            conf.insert_json5(
+                f"transport/link/tls/{key}", json.dumps(str(resolve(base_dir, value)))
+            )
+    if z.tls.enable_mtls:
+        conf.insert_json5("transport/link/tls/enable_mtls", "true")
+    return conf

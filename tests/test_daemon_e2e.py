@@ -1,0 +1,289 @@
+"""End to end, all real: `hybridd simulate` and `hybridd run` as child processes, Zenoh on loopback.
+
+One session of about 20 s checks what the daemon issue asks for: READY=1
+and watchdog pings on a real NOTIFY_SOCKET, liveliness tokens that appear and
+disappear with the daemon, every component's poses at the expected rate with
+no gap in their sequence numbers, head and hand positions close to the
+ground truth while the laser sees the fixture, the state and pose
+queryables, an unplugged port in the status within 1 s, a late joiner
+(`hybridd echo` in a third process) getting the last pose of a component
+that no longer publishes, recovery after the replug, and SIGTERM: exit 0
+within 1 s. Zenoh: peer mode, scouting off, tcp/127.0.0.1 on a free port.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import itertools
+import json
+import os
+import signal
+import socket
+import sys
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import uvloop
+import zenoh
+from e2e_helpers import start_simulator, until
+
+from hybridd.config.emulated import emulated_config
+from hybridd.config.toml_out import dumps
+from hybridd.emulator.scenario import Scenario
+from hybridd.output.payload import decode
+
+pytestmark = pytest.mark.e2e
+
+SEED = 3
+SIM_SECONDS = 60.0
+BASE = "hybridd/shopfloor"
+COMPONENTS = ("head", "left_hand", "right_hand")
+TOKENS = {
+    f"{BASE}/@alive/daemon",
+    f"{BASE}/@alive/worker1",
+    *(f"{BASE}/@alive/worker1/{c}" for c in COMPONENTS),
+}
+
+
+def free_tcp_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def test_session(endpoint: str) -> zenoh.Session:
+    conf = zenoh.Config()
+    conf.insert_json5("mode", '"peer"')
+    conf.insert_json5("scouting/multicast/enabled", "false")
+    conf.insert_json5("scouting/gossip/enabled", "false")
+    conf.insert_json5("connect/endpoints", json.dumps([endpoint]))
+    return zenoh.open(conf)
+
+
+test_session.__test__ = False  # not a test
+
+
+class Probe:
+    """The test's Zenoh subscriber (another process than the daemon)."""
+
+    def __init__(self, endpoint: str) -> None:
+        self.session = test_session(endpoint)
+        self.lock = threading.Lock()
+        self.poses: list[tuple[int, object]] = []  # (arrival monotonic ns, PoseMessage)
+        self.status: list[tuple[float, dict]] = []  # (arrival monotonic s, document)
+        self.alive: list[tuple[str, str]] = []  # (PUT|DELETE, key)
+        s = self.session
+        self._subs = [
+            s.declare_subscriber(f"{BASE}/*/*/pose", self._on_pose),
+            s.declare_subscriber(f"{BASE}/status", self._on_status),
+            s.liveliness().declare_subscriber(f"{BASE}/@alive/**", self._on_alive, history=True),
+        ]
+
+    def _on_pose(self, sample: zenoh.Sample) -> None:
+        m = decode(sample.payload.to_bytes(), str(sample.key_expr))
+        with self.lock:
+            self.poses.append((time.monotonic_ns(), m))
+
+    def _on_status(self, sample: zenoh.Sample) -> None:
+        with self.lock:
+            self.status.append((time.monotonic(), json.loads(sample.payload.to_bytes())))
+
+    def _on_alive(self, sample: zenoh.Sample) -> None:
+        kind = "PUT" if sample.kind == zenoh.SampleKind.PUT else "DELETE"
+        with self.lock:
+            self.alive.append((kind, str(sample.key_expr)))
+
+    def alive_now(self) -> set[str]:
+        live: set[str] = set()
+        with self.lock:
+            for kind, key in self.alive:
+                (live.add if kind == "PUT" else live.discard)(key)
+        return live
+
+    def poses_of(self, component: str, since_ns: int = 0) -> list:
+        with self.lock:
+            return [m for t, m in self.poses if m.component == component and t >= since_ns]
+
+    def status_since(self, t_s: float) -> list[dict]:
+        with self.lock:
+            return [d for t, d in self.status if t >= t_s]
+
+    def close(self) -> None:
+        self.session.close()
+
+
+def notify_socket(path: Path) -> socket.socket:
+    s = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
+    s.bind(str(path))
+    s.setblocking(False)
+    return s
+
+
+def drain(sock: socket.socket, into: list[str]) -> list[str]:
+    with contextlib.suppress(BlockingIOError):
+        while True:
+            into.extend(sock.recv(4096).decode().split("\n"))
+    return into
+
+
+def t0_ns_of(truth_path: Path) -> int:
+    with open(truth_path) as fh:
+        return int(json.loads(fh.readline())["t0_ns"])
+
+
+def position_errors_mm(poses: list, t0_ns: int, part: str, scenario: Scenario) -> np.ndarray:
+    t_s = np.array([(m.t_mono_ns - t0_ns) / 1e9 for m in poses])
+    truth = scenario.body(t_s)[part][:, :3, 3]
+    return np.linalg.norm(np.array([m.pos_m for m in poses]) - truth, axis=1) * 1e3
+
+
+def test_daemon_end_to_end(tmp_path):
+    port = free_tcp_port()
+    endpoint = f"tcp/127.0.0.1:{port}"
+
+    async def main() -> dict:
+        sim = await start_simulator(
+            tmp_path / "sim", "--seconds", str(SIM_SECONDS), "--seed", str(SEED)
+        )
+        cfg_path = tmp_path / "hybridd.toml"
+        cfg_path.write_text(dumps(emulated_config(sim.ports, listen=[endpoint], encoding="binary")))
+        notify = notify_socket(tmp_path / "notify")
+        messages: list[str] = []  # read as they come: a datagram queue holds only ~10
+        asyncio.get_running_loop().add_reader(notify.fileno(), drain, notify, messages)
+        env = {**os.environ, "NOTIFY_SOCKET": str(tmp_path / "notify"), "WATCHDOG_USEC": "600000"}
+        log = open(tmp_path / "daemon.log", "wb")  # noqa: SIM115
+        probe = Probe(endpoint)
+        daemon = await asyncio.create_subprocess_exec(
+            sys.executable, "-m", "hybridd", "run", "--config", str(cfg_path),
+            env=env, stdout=log, stderr=log,
+        )  # fmt: skip
+        out: dict = {}
+        try:
+            await until(lambda: "READY=1" in messages, 30, "READY=1")
+            await until(lambda: probe.alive_now() == TOKENS, 5, "liveliness tokens")
+
+            # rates and sequence numbers, over 3 s of streaming
+            t_a = time.monotonic_ns()
+            await asyncio.sleep(3.0)  # the measurement window itself, not a synchronisation
+            t_b = time.monotonic_ns()
+            window = {
+                c: [m for m in probe.poses_of(c, t_a) if m.t_mono_ns < t_b] for c in COMPONENTS
+            }
+            out["rates"] = {c: len(v) / ((t_b - t_a) / 1e9) for c, v in window.items()}
+            out["gaps"] = {
+                c: sum(b.seq - a.seq - 1 for a, b in itertools.pairwise(v))
+                for c, v in window.items()
+            }
+            out["window"] = window
+
+            # queryables: latest poses, and the whole state with the configuration
+            replies = list(probe.session.get(f"{BASE}/worker1/*/pose", timeout=2.0))
+            out["pose_query"] = sorted(str(r.ok.key_expr) for r in replies if r.ok)
+            (state,) = [r.ok for r in probe.session.get(f"{BASE}/state", timeout=2.0) if r.ok]
+            out["state"] = json.loads(state.payload.to_bytes())
+
+            # unplug the magnetic tracker: the status says so within 1 s
+            t_unplug = time.monotonic()
+            await sim.command("unplug magnetic")
+
+            def unplugged() -> bool:
+                return any(
+                    d["ports"]["worker1/magnetic"]["state"] != "streaming"
+                    for d in probe.status_since(t_unplug)
+                )
+
+            out["unplug_seen_s"] = await until(unplugged, 3, "the unplug in the status")
+            last_hand = probe.poses_of("left_hand")[-1]
+            # a late joiner in another process gets the last left-hand pose from the cache
+            echo = await asyncio.create_subprocess_exec(
+                sys.executable, "-m", "hybridd", "echo", f"{BASE}/worker1/left_hand/pose",
+                "--connect", endpoint, "--no-scouting", "--count", "1", "--seconds", "10",
+                stdout=asyncio.subprocess.PIPE,
+            )  # fmt: skip
+            echo_out, _ = await asyncio.wait_for(echo.communicate(), 20)
+            out["echo"] = echo_out.decode()
+            out["last_hand_seq"] = last_hand.seq
+
+            # replug: the port streams again and the hands come back
+            await sim.command("replug magnetic")
+            t_replug = time.monotonic()
+            await until(
+                lambda: any(
+                    d["ports"]["worker1/magnetic"]["state"] == "streaming"
+                    and d["ports"]["worker1/magnetic"]["reconnects"] >= 1
+                    for d in probe.status_since(t_replug)
+                ),
+                10,
+                "the magnetic port streaming again",
+            )
+            await until(
+                lambda: probe.poses_of("left_hand")[-1].seq > last_hand.seq, 5, "hand poses again"
+            )
+            out["final_status"] = probe.status_since(0)[-1]
+
+            # SIGTERM: exit 0 within 1 s, tokens gone, STOPPING=1 sent
+            t_term = time.monotonic()
+            daemon.send_signal(signal.SIGTERM)
+            out["rc"] = await asyncio.wait_for(daemon.wait(), 10)
+            out["exit_s"] = time.monotonic() - t_term
+            await until(lambda: probe.alive_now() == set(), 3, "liveliness tokens to disappear")
+            drain(notify, messages)
+            out["notify"] = messages
+            out["t0_ns"] = t0_ns_of(sim.truth_path)
+        finally:
+            if daemon.returncode is None:
+                daemon.kill()
+                await daemon.wait()
+            probe.close()
+            asyncio.get_running_loop().remove_reader(notify.fileno())
+            notify.close()
+            log.close()
+            await sim.stop()
+        return out
+
+    out = uvloop.run(main())
+    daemon_log = (tmp_path / "daemon.log").read_text()
+    assert "Traceback" not in daemon_log, daemon_log
+
+    # systemd protocol
+    assert out["notify"].count("WATCHDOG=1") >= 5, out["notify"]
+    assert "STOPPING=1" in out["notify"], (out["notify"][-6:], out["rc"], out["exit_s"])
+
+    # rates: hands every 3 slots of 5 ms; the head at each reference reading and laser cycle
+    rates = out["rates"]
+    assert rates["left_hand"] == pytest.approx(200 / 3, rel=0.1), rates
+    assert rates["right_hand"] == pytest.approx(200 / 3, rel=0.1), rates
+    assert 60 < rates["head"] < 115, rates
+    for c, gaps in out["gaps"].items():
+        assert gaps <= 0.005 * len(out["window"][c]), (c, gaps)
+
+    # accuracy, loose: the fusion is tuned elsewhere
+    scenario = Scenario("default", seconds=SIM_SECONDS, seed=SEED, receivers=3)
+    for comp, part, bound_mm in (("head", "fixture", 20), ("left_hand", "rx2", 30)):
+        seen = [m for m in out["window"][comp] if m.source == "laser"]
+        assert len(seen) > 50, comp
+        err = position_errors_mm(seen, out["t0_ns"], part, scenario)
+        assert np.median(err) < bound_mm, (comp, np.median(err))
+
+    # queryables
+    assert out["pose_query"] == [f"{BASE}/worker1/{c}/pose" for c in sorted(COMPONENTS)]
+    state = out["state"]
+    assert state["config"]["object"][0]["magnetic"]["addresses"] == [1, 2, 3]
+    assert set(state["poses"]["worker1"]) == set(COMPONENTS)
+    assert state["status"]["ports"]["laser"]["state"] == "streaming"
+
+    # unplug seen within 1 s; the late joiner got the cached last pose
+    assert out["unplug_seen_s"] < 1.0
+    echoed = json.loads(out["echo"].splitlines()[0])
+    assert echoed["component"] == "left_hand" and echoed["seq"] == out["last_hand_seq"]
+
+    final = out["final_status"]
+    assert final["queue"]["dropped"] == 0 and final["tracker"]["errors"] == 0
+    assert final["ports"]["worker1/magnetic"]["reconnects"] >= 1
+
+    assert out["rc"] == 0
+    assert out["exit_s"] < 1.0, out["exit_s"]
