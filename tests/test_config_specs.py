@@ -112,3 +112,19 @@ def test_generated_configs_read_back_exactly():
     cfg, problems = parse_config(text)
     assert problems == [] and cfg is not None
     assert [c.name for c in cfg.object[0].component] == ["left_hand", "right_hand", "rx4", "rx5"]
+
+
+@pytest.mark.parametrize(
+    ("mode", "cls"),
+    [("hybrid", "ObjectEstimator"), ("paper", "PaperEstimator"), ("hold", "HoldEstimator")],
+)
+def test_estimator_mode_picks_the_estimator(tmp_path, mode, cls):
+    from hybridd.config.load import Loaded
+    from hybridd.daemon.app import Daemon
+
+    text = EXAMPLE.read_text().replace('mode = "hybrid"', f'mode = "{mode}"')
+    cfg, problems = parse_config(text)
+    assert not problems and cfg is not None
+    daemon = Daemon(Loaded(cfg, EXAMPLE, []))
+    (est,) = daemon.tracker.estimators.values()
+    assert type(est).__name__ == cls

@@ -157,7 +157,11 @@ class MagneticNoise(Strict):
 
 
 class Estimator(Strict):
-    mode: Literal["hybrid"] = Field(default="hybrid", description="the fusion; 'hybrid' only")
+    mode: Literal["hybrid", "paper", "hold"] = Field(
+        default="hybrid",
+        description="the fusion: 'hybrid' (hybridd's estimator), 'paper' (the seed paper's "
+        "scheme, for comparison), 'hold' (hold the last laser pose through an outage)",
+    )
     laser_sigma_mm: float = Field(default=0.2, gt=0, description="laser noise per axis per PT")
     laser_fresh_ms: float = Field(
         default=50.0, gt=0, description="the laser counts as seeing an object this long after a fix"

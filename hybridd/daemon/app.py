@@ -32,6 +32,7 @@ from hybridd.daemon.publisher import PosePublisher
 from hybridd.daemon.sd_notify import Notifier, watchdog_interval_s
 from hybridd.daemon.status import status_document, summary
 from hybridd.drivers import make_driver
+from hybridd.fusion.modes import make_estimator
 from hybridd.fusion.tracker import Tracker
 from hybridd.output.keys import Keys
 from hybridd.output.publisher import ZenohOutput
@@ -57,7 +58,12 @@ class Daemon:
         self.cfg = cfg
         self.config_path = loaded.path
         self.plan = plan(cfg, loaded.base_dir)
-        self.tracker = Tracker(self.plan.lasers, self.plan.objects)
+        mode = "hybridd" if cfg.estimator.mode == "hybrid" else cfg.estimator.mode
+        self.tracker = Tracker(
+            self.plan.lasers,
+            self.plan.objects,
+            estimator_factory=lambda name, c: make_estimator(mode, name, c),  # type: ignore[arg-type,return-value]
+        )
         self.pipeline = PosePipeline(self.tracker, cfg.output.queue_size)
         self.keys = Keys(cfg.zenoh.key_prefix, cfg.site.name)
         self.components: dict[tuple[str, str], ComponentState] = {}

@@ -52,7 +52,9 @@ def status_document(d: Daemon, now_ns: int, cpu: Mapping[str, float]) -> dict[st
     objects = {}
     for spec in d.plan.objects:
         est = d.tracker.estimators[spec.name]
-        los, outage_ms = est.source_at(now_ns)
+        # the baselines (estimator mode paper / hold) report less than hybridd's estimator
+        source_at = getattr(est, "source_at", None)
+        los, outage_ms = source_at(now_ns) if source_at else ("unknown", math.inf)
         comps = {}
         for (obj, comp), cs in d.components.items():
             if obj != spec.name:
@@ -69,7 +71,11 @@ def status_document(d: Daemon, now_ns: int, cpu: Mapping[str, float]) -> dict[st
             "los": los,
             "outage_ms": _finite(outage_ms),
             "poses": d.tracker.stats.per_object.get(spec.name, 0),
-            "estimator": dataclasses.asdict(est.stats),
+            "estimator": (
+                dataclasses.asdict(est.stats)
+                if dataclasses.is_dataclass(getattr(est, "stats", None))
+                else {}
+            ),
             "components": comps,
         }
     ts = d.tracker.stats
