@@ -37,10 +37,11 @@ from hybridd.fusion.observations import (
     PoseEstimate,
     Source,
 )
-from hybridd.fusion.so3 import skew
 from hybridd.geometry.fixture import FixtureGeometry, TooFewTranspondersError
 
 _DIAG3 = np.arange(3)
+_ROT6 = np.diag([1.0, 1.0, 1.0, 0.0, 0.0, 0.0])
+_POS6 = np.diag([0.0, 0.0, 0.0, 1.0, 1.0, 1.0])
 
 
 def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -124,6 +125,9 @@ class ObjectEstimator:
         self.last_head_ns = -1
         self.stats = EstimatorStats()
         self._pt_index = {pid: i for i, pid in enumerate(config.fixture.ids)}
+        self._tx_cache_key: tuple[int, int] | None = None
+        self._tx_cache: tuple = ()
+        self._J = np.eye(6)  # d(component pose)/d(transmitter pose), lever arm filled per use
         pts = config.fixture.pts_fixture_m
         self._pt_dist = np.linalg.norm(pts[:, None, :] - pts[None, :, :], axis=2)
 
@@ -304,37 +308,50 @@ class ObjectEstimator:
             return []
         return [self._component_estimate(self.config.components[obs.address], comp, obs.t_ns)]
 
+    def _tx_blocks(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, float, float]:
+        """The transmitter's pose block, pose-velocity coupling and velocity block, and its
+        process noise densities; cached per filter step (every component reading uses them)."""
+        f = self.filter
+        key = (f.t_ns, f.version)
+        if self._tx_cache_key != key:
+            P = f.P
+            cross = P[T_POSE, T_VEL]
+            n, m = f.noise, f.tx_moving
+            self._tx_cache = (
+                P[T_POSE, T_POSE].copy(),
+                cross + cross.T,
+                P[T_VEL, T_VEL].copy(),
+                n.tx_accel_still + m * (n.tx_accel_moving - n.tx_accel_still),
+                n.tx_angacc_still + m * (n.tx_angacc_moving - n.tx_angacc_still),
+            )
+            self._tx_cache_key = key
+        return self._tx_cache
+
     def _component_estimate(self, name: str, comp: ComponentFilter, t_ns: int) -> PoseEstimate:
         f = self.filter
         assert f.tx is not None
         dt = (t_ns - f.t_ns) * 1e-9
-        P = f.P
-        P_tx = P[T_POSE, T_POSE]  # transmitter [rotation, position]
+        P_pose, cross2, P_vel, qa, qw = self._tx_blocks()
         if dt > 0:
             tx = f.tx.predicted(dt)
             # the pose block grown to t_ns as the filter's prediction would grow it
-            n, m = f.noise, f.tx_moving
-            qa = n.tx_accel_still + m * (n.tx_accel_moving - n.tx_accel_still)
-            qw = n.tx_angacc_still + m * (n.tx_angacc_moving - n.tx_angacc_still)
-            cross = P[T_POSE, T_VEL]
-            P_tx = P_tx + dt * (cross + cross.T) + (dt * dt) * P[T_VEL, T_VEL]
             d3 = dt**3 / 3.0
-            P_tx[_DIAG3, _DIAG3] += qw * d3
-            P_tx[_DIAG3 + 3, _DIAG3 + 3] += qa * d3
+            P_tx = P_pose + dt * cross2 + (dt * dt) * P_vel + (qw * d3) * _ROT6 + (qa * d3) * _POS6
         else:
             tx = f.tx
+            P_tx = P_pose
         body, var_rot, var_pos = comp.predicted(t_ns)
-        R_wc = tx.R @ body.R
-        lever = tx.R @ body.p
+        R_tx = tx.R
+        R_wc = R_tx @ body.R
+        lever = R_tx @ body.p
         p_wc = tx.p + lever
-        v_wc = tx.v + _cross(tx.w, lever) + tx.R @ body.v
-        w_wc = tx.w + tx.R @ body.w
-        J_tx = np.eye(6)
-        J_tx[3:, :3] = -skew(lever)
-        cov = J_tx @ P_tx @ J_tx.T
+        v_wc = tx.v + _cross(tx.w, lever) + R_tx @ body.v
+        w_wc = tx.w + R_tx @ body.w
+        J = self._J
+        lx, ly, lz = float(lever[0]), float(lever[1]), float(lever[2])
+        J[3, 1], J[3, 2], J[4, 0], J[4, 2], J[5, 0], J[5, 1] = lz, -ly, -lz, lx, ly, -lx
         # the component's own covariance is isotropic per block: rotating it changes nothing
-        cov[_DIAG3, _DIAG3] += var_rot
-        cov[_DIAG3 + 3, _DIAG3 + 3] += var_pos
+        cov = J @ P_tx @ J.T + var_rot * _ROT6 + var_pos * _POS6
         return self._estimate(name, t_ns, R_wc, p_wc, v_wc, w_wc, cov)
 
     # ------------------------------------------------------------ outputs

@@ -110,6 +110,7 @@ class ObjectFilter:
         self.tx_moving = 1.0  # 0 still .. 1 walking, from the transmitter's speed
         self.freeze_motion = False  # during an outage the motion class is not re-estimated
         self._updates = 0
+        self.version = 0  # bumped whenever P changes (outputs cache what they derive from it)
         self.drift_rot_var = 0.0  # unobservable transmitter drift in an outage, per axis
         self.drift_pos_var = 0.0
 
@@ -149,12 +150,14 @@ class ObjectFilter:
         self.fixture = None if f is None else f.copy()
         self.tx = None if t is None else t.copy()
         self.P = P.copy()
+        self.version += 1
         self.t_ns = t_ns
         self.tx_moving = moving
         self.freeze_motion = freeze
 
     def init_fixture(self, t_ns: int, R_wf: np.ndarray, p_wf: np.ndarray, cov6: np.ndarray) -> None:
         """Start (or restart) the fixture at a laser registration; velocities unknown."""
+        self.version += 1
         self.fixture = Body(R_wf.copy(), p_wf.copy(), np.zeros(3), np.zeros(3))
         self.P[FIX, :] = 0.0
         self.P[:, FIX] = 0.0
@@ -175,6 +178,7 @@ class ObjectFilter:
         self, R_tx_refrx: np.ndarray, p_tx_refrx: np.ndarray, sig_p: float, sig_r: float
     ) -> None:
         """Place the transmitter from one reference reading and the current fixture."""
+        self.version += 1
         assert self.fixture is not None
         f = self.fixture
         R_w_refrx = f.R @ self.R_X
@@ -247,6 +251,7 @@ class ObjectFilter:
                 n.tx_angacc_still + m * (n.tx_angacc_moving - n.tx_angacc_still),
             )
         self.P = F @ self.P @ F.T + Q
+        self.version += 1
         if self.tx is not None and self.freeze_motion:
             self._bounded_drift(dt)
         self.t_ns = t_ns
@@ -301,6 +306,7 @@ class ObjectFilter:
             P = P - K @ PHt.T
         dx = K @ y
         self.P = 0.5 * (P + P.T)
+        self.version += 1
         self.inject(dx)
 
     def inject(self, dx: np.ndarray) -> None:

@@ -38,6 +38,9 @@ class EnvelopeFit:
         self.slope = self.nominal  # host ns per device unit
         self.offset_ns = 0.0  # host - origin_host at device origin, on the envelope
         self._since_fit = 0
+        # a refit sorts the window: for long windows, now and then is enough (the slope
+        # moves with the crystal's temperature, over minutes)
+        self._refit_every = max(REFIT_EVERY, window // 16)
 
     @property
     def ready(self) -> bool:
@@ -59,7 +62,7 @@ class EnvelopeFit:
         self._i = (self._i + 1) % self._window
         self._n = min(self._n + 1, self._window)
         self._since_fit += 1
-        if self._n <= 8 or self._since_fit >= REFIT_EVERY:
+        if self._n <= 8 or self._since_fit >= self._refit_every:
             self._fit()
         else:  # between refits, a new earliest arrival pulls the line down at once
             resid = (host_ns - self._origin_host) - self.slope * (device_t - self._origin_dev)
