@@ -19,7 +19,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from hybridd.emulator.line import Line, LineNoise
+from hybridd.emulator.device import EmulatedDevice, Output
+from hybridd.emulator.line import LineNoise
 from hybridd.emulator.measurements import LaserBlock, sample_laser
 from hybridd.emulator.prefetch import BlockCache
 from hybridd.emulator.scenario import Scenario
@@ -27,14 +28,6 @@ from hybridd.emulator.truth import TruthWriter
 from hybridd.protocols.lbt1.device import LaserControllerProtocol
 
 BLOCK = 64  # epochs sampled per vectorised call
-
-
-@dataclass(frozen=True, slots=True)
-class Output:
-    """Bytes to write, and when their last byte leaves the line (host ns)."""
-
-    t_write_ns: int
-    data: bytes
 
 
 @dataclass(frozen=True, slots=True)
@@ -46,7 +39,7 @@ class LaserTiming:
     clock_offset_us: int = 1_234_567_890  # controller clock at power-up
 
 
-class EmulatedLaserController:
+class EmulatedLaserController(EmulatedDevice):
     """One controller with its beacon pair, seeing the scenario's fixture PTs."""
 
     def __init__(
@@ -63,17 +56,11 @@ class EmulatedLaserController:
         name: str = "laser",
         executor: Executor | None = None,
     ) -> None:
-        self.scenario = scenario
-        self.t0_ns = t0_ns
-        self.rng = rng
-        # line noise draws apart from the readings: those run ahead in a worker thread
-        self.noise_rng = np.random.default_rng(int(rng.integers(2**63)))
+        super().__init__(
+            scenario, t0_ns=t0_ns, rng=rng, baudrate=baudrate, noise=noise, truth=truth, name=name
+        )
         self.timing = timing or LaserTiming()
-        self.noise = noise or LineNoise()
-        self.truth = truth or TruthWriter(None)
         self.pt_ids = pt_ids
-        self.name = name
-        self.line = Line(baudrate)
         self.proto = LaserControllerProtocol(period_us=self.timing.period_us)
         self._blocks: BlockCache[LaserBlock] = BlockCache(self._sample_block, BLOCK, executor)
         self.cycles_sent = 0

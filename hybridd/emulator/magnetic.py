@@ -17,8 +17,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from hybridd.emulator.laser import Output
-from hybridd.emulator.line import Line, LineNoise
+from hybridd.emulator.device import EmulatedDevice, Output
+from hybridd.emulator.line import LineNoise
 from hybridd.emulator.measurements import MagneticBlock, sample_magnetic
 from hybridd.emulator.prefetch import BlockCache
 from hybridd.emulator.scenario import Scenario
@@ -35,7 +35,7 @@ class MagneticTiming:
     measure_to_slot_end_ns: int = 2_500_000  # the reading's instant lies mid-slot
 
 
-class EmulatedMagneticTracker:
+class EmulatedMagneticTracker(EmulatedDevice):
     """A MotionStar-like flock; addresses are the receivers' FBB addresses."""
 
     def __init__(
@@ -53,17 +53,11 @@ class EmulatedMagneticTracker:
         model_id: str = "MOTIONSTAR",
         executor: Executor | None = None,
     ) -> None:
-        self.scenario = scenario
-        self.t0_ns = t0_ns
-        self.rng = rng
-        # line noise draws apart from the readings: those run ahead in a worker thread
-        self.noise_rng = np.random.default_rng(int(rng.integers(2**63)))
+        super().__init__(
+            scenario, t0_ns=t0_ns, rng=rng, baudrate=baudrate, noise=noise, truth=truth, name=name
+        )
         self.addresses = tuple(addresses or scenario.addresses)
         self.timing = timing or MagneticTiming()
-        self.noise = noise or LineNoise()
-        self.truth = truth or TruthWriter(None)
-        self.name = name
-        self.line = Line(baudrate)
         self.proto = AscensionDeviceProtocol(list(self.addresses), model_id=model_id)
         self.records_sent = 0
         self.records_dropped = 0

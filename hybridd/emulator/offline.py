@@ -16,7 +16,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from hybridd.emulator.laser import Output
+from hybridd.emulator.device import Output
 from hybridd.emulator.shopfloor import (
     POSE_RATE_HZ,
     Device,

@@ -21,7 +21,8 @@ from pathlib import Path
 
 import numpy as np
 
-from hybridd.emulator.laser import EmulatedLaserController, Output
+from hybridd.emulator.device import Output
+from hybridd.emulator.laser import EmulatedLaserController
 from hybridd.emulator.line import LineNoise
 from hybridd.emulator.magnetic import EmulatedMagneticTracker
 from hybridd.emulator.pty_link import PtyLink
