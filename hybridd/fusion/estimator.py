@@ -83,7 +83,7 @@ class EstimatorConfig:
     head_from_laser: bool = True
     head_process: ProcessNoise = field(
         default_factory=lambda: ProcessNoise(
-            fixture_accel=0.1, fixture_angacc=2.0, fixture_jerk=50.0, fixture_angjerk=500.0
+            fixture_accel=0.03, fixture_angacc=0.5, fixture_jerk=20.0, fixture_angjerk=150.0
         )
     )
 
