@@ -35,6 +35,13 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     p.add_argument("--config", "-c", type=Path, required=True, help="the configuration file")
+    p.add_argument(
+        "--record",
+        type=Path,
+        default=None,
+        metavar="FILE",
+        help="also write every record and pose to a capture file (hybridd replay)",
+    )
     p.set_defaults(func=run)
 
 
@@ -55,7 +62,7 @@ def load_for_run(path: Path) -> Loaded | int:
     return loaded
 
 
-async def _main(loaded: Loaded) -> tuple[int, bool]:
+async def _main(loaded: Loaded, record: Path | None = None) -> tuple[int, bool]:
     from hybridd.daemon.app import Daemon  # zenoh is imported only when running
 
     stop = asyncio.Event()
@@ -63,11 +70,18 @@ async def _main(loaded: Loaded) -> tuple[int, bool]:
     for sig in (signal.SIGINT, signal.SIGTERM):
         loop.add_signal_handler(sig, stop.set)
     daemon = Daemon(loaded)
+    if record is not None:
+        from hybridd.recording.capture import CaptureWriter
+
+        daemon.pipeline.recorder = CaptureWriter(record, loaded.path.read_text(), loaded.base_dir)
     try:
         rc = await daemon.run(stop)
     except BaseExceptionGroup as eg:
         log.error("the daemon failed", exc_info=eg)
         rc = 1
+    finally:
+        if daemon.pipeline.recorder is not None:
+            daemon.pipeline.recorder.close()
     return rc, daemon.closed_cleanly
 
 
@@ -76,7 +90,7 @@ def run(args: argparse.Namespace) -> int:
     if isinstance(loaded, int):
         return loaded
     logging.getLogger("hybridd").setLevel(min(logging.getLogger().level, logging.INFO))
-    rc, clean = run_loop(_main(loaded))
+    rc, clean = run_loop(_main(loaded, args.record))
     if not clean:  # a Zenoh session that would not close would hang interpreter exit
         sys.stdout.flush()
         sys.stderr.flush()

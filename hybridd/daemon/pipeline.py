@@ -18,6 +18,7 @@ from dataclasses import dataclass, field
 
 from hybridd.fusion.observations import PoseEstimate
 from hybridd.fusion.tracker import Tracker
+from hybridd.recording.capture import CaptureWriter
 from hybridd.transport.stats import SourceTiming
 
 log = logging.getLogger("hybridd.daemon")
@@ -59,13 +60,19 @@ class PosePipeline:
         self.tracker_errors = 0
         self.wake = asyncio.Event()
         self._last_discarded: dict[str, int] = {}
+        self.recorder: CaptureWriter | None = None  # `hybridd run --record FILE`
 
     def on_record(self, port: str, record: object, discarded_bytes: int) -> None:
         """One decoded record from `port`; `discarded_bytes` is its decoder's counter now."""
         lost = discarded_bytes != self._last_discarded.get(port, discarded_bytes)
         self._last_discarded[port] = discarded_bytes
+        rec = self.recorder
+        if rec is not None:
+            rec.record(port, record, lost)  # type: ignore[arg-type]
         try:
             poses = self.tracker.on_record(port, record, maybe_lost=lost)
+            if rec is not None:
+                rec.poses(poses)
         except Exception:
             self.tracker_errors += 1
             if self.tracker_errors <= 10 or self.tracker_errors % 1000 == 0:
@@ -87,3 +94,5 @@ class PosePipeline:
         """The device on `port` (re)starts: its clock mapping and loss detection start again."""
         self.tracker.reset_port(port)
         self._last_discarded.pop(port, None)
+        if self.recorder is not None:
+            self.recorder.reset(port)

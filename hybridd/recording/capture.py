@@ -1,0 +1,154 @@
+"""The capture file: every record the tracker was fed, and every pose it gave, in order.
+
+JSON lines, `hybridd-capture/1`: a `header` (the configuration file's text,
+so a replay needs nothing else), then in arrival order `laser` and
+`magnetic` records exactly as decoded (with the port they came from and the
+decoder's "bytes were lost" flag), `reset` when a port's device was
+restarted (its clock mapping starts again), and `pose` for every pose the
+live tracker produced. Floats are written with Python's shortest
+round-tripping repr, so a replay feeds the tracker the very same numbers and
+must give the very same poses, bit for bit (the estimator reads no clock).
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Iterator
+from pathlib import Path
+from typing import IO
+
+import numpy as np
+
+from hybridd.fusion.observations import PoseEstimate
+from hybridd.records import LaserCycle, MagneticRecord, TransponderFix
+
+FORMAT = "hybridd-capture/1"
+
+
+def record_json(port: str, rec: LaserCycle | MagneticRecord, lost: bool) -> dict[str, object]:
+    if isinstance(rec, LaserCycle):
+        return {
+            "type": "laser",
+            "port": port,
+            "lost": lost,
+            "seq": rec.seq,
+            "t_us": rec.t_us,
+            "t_device_us": rec.t_device_us,
+            "t_rx_ns": rec.t_rx_ns,
+            "lost_cycles": rec.lost_cycles,
+            "wire_bytes": rec.wire_bytes,
+            "fixes": [[f.pt_id, f.status, list(f.pos_m) if f.pos_m else None] for f in rec.fixes],
+        }
+    return {
+        "type": "magnetic",
+        "port": port,
+        "lost": lost,
+        "address": rec.address,
+        "pos_m": list(rec.pos_m),
+        "quat_wxyz": list(rec.quat_wxyz),
+        "t_rx_ns": rec.t_rx_ns,
+        "button": rec.button,
+    }
+
+
+def record_from_json(d: dict) -> LaserCycle | MagneticRecord:
+    if d["type"] == "laser":
+        fixes = tuple(
+            TransponderFix(int(i), st, None if p is None else (p[0], p[1], p[2]))
+            for i, st, p in d["fixes"]
+        )
+        return LaserCycle(
+            d["seq"],
+            d["t_us"],
+            d["t_device_us"],
+            fixes,
+            d["t_rx_ns"],
+            d["lost_cycles"],
+            d["wire_bytes"],
+        )
+    p, q = d["pos_m"], d["quat_wxyz"]
+    return MagneticRecord(
+        d["address"], (p[0], p[1], p[2]), (q[0], q[1], q[2], q[3]), d["t_rx_ns"], d["button"]
+    )
+
+
+def pose_json(p: PoseEstimate) -> dict[str, object]:
+    return {
+        "type": "pose",
+        "object": p.object,
+        "component": p.component,
+        "t_ns": p.t_ns,
+        "R": p.R_world.ravel().tolist(),
+        "p_m": p.p_world_m.tolist(),
+        "cov": p.cov.ravel().tolist(),
+        "source": p.source,
+        "accuracy_ok": p.accuracy_ok,
+    }
+
+
+def same_pose(p: PoseEstimate, d: dict) -> bool:
+    """Is `p` the pose recorded as `d`, to the last bit?"""
+    return (
+        p.object == d["object"]
+        and p.component == d["component"]
+        and p.t_ns == d["t_ns"]
+        and p.source == d["source"]
+        and p.accuracy_ok == d["accuracy_ok"]
+        and np.array_equal(p.R_world.ravel(), d["R"])
+        and np.array_equal(p.p_world_m, d["p_m"])
+        and np.array_equal(p.cov.ravel(), d["cov"])
+    )
+
+
+class CaptureWriter:
+    """Appends a session to a capture file."""
+
+    def __init__(self, path: str | Path, config_text: str, config_dir: str | Path = ".") -> None:
+        self.path = Path(path)
+        self._fh: IO[str] = open(self.path, "w", buffering=1 << 16)  # noqa: SIM115
+        self._write(
+            {
+                "type": "header",
+                "format": FORMAT,
+                "config": config_text,
+                "config_dir": str(Path(config_dir).resolve()),
+            }
+        )
+        self.records = 0
+
+    def _write(self, d: dict[str, object]) -> None:
+        self._fh.write(json.dumps(d, separators=(",", ":")))
+        self._fh.write("\n")
+
+    def record(self, port: str, rec: LaserCycle | MagneticRecord, lost: bool) -> None:
+        self._write(record_json(port, rec, lost))
+        self.records += 1
+
+    def reset(self, port: str) -> None:
+        self._write({"type": "reset", "port": port})
+
+    def poses(self, poses: list[PoseEstimate]) -> None:
+        for p in poses:
+            self._write(pose_json(p))
+
+    def close(self) -> None:
+        if not self._fh.closed:
+            self._fh.close()
+
+
+def read_capture(path: str | Path) -> tuple[dict, Iterator[dict]]:
+    """The header and an iterator over the rest of a capture."""
+    fh = open(path)  # noqa: SIM115
+    first = fh.readline()
+    header = json.loads(first) if first.strip() else {}
+    if header.get("format") != FORMAT:
+        fh.close()
+        raise ValueError(f"{path}: not a {FORMAT} capture")
+
+    def events() -> Iterator[dict]:
+        with fh:
+            for line in fh:
+                if line.strip():
+                    yield json.loads(line)
+
+    return header, events()

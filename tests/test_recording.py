@@ -1,0 +1,94 @@
+"""Record a live daemon session and replay it: the same poses, bit for bit."""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import signal
+import socket
+import subprocess
+import sys
+
+import uvloop
+from e2e_helpers import start_simulator, until
+
+from hybridd.config.emulated import emulated_config
+from hybridd.config.toml_out import dumps
+from hybridd.recording.capture import read_capture
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _records_in(path) -> int:
+    if not path.exists():
+        return 0
+    with open(path) as fh:
+        return sum(1 for line in fh if '"type":"magnetic"' in line)
+
+
+def test_replay_of_a_recorded_session_gives_the_live_poses(tmp_path):
+    capture = tmp_path / "session.jsonl"
+
+    async def main() -> int:
+        sim = await start_simulator(tmp_path / "sim", "--seconds", "40", "--seed", "12")
+        cfg = tmp_path / "hybridd.toml"
+        cfg.write_text(dumps(emulated_config(sim.ports, listen=[f"tcp/127.0.0.1:{_free_port()}"])))
+        daemon = await asyncio.create_subprocess_exec(
+            sys.executable,
+            "-m",
+            "hybridd",
+            "run",
+            "--config",
+            str(cfg),
+            "--record",
+            str(capture),
+            stdout=asyncio.subprocess.DEVNULL,
+            stderr=asyncio.subprocess.DEVNULL,
+        )
+        # the capture is buffered: wait for a good part of a few seconds of records to land
+        await until(lambda: _records_in(capture) > 1000, 40.0, "records in the capture")
+        daemon.send_signal(signal.SIGTERM)
+        rc = await asyncio.wait_for(daemon.wait(), 10.0)
+        await sim.stop()
+        return rc
+
+    assert uvloop.run(main()) == 0
+    header, events = read_capture(capture)
+    assert "[site]" in header["config"]
+    kinds = [e["type"] for e in events]
+    assert kinds.count("pose") > 1000 and kinds.count("laser") > 100
+    out = subprocess.run(
+        [sys.executable, "-m", "hybridd", "replay", str(capture), "--check",
+         "--out", str(tmp_path / "poses.jsonl")],
+        capture_output=True, text=True, timeout=120,
+    )  # fmt: skip
+    assert out.returncode == 0, out.stderr
+    assert " 0 different" in out.stderr
+    poses = [json.loads(x) for x in (tmp_path / "poses.jsonl").read_text().splitlines()]
+    assert len(poses) == kinds.count("pose")
+    assert {p["component"] for p in poses} == {"head", "left_hand", "right_hand"}
+    # another estimator on the same records, for comparison
+    paper = subprocess.run(
+        [sys.executable, "-m", "hybridd", "replay", str(capture), "--mode", "paper",
+         "--out", str(tmp_path / "paper.jsonl")],
+        capture_output=True, text=True, timeout=120,
+    )  # fmt: skip
+    assert paper.returncode == 0, paper.stderr
+    assert (tmp_path / "paper.jsonl").stat().st_size > 0
+
+
+def test_replay_refuses_a_file_that_is_not_a_capture(tmp_path):
+    bad = tmp_path / "x.jsonl"
+    bad.write_text('{"type": "header", "format": "something else"}\n')
+    out = subprocess.run(
+        [sys.executable, "-m", "hybridd", "replay", str(bad)],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert out.returncode == 2
+    assert "not a hybridd-capture/1 capture" in out.stderr
