@@ -49,10 +49,11 @@ class Simulator:
 
     async def stop(self) -> list[dict[str, object]]:
         """Stop the emulator and return the ground truth it wrote."""
-        with contextlib.suppress(BrokenPipeError, ConnectionResetError):
-            assert self.proc.stdin is not None
-            self.proc.stdin.write(b"stop\n")
-            await self.proc.stdin.drain()
+        if self.proc.returncode is None:  # it may have reached the end of its scenario
+            with contextlib.suppress(BrokenPipeError, ConnectionResetError, RuntimeError, OSError):
+                assert self.proc.stdin is not None
+                self.proc.stdin.write(b"stop\n")
+                await self.proc.stdin.drain()
         rc = await asyncio.wait_for(self.proc.wait(), 10.0)
         assert rc == 0, f"simulate exited {rc}"
         return read_truth(self.truth_path)

@@ -89,7 +89,7 @@ CASES = [
     ("object.0.component.1.address", 2, "object[0].component", "two components"),
     ("site.name", "shop floor", "site.name", "pattern"),
     ("output.encoding", "xml", "output.encoding", "'json' or 'binary'"),
-    ("output.ros2", True, "output.ros2", "not yet implemented"),
+    ("output.ros2.style", "dds", "output.ros2.style", "'rmw_zenoh' or 'bridge'"),
     (
         "laser.0.T_world_beacon.quaternion_wxyz",
         [1.0, 1.0, 0.0, 0.0],

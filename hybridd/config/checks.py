@@ -22,6 +22,7 @@ import numpy as np
 from hybridd.config.calibration import CalibrationFileError, load_calibration
 from hybridd.config.model import HybriddConfig, Transform
 from hybridd.config.problems import Problem
+from hybridd.output.ros2 import name_token_problem
 
 
 def resolve(base_dir: Path, path: str) -> Path:
@@ -92,8 +93,26 @@ def check(cfg: HybriddConfig, base_dir: Path, *, ports_must_exist: bool = True) 
                     Problem(key, f"port {port} does not exist yet; waiting for it", "warning")
                 )
     out += _zenoh(cfg, base_dir)
-    if cfg.output.ros2:
-        out.append(Problem("output.ros2", "ROS 2 PoseStamped output is not yet implemented"))
+    out += _ros2(cfg)
+    return out
+
+
+def _ros2(cfg: HybriddConfig) -> list[Problem]:
+    """With the ROS 2 output on, object and component names are chunks of topic names."""
+    r = cfg.output.ros2
+    out: list[Problem] = []
+    if not r.enabled:
+        return out
+    for key in ("topic_prefix", "node_name"):
+        if "__" in getattr(r, key):
+            out.append(Problem(f"output.ros2.{key}", "a ROS 2 name may not contain '__'"))
+    for i, obj in enumerate(cfg.object):
+        names = [("name", obj.name), ("fixture.component", obj.fixture.component)]
+        names += [(f"component[{j}].name", c.name) for j, c in enumerate(obj.component)]
+        for sub, name in names:
+            why = name_token_problem(name)
+            if why:
+                out.append(Problem(f"object[{i}].{sub}", f"{name!r}: {why} (output.ros2)"))
     return out
 
 

@@ -197,6 +197,36 @@ class Zenoh(Strict):
     tls: Tls = Field(default_factory=Tls)
 
 
+class Ros2(Strict):
+    """[output.ros2]: every pose also as a geometry_msgs/msg/PoseStamped for ROS 2."""
+
+    enabled: bool = Field(default=False, description="publish the PoseStamped copies")
+    style: Literal["rmw_zenoh", "bridge"] = Field(
+        default="rmw_zenoh",
+        description="rmw_zenoh: key and attachment for ROS 2 nodes on rmw_zenoh; "
+        "bridge: plain CDR on the topic name, for zenoh-bridge-ros2dds",
+    )
+    domain_id: int = Field(
+        default=0, ge=0, le=232, description="ROS_DOMAIN_ID (rmw_zenoh style only)"
+    )
+    topic_prefix: str = Field(
+        default="hybridd",
+        pattern=r"^[A-Za-z_][A-Za-z0-9_]*(/[A-Za-z_][A-Za-z0-9_]*)*$",
+        max_length=200,
+        description="topics are /<topic_prefix>/<object>/<component>/pose; "
+        "ROS 2 name tokens separated by '/'",
+    )
+    frame_id: str = Field(
+        default="world", min_length=1, max_length=256, description="header.frame_id"
+    )
+    node_name: str = Field(
+        default="hybridd",
+        pattern=r"^[A-Za-z_][A-Za-z0-9_]*$",
+        max_length=64,
+        description="the ROS 2 node the topics belong to in the graph (rmw_zenoh style)",
+    )
+
+
 class Output(Strict):
     encoding: Literal["json", "binary"] = Field(default="json", description="pose payloads")
     status_hz: float = Field(default=1.0, gt=0, le=50, description="status publications per s")
@@ -207,7 +237,7 @@ class Output(Strict):
         description="poses waiting for the publisher; oldest drop",
     )
     express: bool = Field(default=True, description="send each pose at once, not batched")
-    ros2: bool = Field(default=False, description="also publish PoseStamped (not yet implemented)")
+    ros2: Ros2 = Field(default_factory=Ros2, description="[output.ros2]")
 
 
 class HybriddConfig(Strict):

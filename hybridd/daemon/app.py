@@ -76,6 +76,7 @@ class Daemon:
             cfg.output.encoding,
             cfg.output.express,
             zenoh_config(cfg.zenoh, loaded.base_dir),
+            ros2=cfg.output.ros2,
         )
         self.notifier = notifier or Notifier()
         self.ports: dict[str, SerialPort] = {}

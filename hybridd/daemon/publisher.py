@@ -3,7 +3,10 @@
 Runs on the event loop (a put with congestion control DROP never waits for
 the network, see hybridd.output.publisher). Keeps, per component, the next
 sequence number, the latest message and payload (for the state and pose
-queryables) and the publication rate.
+queryables) and the publication rate. With the ROS 2 output on (the
+output's `ros2` table), each pose is also put as a PoseStamped: stamped
+with the measurement instant in UTC, in `frame_id`, its ROS sequence
+number the pose's `seq` + 1 (rmw_zenoh counts from 1).
 """
 
 from __future__ import annotations
@@ -12,6 +15,7 @@ from hybridd.daemon.pipeline import ComponentState, PosePipeline
 from hybridd.fusion.observations import PoseEstimate
 from hybridd.output.payload import Encoding, encode, message_of
 from hybridd.output.publisher import ZenohOutput
+from hybridd.output.ros2 import pose_stamped_cdr, stamp_of
 
 
 class PosePublisher:
@@ -31,6 +35,7 @@ class PosePublisher:
         self.encoding: Encoding = encoding
         self.utc_offset_ns = utc_offset_ns
         self.unknown = 0  # poses of components not in the configuration (a bug if not 0)
+        self.ros2_frame_id = output.ros2.frame_id if output.ros2 is not None else None
 
     def publish_one(self, p: PoseEstimate) -> None:
         cs = self.components.get((p.object, p.component))
@@ -44,6 +49,11 @@ class PosePublisher:
         cs.last_payload = payload
         cs.timing.add(p.t_ns)
         self.output.put_pose(p.object, p.component, payload)
+        if self.ros2_frame_id is not None:
+            w, x, y, z = msg.quat_wxyz
+            sec, nanosec = stamp_of(msg.t_utc_ns)
+            cdr = pose_stamped_cdr(sec, nanosec, self.ros2_frame_id, msg.pos_m, (x, y, z, w))
+            self.output.put_ros2(p.object, p.component, cdr, msg.seq + 1)
 
     async def run(self) -> None:
         q, wake = self.pipeline.queue, self.pipeline.wake

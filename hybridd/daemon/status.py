@@ -14,7 +14,8 @@ Version 1, JSON:
                                              "accuracy_ok", "age_ms"}}}},
      "tracker": {"records", "unknown_port", "poses", "errors"},
      "queue": {"capacity", "depth", "max_depth", "enqueued", "dropped"},
-     "output": {"published", "put_errors", "status_published", "queries", "query_errors"},
+     "output": {"published", "put_errors", "status_published", "queries", "query_errors",
+                "ros2_published"},
      "cpu": {"process_s", "percent", "max_rss_mib"}}
 
 Port names are the laser names and `<object>/magnetic`.

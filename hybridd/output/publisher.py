@@ -11,6 +11,12 @@
   and one on `<prefix>/<site>/state` the whole current state.
 - Liveliness tokens for the daemon, each object and each component, for as
   long as the session lives.
+- With `[output.ros2] enabled`, one more declared publisher per component
+  for its `geometry_msgs/msg/PoseStamped` copy (hybridd.output.ros2): a
+  plain publisher (no cache: rmw_zenoh's own publishers cache only for
+  TRANSIENT_LOCAL), DROP, `express` as configured, and, in the rmw_zenoh
+  style, rmw_zenoh's attachment on every put and its graph liveliness
+  tokens (a node and one publisher per topic) for `ros2 topic list`.
 
 Threads: opening, declaring and closing run in daemon threads
 (`in_thread`). A put on a declared publisher with DROP does not wait for
@@ -29,14 +35,17 @@ import asyncio
 import concurrent.futures
 import logging
 import threading
+import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
 import zenoh
 import zenoh.ext as zext
 
+from hybridd.config.model import Ros2
 from hybridd.output.keys import Keys
 from hybridd.output.payload import Encoding
+from hybridd.output.ros2 import Ros2Keys, attachment, gid_of, graph_tokens
 from hybridd.output.threads import in_thread
 
 log = logging.getLogger("hybridd.output")
@@ -52,6 +61,7 @@ class OutputStats:
     status_published: int = 0
     queries: int = 0
     query_errors: int = 0
+    ros2_published: int = 0
 
     def as_dict(self) -> dict[str, int]:
         return {
@@ -60,6 +70,7 @@ class OutputStats:
             "status_published": self.status_published,
             "queries": self.queries,
             "query_errors": self.query_errors,
+            "ros2_published": self.ros2_published,
         }
 
 
@@ -70,6 +81,8 @@ class _Declared:
     status: zext.AdvancedPublisher
     tokens: list[zenoh.LivelinessToken]
     queryables: list[zenoh.Queryable] = field(default_factory=list)
+    # (object, component) -> the PoseStamped publisher and its GID (rmw_zenoh style)
+    ros2: dict[tuple[str, str], tuple[zenoh.Publisher, bytes]] = field(default_factory=dict)
 
 
 # the loop-side answers the query threads ask for
@@ -87,12 +100,20 @@ class ZenohOutput:
         encoding: Encoding,
         express: bool,
         conf: zenoh.Config,
+        ros2: Ros2 | None = None,
     ) -> None:
+        """`ros2`: the [output.ros2] table; its publishers are declared if it is enabled."""
         self.keys = keys
         self.components = list(components)
         self.encoding: Encoding = encoding
         self.express = express
         self.conf = conf
+        self.ros2 = ros2 if ros2 is not None and ros2.enabled else None
+        self.ros2_keys = (
+            Ros2Keys(self.ros2.style, self.ros2.domain_id, self.ros2.topic_prefix)
+            if self.ros2
+            else None
+        )
         self.stats = OutputStats()
         self._d: _Declared | None = None
         self._threads: list[threading.Thread] = []
@@ -124,7 +145,21 @@ class ZenohOutput:
                 tokens.append(liveliness.declare_token(self.keys.alive(obj)))
             for o, c in self.components:
                 tokens.append(liveliness.declare_token(self.keys.alive(o, c)))
-            return _Declared(session, poses, status, tokens)
+            d = _Declared(session, poses, status, tokens)
+            if self.ros2_keys is not None:
+                zid = str(session.info.zid())
+                for o, c in self.components:
+                    key = self.ros2_keys.key(o, c)
+                    pub = session.declare_publisher(
+                        key, congestion_control=drop, express=self.express
+                    )
+                    d.ros2[(o, c)] = (pub, gid_of(zid, key))
+                if self.ros2_keys.with_attachment:  # rmw_zenoh's graph: node and publishers
+                    topics = [self.ros2_keys.topic(o, c) for o, c in self.components]
+                    assert self.ros2 is not None
+                    for k in graph_tokens(self.ros2.domain_id, zid, self.ros2.node_name, topics):
+                        tokens.append(liveliness.declare_token(k))
+            return d
         except BaseException:
             session.close()
             raise
@@ -165,6 +200,30 @@ class ZenohOutput:
         except zenoh.ZError as exc:
             self.stats.put_errors += 1
             log.debug("put %s/%s: %s", obj, component, exc)
+
+    def put_ros2(self, obj: str, component: str, cdr: bytes, seq: int) -> None:
+        """Put a component's PoseStamped CDR; `seq` is its ROS sequence number (from 1).
+
+        In the rmw_zenoh style the sample carries rmw_zenoh's attachment, its
+        source timestamp the publication time on the system clock, as
+        rmw_zenoh stamps it; without one an rmw_zenoh subscriber drops it.
+        """
+        d = self._d
+        if d is None or self.ros2_keys is None:
+            return
+        entry = d.ros2.get((obj, component))
+        if entry is None:
+            return
+        pub, gid = entry
+        try:
+            if self.ros2_keys.with_attachment:
+                pub.put(cdr, attachment=attachment(seq, time.time_ns(), gid))
+            else:
+                pub.put(cdr)
+            self.stats.ros2_published += 1
+        except zenoh.ZError as exc:
+            self.stats.put_errors += 1
+            log.debug("put ROS 2 %s/%s: %s", obj, component, exc)
 
     def put_status(self, payload: bytes) -> None:
         d = self._d
