@@ -16,17 +16,33 @@ from collections.abc import Sequence
 from hybridd import __version__
 from hybridd.cli import (
     calibrate,
+    calibrate_camera,
     check_config,
     config_schema,
     decode,
     demo,
     echo,
     probe,
+    reconstruct,
+    replay,
     run,
     simulate,
 )
 
-COMMANDS = (run, check_config, config_schema, echo, simulate, decode, probe, demo, calibrate)
+COMMANDS = (
+    run,
+    check_config,
+    config_schema,
+    echo,
+    simulate,
+    decode,
+    probe,
+    demo,
+    calibrate,
+    calibrate_camera,
+    reconstruct,
+    replay,
+)
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -1,0 +1,101 @@
+"""`hybridd reconstruct`: a point cloud of the scene from tracked camera images (first cut).
+
+Images taken with the calibrated camera on the fixture, the tracker's
+fixture pose per image (POSES.jsonl as for `calibrate-camera`), and the
+camera calibration file: camera pose `T_world_camera = T_world_fixture @
+T_fixture_camera`; SIFT features matched between every pair of views,
+rejected by epipolar distance, merged into tracks over views, triangulated
+by DLT and rejected by reprojection error (`hybridd.camera.reconstruct`).
+Writes a PLY (x y z in metres in the tracker's frame, grey as colour) and,
+with `--picture`, a PNG of its top and side views.
+
+Exit status: 0 success; 1 nothing reconstructed; 2 bad input (unreadable
+image, poses or calibration file, images without a pose).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+import numpy as np
+
+PROG = "hybridd reconstruct"
+
+
+def add_parser(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "reconstruct",
+        help="a point cloud (PLY) from tracked camera images",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    p.add_argument("images", nargs="+", type=Path, metavar="IMAGES")
+    p.add_argument("--poses", type=Path, required=True, help="fixture pose per image (JSONL)")
+    p.add_argument("--camera", type=Path, required=True, help="camera calibration file (TOML)")
+    p.add_argument("--out", type=Path, required=True, help="point cloud to write (PLY)")
+    p.add_argument("--reproj-px", type=float, default=1.5, help="reprojection limit (1.5 px)")
+    p.add_argument("--epipolar-px", type=float, default=1.5, help="epipolar limit (1.5 px)")
+    p.add_argument("--min-views", type=int, default=3, help="views per point (3)")
+    p.add_argument("--picture", type=Path, default=None, help="also a PNG: top and side views")
+    p.set_defaults(func=run)
+
+
+def _fail(msg: str, code: int) -> int:
+    print(f"{PROG}: error: {msg}", file=sys.stderr)
+    return code
+
+
+def run(args: argparse.Namespace) -> int:
+    import cv2
+
+    from hybridd.camera import calfile
+    from hybridd.camera.errors import PosesFileError
+    from hybridd.camera.poses import poses_for, read_poses
+    from hybridd.camera.reconstruct import reconstruct, write_ply
+
+    try:
+        poses = poses_for(list(args.images), read_poses(args.poses), args.poses)
+    except PosesFileError as e:
+        return _fail(str(e), 2)
+    try:
+        cal = calfile.read(args.camera)
+    except (OSError, ValueError) as e:
+        return _fail(f"{args.camera}: {e}", 2)
+    images, bad = [], []
+    for p in args.images:
+        img = cv2.imread(str(p), cv2.IMREAD_GRAYSCALE) if p.is_file() else None
+        (bad.append(str(p)) if img is None else images.append(img))
+    if bad:
+        return _fail(f"cannot read {len(bad)} image(s): " + ", ".join(bad), 2)
+    size = (cal.camera.height_px, cal.camera.width_px)
+    odd = [str(p) for p, img in zip(args.images, images, strict=True) if img.shape != size]
+    if odd:
+        return _fail(
+            f"image size differs from the calibration's {size[1]}x{size[0]}: " + ", ".join(odd), 2
+        )
+    T_world_camera = np.stack([p.T_frame_fixture @ cal.T_fixture_camera for p in poses])
+    cloud = reconstruct(
+        images,
+        T_world_camera,
+        cal.camera,
+        reproj_px=args.reproj_px,
+        epipolar_px=args.epipolar_px,
+        min_views=args.min_views,
+    )
+    if len(cloud.points_m) == 0:
+        return _fail(
+            "no point seen in enough views: add overlapping images from other directions", 1
+        )
+    write_ply(args.out, cloud)
+    if args.picture is not None:
+        from hybridd.camera.picture import write_picture
+
+        write_picture(args.picture, cloud)
+    print(
+        f"{len(cloud.points_m)} points from {len(images)} images "
+        f"(median {np.median(cloud.n_views):.0f} views a point), frame {poses[0].frame}"
+    )
+    print(f"wrote {args.out}")
+    return 0
