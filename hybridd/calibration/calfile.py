@@ -38,7 +38,6 @@ Layout (units in the key names' comments; quaternion w x y z, w >= 0):
 from __future__ import annotations
 
 import datetime as dt
-import math
 import tomllib
 from dataclasses import dataclass
 from pathlib import Path
@@ -47,6 +46,7 @@ import numpy as np
 
 from hybridd.calibration.handeye import HandEyeResult
 from hybridd.geometry.se3 import T_from_pose, pose_from_T
+from hybridd.tomltext import table
 
 COV_ORDER = "rot_x rot_y rot_z trans_x trans_y trans_z"
 COV_UNITS = "rad^2, m^2"
@@ -98,41 +98,38 @@ class CalibrationFile:
 # ------------------------------------------------------------------ emitter
 
 
-def _value(v: object) -> str:
-    if isinstance(v, bool | np.bool_):
-        return "true" if v else "false"
-    if isinstance(v, int | np.integer):
-        return str(int(v))
-    if isinstance(v, float | np.floating):
-        f = float(v)
-        if math.isnan(f):
-            return "nan"
-        if math.isinf(f):
-            return "inf" if f > 0 else "-inf"
-        return repr(f)
-    if isinstance(v, str):
-        return '"' + v.replace("\\", "\\\\").replace('"', '\\"') + '"'
-    if isinstance(v, list | tuple | np.ndarray):
-        return "[" + ", ".join(_value(x) for x in v) + "]"
-    raise TypeError(f"cannot write {type(v).__name__} to TOML")
-
-
-def _table(name: str, items: dict[str, object]) -> list[str]:
-    lines = [f"[{name}]"]
-    for k, v in items.items():
-        if isinstance(v, np.ndarray) and v.ndim == 2:
-            rows = ",\n".join("    " + _value(row) for row in v)
-            lines.append(f"{k} = [\n{rows},\n]")
-        else:
-            lines.append(f"{k} = {_value(v)}")
-    return [*lines, ""]
+def transform_tables(
+    prefix: str,
+    T: np.ndarray,
+    cov: np.ndarray,
+    perturbation: str,
+    rot_deg_1sigma: float,
+    trans_mm_1sigma: float,
+) -> list[str]:
+    """`[prefix.transform]`, `[prefix.covariance]` and `[prefix.accuracy]` of a calibrated
+    transform (shared by the receiver's and the camera's calibration files)."""
+    pos, q = pose_from_T(T)
+    out = table(f"{prefix}.transform", {"translation_m": pos, "quaternion_wxyz": q})
+    out += table(
+        f"{prefix}.covariance",
+        {
+            "order": COV_ORDER,
+            "units": COV_UNITS,
+            "perturbation": perturbation,
+            "matrix": np.asarray(cov),
+        },
+    )
+    out += table(
+        f"{prefix}.accuracy",
+        {"rot_deg_1sigma": rot_deg_1sigma, "trans_mm_1sigma": trans_mm_1sigma},
+    )
+    return out
 
 
 def dumps(c: CalibrationFile) -> str:
     """The file's text."""
-    pos, q = pose_from_T(c.X_fixture_refrx)
     out = ["# hybridd precalibration: X = T_fixture_refrx (the seed paper's T_TT)", ""]
-    out += _table(
+    out += table(
         "calibration",
         {
             "frame": c.frame,
@@ -143,21 +140,15 @@ def dumps(c: CalibrationFile) -> str:
             "n_stations": c.n_stations,
         },
     )
-    out += _table("calibration.transform", {"translation_m": pos, "quaternion_wxyz": q})
-    out += _table(
-        "calibration.covariance",
-        {
-            "order": COV_ORDER,
-            "units": COV_UNITS,
-            "perturbation": COV_PERTURBATION,
-            "matrix": np.asarray(c.cov_X),
-        },
+    out += transform_tables(
+        "calibration",
+        c.X_fixture_refrx,
+        c.cov_X,
+        COV_PERTURBATION,
+        c.rot_deg_1sigma,
+        c.trans_mm_1sigma,
     )
-    out += _table(
-        "calibration.accuracy",
-        {"rot_deg_1sigma": c.rot_deg_1sigma, "trans_mm_1sigma": c.trans_mm_1sigma},
-    )
-    out += _table(
+    out += table(
         "calibration.stations",
         {
             "residual_rot_deg": np.asarray(c.residual_rot_deg),
@@ -168,7 +159,7 @@ def dumps(c: CalibrationFile) -> str:
     )
     if c.C_beacon_transmitter is not None:
         pc, qc = pose_from_T(c.C_beacon_transmitter)
-        out += _table(
+        out += table(
             "beacon_transmitter",
             {"frame": "beacon", "child": "transmitter", "translation_m": pc, "quaternion_wxyz": qc},
         )

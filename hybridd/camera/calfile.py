@@ -37,10 +37,11 @@ from pathlib import Path
 
 import numpy as np
 
-from hybridd.calibration.calfile import COV_ORDER, COV_UNITS, _table
+from hybridd.calibration.calfile import transform_tables
 from hybridd.camera.pinhole import Pinhole
 from hybridd.camera.pipeline import CameraCalibration
 from hybridd.geometry.se3 import T_from_pose, pose_from_T
+from hybridd.tomltext import table
 
 COV_PERTURBATION = "right (X_true = X @ se3_exp(xi)), camera frame"
 
@@ -103,10 +104,9 @@ class CameraFile:
 
 def dumps(c: CameraFile) -> str:
     """The file's text."""
-    pos, q = pose_from_T(c.T_fixture_camera)
     pt, qt = pose_from_T(c.T_frame_target)
     out = ["# hybridd camera calibration: intrinsics and T_fixture_camera (the paper's T_TT)", ""]
-    out += _table(
+    out += table(
         "camera",
         {
             "frame": "fixture",
@@ -118,7 +118,7 @@ def dumps(c: CameraFile) -> str:
             "n_images": len(c.names),
         },
     )
-    out += _table(
+    out += table(
         "camera.intrinsics",
         {
             "K_px": np.asarray(c.camera.K_px),
@@ -127,21 +127,10 @@ def dumps(c: CameraFile) -> str:
             "reprojection_rms_px": c.reprojection_rms_px,
         },
     )
-    out += _table("camera.transform", {"translation_m": pos, "quaternion_wxyz": q})
-    out += _table(
-        "camera.covariance",
-        {
-            "order": COV_ORDER,
-            "units": COV_UNITS,
-            "perturbation": COV_PERTURBATION,
-            "matrix": np.asarray(c.cov),
-        },
+    out += transform_tables(
+        "camera", c.T_fixture_camera, c.cov, COV_PERTURBATION, c.rot_deg_1sigma, c.trans_mm_1sigma
     )
-    out += _table(
-        "camera.accuracy",
-        {"rot_deg_1sigma": c.rot_deg_1sigma, "trans_mm_1sigma": c.trans_mm_1sigma},
-    )
-    out += _table(
+    out += table(
         "camera.images",
         {
             "name": list(c.names),
@@ -155,7 +144,7 @@ def dumps(c: CameraFile) -> str:
             "no_target": list(c.no_target),
         },
     )
-    out += _table(
+    out += table(
         "target",
         {
             "frame": c.target_frame,

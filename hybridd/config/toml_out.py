@@ -1,35 +1,15 @@
 """Writing a configuration back to TOML (generated configs for the demo, tests, benchmarks).
 
-A small emitter for the shapes the configuration has (tables, arrays of
-tables, strings, numbers, booleans, arrays of those): reading is the
-standard library's `tomllib`, and `tomli_w` would be a dependency for this
-one job. Floats use `repr`, which reads back exactly. None means "leave the
-key out" (the file's default).
+Nested tables and arrays of tables on top of `hybridd.tomltext`'s values
+(the configuration's shapes). None means "leave the key out" (the file's
+default).
 """
 
 from __future__ import annotations
 
-import json
-import math
 from collections.abc import Mapping
 
-
-def _scalar(v: object) -> str:
-    if isinstance(v, bool):
-        return "true" if v else "false"
-    if isinstance(v, int):
-        return str(v)
-    if isinstance(v, float):
-        if math.isnan(v):
-            return "nan"
-        if math.isinf(v):
-            return "inf" if v > 0 else "-inf"
-        return repr(v)
-    if isinstance(v, str):
-        return json.dumps(v)  # a JSON string is a TOML basic string
-    if isinstance(v, list | tuple):
-        return "[" + ", ".join(_scalar(x) for x in v) + "]"
-    raise TypeError(f"cannot write {type(v).__name__} to TOML")
+from hybridd.tomltext import value
 
 
 def _is_table(v: object) -> bool:
@@ -46,7 +26,7 @@ def _emit(path: str, table: Mapping[str, object], out: list[str], header: str | 
     for k, v in table.items():
         if v is None or _is_table(v) or _is_table_array(v):
             continue
-        out.append(f"{k} = {_scalar(v)}")
+        out.append(f"{k} = {value(v)}")
     out.append("")
     for k, v in table.items():
         sub = f"{path}.{k}" if path else k
