@@ -15,6 +15,8 @@ from scipy.spatial.transform import Rotation
 
 from hybridd.calibration import calfile
 from hybridd.calibration.synthetic import random_stations
+from hybridd.config.emulated import emulated_config
+from hybridd.config.toml_out import dumps
 
 
 def hybridd(*args: str, timeout: float = 120) -> subprocess.CompletedProcess:
@@ -66,19 +68,21 @@ def test_offline_bad_file_exits_2_naming_the_line(tmp_path):
 
 
 def test_live_calibration_against_the_emulated_stations(tmp_path):
+    """Against the configured devices: the daemon's configuration names ports and fixture."""
+
     async def main():
         sim = await start_simulator(
             tmp_path / "sim", "--scenario", "calibration", "--seconds", "48", "--seed", "3"
         )
+        cfg = tmp_path / "hybridd.toml"
+        cfg.write_text(dumps(emulated_config(sim.ports)))
         proc = await asyncio.create_subprocess_exec(
             sys.executable,
             "-m",
             "hybridd",
             "calibrate",
-            "--laser",
-            sim.ports["laser"],
-            "--magnetic",
-            sim.ports["magnetic"],
+            "--config",
+            str(cfg),
             "--out",
             str(tmp_path / "cal.toml"),
             "--max-seconds",

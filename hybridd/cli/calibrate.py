@@ -56,6 +56,14 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--out", type=Path, required=True, help="calibration file to write (TOML)")
     p.add_argument("--stations", type=Path, help="offline: stations file (JSON lines)")
+    p.add_argument(
+        "--config",
+        type=Path,
+        default=None,
+        help="live: take the ports, receivers and fixture of --object from the "
+        "daemon's configuration (instead of --laser/--magnetic/...)",
+    )
+    p.add_argument("--object", default=None, help="live, with --config: which object")
     p.add_argument("--laser", help="live: the laser controller's port")
     p.add_argument("--magnetic", help="live: the magnetic tracker's port")
     p.add_argument("--baud", type=int, default=115200)
@@ -181,6 +189,8 @@ def _offline(args: argparse.Namespace) -> int:
 
 
 def _fixture(args: argparse.Namespace) -> FixtureGeometry:
+    if getattr(args, "fixture_geometry", None) is not None:
+        return args.fixture_geometry
     if args.fixture_pts is None:
         return FixtureGeometry(fixture_points_m(), (1, 2, 3))
     d = json.loads(args.fixture_pts.read_text())
@@ -301,9 +311,39 @@ def _report_offset(collector: StationCollector) -> int:
     return 0
 
 
+def _from_config(args: argparse.Namespace) -> str | None:
+    """Fill the live arguments from the configuration; the problem, if any."""
+    from hybridd.config.load import load_config
+    from hybridd.config.problems import ConfigError
+
+    try:
+        cfg = load_config(args.config, ports_must_exist=False).config
+    except ConfigError as exc:
+        return str(exc)
+    objects = {o.name: o for o in cfg.object}
+    name = args.object or (next(iter(objects)) if len(objects) == 1 else None)
+    if name not in objects:
+        return f"{args.config}: give --object, one of {', '.join(objects)}"
+    obj = objects[name]
+    lasers = {la.name: la for la in cfg.laser}
+    laser = lasers[(obj.lasers or list(lasers))[0]]
+    args.laser, args.magnetic, args.baud = laser.port, obj.magnetic.port, obj.magnetic.baud
+    args.addresses = ",".join(str(a) for a in obj.magnetic.addresses)
+    args.reference = obj.magnetic.reference_address
+    args.fixture_geometry = FixtureGeometry(
+        np.array(obj.fixture.pts_m, float), tuple(obj.fixture.pt_ids)
+    )
+    return None
+
+
 def run(args: argparse.Namespace) -> int:
     if args.stations is not None:
         return _offline(args)
+    if args.config is not None:
+        problem = _from_config(args)
+        if problem is not None:
+            print(f"hybridd calibrate: {problem}", file=sys.stderr)
+            return 2
     if not (args.laser and args.magnetic):
         print(
             "hybridd calibrate: give --stations FILE, or --laser PORT and --magnetic PORT",
