@@ -128,3 +128,5 @@ def test_estimator_mode_picks_the_estimator(tmp_path, mode, cls):
     daemon = Daemon(Loaded(cfg, EXAMPLE, []))
     (est,) = daemon.tracker.estimators.values()
     assert type(est).__name__ == cls
+    doc = daemon.status()  # the status document copes with every estimator
+    assert doc["objects"]["worker1"]["los"] in ("laser", "bridged", "magnetic-only", "unknown")
