@@ -40,6 +40,24 @@ def _cv_predict(P: tuple[float, float, float], dt: float, q: float) -> tuple[flo
     )
 
 
+def _scalar_update(
+    P: tuple[float, float, float], y2: float, var: float
+) -> tuple[bool, float, float, tuple[float, float, float]]:
+    """One axis's Kalman update, shared by the three axes: (in gate, gains, new P).
+
+    `y2` is the squared norm of the 3-D innovation; outside the 99.9 % gate
+    the reading's variance is inflated until it sits on the gate's edge.
+    """
+    pxx, pxv, pvv = P
+    ok = True
+    if y2 / (pxx + var) > CHI2_3_999:
+        ok = False
+        var *= y2 / (pxx + var) / CHI2_3_999
+    s = pxx + var
+    k0, k1 = pxx / s, pxv / s
+    return ok, k0, k1, (pxx - k0 * pxx, pxv - k0 * pxv, pvv - k1 * pxv)
+
+
 class ComponentFilter:
     """`T_transmitter_rx` of one receiver, with velocity, from its readings."""
 
@@ -89,27 +107,13 @@ class ComponentFilter:
             self.t_ns = t_ns
         y_r = log_so3(R_tx_rx @ b.R.T)
         y_p = p_tx_rx - b.p
-        ok = True
-        for kind in (0, 1):
-            y = y_r if kind == 0 else y_p
-            pxx, pxv, pvv = self.Pr if kind == 0 else self.Pp
-            var = sig_r * sig_r if kind == 0 else sig_p * sig_p
-            s = pxx + var
-            d2 = float(y @ y) / s
-            if d2 > CHI2_3_999:
-                ok = False
-                var *= d2 / CHI2_3_999
-                s = pxx + var
-            k0, k1 = pxx / s, pxv / s
-            new_P = (pxx - k0 * pxx, pxv - k0 * pxv, pvv - k1 * pxv)
-            if kind == 0:
-                b.R = exp_so3(k0 * y) @ b.R
-                b.w = b.w + k1 * y
-                self.Pr = new_P
-            else:
-                b.p = b.p + k0 * y
-                b.v = b.v + k1 * y
-                self.Pp = new_P
+        ok_r, k0, k1, self.Pr = _scalar_update(self.Pr, float(y_r @ y_r), sig_r * sig_r)
+        b.R = exp_so3(k0 * y_r) @ b.R
+        b.w = b.w + k1 * y_r
+        ok_p, k0, k1, self.Pp = _scalar_update(self.Pp, float(y_p @ y_p), sig_p * sig_p)
+        b.p = b.p + k0 * y_p
+        b.v = b.v + k1 * y_p
+        ok = ok_r and ok_p
         if not ok:
             self.downweighted += 1
         return ok

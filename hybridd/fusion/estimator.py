@@ -61,6 +61,9 @@ class AccuracyLimit:
     rot_rad: float = math.radians(2.0)
 
 
+_DEFAULT_LIMIT = AccuracyLimit()
+
+
 @dataclass(frozen=True, slots=True)
 class EstimatorConfig:
     """Everything one object's estimator needs to know (mirrors the config file)."""
@@ -382,8 +385,9 @@ class ObjectEstimator:
         drift = self.filter.drift_cov(p) if source != "laser" else None
         if drift is not None:
             cov = cov + drift
-        limit = self.config.limits.get(name, AccuracyLimit())
-        ok = np.trace(cov[3:, 3:]) <= limit.pos_m**2 and np.trace(cov[:3, :3]) <= limit.rot_rad**2
+        limit = self.config.limits.get(name, _DEFAULT_LIMIT)
+        d = cov.diagonal().tolist()
+        ok = d[3] + d[4] + d[5] <= limit.pos_m**2 and d[0] + d[1] + d[2] <= limit.rot_rad**2
         return PoseEstimate(
             object=self.name,
             component=name,
