@@ -9,6 +9,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import json
+import socket
 import sys
 import time
 from collections.abc import Callable
@@ -18,6 +19,25 @@ from pathlib import Path
 from hybridd.drivers import DriverOptions, make_driver
 from hybridd.emulator.truth import read_truth
 from hybridd.transport.serial_port import PortSettings, SerialPort
+
+
+def free_tcp_port() -> int:
+    """A TCP port on 127.0.0.1 that nothing listens on now."""
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def loopback_session(endpoint: str):
+    """A Zenoh peer session connected to `endpoint` only (scouting off), as tests use them."""
+    import zenoh
+
+    conf = zenoh.Config()
+    conf.insert_json5("mode", '"peer"')
+    conf.insert_json5("scouting/multicast/enabled", "false")
+    conf.insert_json5("scouting/gossip/enabled", "false")
+    conf.insert_json5("connect/endpoints", json.dumps([endpoint]))
+    return zenoh.open(conf)
 
 
 async def until(predicate: Callable[[], bool], timeout_s: float, what: str) -> float:

@@ -29,7 +29,7 @@ import numpy as np
 import pytest
 import uvloop
 import zenoh
-from e2e_helpers import start_simulator, until
+from e2e_helpers import free_tcp_port, loopback_session, start_simulator, until
 
 from hybridd.config.emulated import emulated_config
 from hybridd.config.toml_out import dumps
@@ -49,29 +49,13 @@ TOKENS = {
 }
 
 
-def free_tcp_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-def test_session(endpoint: str) -> zenoh.Session:
-    conf = zenoh.Config()
-    conf.insert_json5("mode", '"peer"')
-    conf.insert_json5("scouting/multicast/enabled", "false")
-    conf.insert_json5("scouting/gossip/enabled", "false")
-    conf.insert_json5("connect/endpoints", json.dumps([endpoint]))
-    return zenoh.open(conf)
-
-
-test_session.__test__ = False  # not a test
 
 
 class Probe:
     """The test's Zenoh subscriber (another process than the daemon)."""
 
     def __init__(self, endpoint: str) -> None:
-        self.session = test_session(endpoint)
+        self.session = loopback_session(endpoint)
         self.lock = threading.Lock()
         self.poses: list[tuple[int, object]] = []  # (arrival monotonic ns, PoseMessage)
         self.status: list[tuple[float, dict]] = []  # (arrival monotonic s, document)

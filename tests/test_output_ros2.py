@@ -10,10 +10,8 @@ zenoh-ext's own serializer, which rmw_zenoh uses to write and read it.
 from __future__ import annotations
 
 import asyncio
-import json
 import math
 import queue
-import socket
 import threading
 import time
 import tomllib
@@ -23,6 +21,7 @@ import numpy as np
 import pytest
 import zenoh
 import zenoh.ext as zext
+from e2e_helpers import free_tcp_port, loopback_session
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from rosbags.typesys import Stores, get_typestore
@@ -365,21 +364,6 @@ def test_pose_publisher_puts_no_pose_stamped_when_off():
 # ---------------------------------------------------------------- over a real Zenoh session
 
 
-def _free_tcp_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-def _subscriber_session(endpoint: str) -> zenoh.Session:
-    conf = zenoh.Config()
-    conf.insert_json5("mode", '"peer"')
-    conf.insert_json5("scouting/multicast/enabled", "false")
-    conf.insert_json5("scouting/gossip/enabled", "false")
-    conf.insert_json5("connect/endpoints", json.dumps([endpoint]))
-    return zenoh.open(conf)
-
-
 def _wait_matched(pub: zenoh.Publisher, timeout_s: float) -> None:
     """Block until the publisher has a matching subscriber (event-driven), or fail."""
     matched = threading.Event()
@@ -395,7 +379,7 @@ def _publish_over_zenoh(style: str, sub_key: str) -> tuple[zenoh.Sample, PoseEst
     """A ZenohOutput with the ROS 2 output on (the daemon's), one pose through the
     daemon's PosePublisher, received by a subscriber in another session; also the
     rmw_zenoh graph tokens that session sees."""
-    endpoint = f"tcp/127.0.0.1:{_free_tcp_port()}"
+    endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
     ros2 = Ros2(enabled=True, style=style, domain_id=5, topic_prefix="hybridd", frame_id="world")  # type: ignore[arg-type]
     conf = zenoh_config(Zenoh(listen=[endpoint], scouting=False), ROOT)
     comps = [("worker1", "head"), ("worker1", "left_hand")]
@@ -408,7 +392,7 @@ def _publish_over_zenoh(style: str, sub_key: str) -> tuple[zenoh.Sample, PoseEst
         await output.open()
         session = None
         try:
-            session = _subscriber_session(endpoint)
+            session = loopback_session(endpoint)
             session.declare_subscriber(sub_key, received.put)
             assert output._d is not None
             pub, _ = output._d.ros2[("worker1", "left_hand")]

@@ -5,22 +5,15 @@ from __future__ import annotations
 import asyncio
 import json
 import signal
-import socket
 import subprocess
 import sys
 
 import uvloop
-from e2e_helpers import start_simulator, until
+from e2e_helpers import free_tcp_port, start_simulator, until
 
 from hybridd.config.emulated import emulated_config
 from hybridd.config.toml_out import dumps
 from hybridd.recording.capture import read_capture
-
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def _records_in(path) -> int:
@@ -36,7 +29,8 @@ def test_replay_of_a_recorded_session_gives_the_live_poses(tmp_path):
     async def main() -> int:
         sim = await start_simulator(tmp_path / "sim", "--seconds", "40", "--seed", "12")
         cfg = tmp_path / "hybridd.toml"
-        cfg.write_text(dumps(emulated_config(sim.ports, listen=[f"tcp/127.0.0.1:{_free_port()}"])))
+        endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
+        cfg.write_text(dumps(emulated_config(sim.ports, listen=[endpoint])))
         daemon = await asyncio.create_subprocess_exec(
             sys.executable,
             "-m",
