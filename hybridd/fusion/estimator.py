@@ -27,9 +27,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from hybridd.fusion import kernels
 from hybridd.fusion.component_filter import ComponentFilter
 from hybridd.fusion.noise import MagneticNoiseModel
-from hybridd.fusion.object_filter import FIX, T_POSE, T_VEL, ObjectFilter, ProcessNoise
+from hybridd.fusion.object_filter import FIX, ObjectFilter, ProcessNoise
 from hybridd.fusion.observations import (
     LaserObservation,
     MagneticObservation,
@@ -128,9 +129,6 @@ class ObjectEstimator:
         self.last_head_ns = -1
         self.stats = EstimatorStats()
         self._pt_index = {pid: i for i, pid in enumerate(config.fixture.ids)}
-        self._tx_cache_key: tuple[int, int] | None = None
-        self._tx_cache: tuple = ()
-        self._J = np.eye(6)  # d(component pose)/d(transmitter pose), lever arm filled per use
         pts = config.fixture.pts_fixture_m
         self._pt_dist = np.linalg.norm(pts[:, None, :] - pts[None, :, :], axis=2)
 
@@ -311,51 +309,20 @@ class ObjectEstimator:
             return []
         return [self._component_estimate(self.config.components[obs.address], comp, obs.t_ns)]
 
-    def _tx_blocks(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, float, float]:
-        """The transmitter's pose block, pose-velocity coupling and velocity block, and its
-        process noise densities; cached per filter step (every component reading uses them)."""
-        f = self.filter
-        key = (f.t_ns, f.version)
-        if self._tx_cache_key != key:
-            P = f.P
-            cross = P[T_POSE, T_VEL]
-            n, m = f.noise, f.tx_moving
-            self._tx_cache = (
-                P[T_POSE, T_POSE].copy(),
-                cross + cross.T,
-                P[T_VEL, T_VEL].copy(),
-                n.tx_accel_still + m * (n.tx_accel_moving - n.tx_accel_still),
-                n.tx_angacc_still + m * (n.tx_angacc_moving - n.tx_angacc_still),
-            )
-            self._tx_cache_key = key
-        return self._tx_cache
-
     def _component_estimate(self, name: str, comp: ComponentFilter, t_ns: int) -> PoseEstimate:
+        """The component's world pose: the transmitter at `t_ns` composed with its body."""
         f = self.filter
-        assert f.tx is not None
-        dt = (t_ns - f.t_ns) * 1e-9
-        P_pose, cross2, P_vel, qa, qw = self._tx_blocks()
-        if dt > 0:
-            tx = f.tx.predicted(dt)
-            # the pose block grown to t_ns as the filter's prediction would grow it
-            d3 = dt**3 / 3.0
-            P_tx = P_pose + dt * cross2 + (dt * dt) * P_vel + (qw * d3) * _ROT6 + (qa * d3) * _POS6
-        else:
-            tx = f.tx
-            P_tx = P_pose
-        body, var_rot, var_pos = comp.predicted(t_ns)
-        R_tx = tx.R
-        R_wc = R_tx @ body.R
-        lever = R_tx @ body.p
-        p_wc = tx.p + lever
-        v_wc = tx.v + _cross(tx.w, lever) + R_tx @ body.v
-        w_wc = tx.w + R_tx @ body.w
-        J = self._J
-        lx, ly, lz = float(lever[0]), float(lever[1]), float(lever[2])
-        J[3, 1], J[3, 2], J[4, 0], J[4, 2], J[5, 0], J[5, 1] = lz, -ly, -lz, lx, ly, -lx
-        # the component's own covariance is isotropic per block: rotating it changes nothing
-        cov = J @ P_tx @ J.T + var_rot * _ROT6 + var_pos * _POS6
-        return self._estimate(name, t_ns, R_wc, p_wc, v_wc, w_wc, cov)
+        t, b = f.tx, comp.body
+        assert t is not None and b is not None
+        n, m = f.noise, f.tx_moving
+        R, p, v, w, cov = kernels.component_world(
+            f.P, t.R, t.p, t.v, t.w, (t_ns - f.t_ns) * 1e-9,
+            n.tx_accel_still + m * (n.tx_accel_moving - n.tx_accel_still),
+            n.tx_angacc_still + m * (n.tx_angacc_moving - n.tx_angacc_still),
+            b.R, b.p, b.v, b.w, comp.Pc, (t_ns - comp.t_ns) * 1e-9,
+            comp.accel_psd, comp.angacc_psd,
+        )  # fmt: skip
+        return self._estimate(name, t_ns, R, p, v, w, cov, fresh=True)
 
     # ------------------------------------------------------------ outputs
 
@@ -380,7 +347,9 @@ class ObjectEstimator:
         v: np.ndarray,
         w: np.ndarray,
         cov: np.ndarray,
+        fresh: bool = False,
     ) -> PoseEstimate:
+        """The published pose; `fresh`: R, p, v, w are new arrays (no copy needed)."""
         source, bridged_ms = self.source_at(t_ns)
         drift = self.filter.drift_cov(p) if source != "laser" else None
         if drift is not None:
@@ -392,10 +361,10 @@ class ObjectEstimator:
             object=self.name,
             component=name,
             t_ns=t_ns,
-            R_world=R.copy(),
-            p_world_m=p.copy(),
-            v_world_m_s=v.copy(),
-            w_world_rad_s=w.copy(),
+            R_world=R if fresh else R.copy(),
+            p_world_m=p if fresh else p.copy(),
+            v_world_m_s=v if fresh else v.copy(),
+            w_world_rad_s=w if fresh else w.copy(),
             cov=cov,
             source=source,
             bridged_ms=0.0 if source == "laser" else bridged_ms,

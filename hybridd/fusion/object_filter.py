@@ -27,7 +27,9 @@ tolerated, the paper's second question.
 Why not filterpy's `ExtendedKalmanFilter`: its state is a vector added to,
 while orientations live on SO(3) and are corrected by an error state that is
 folded in and reset after every update (Sola 2017); filterpy has no hook for
-that injection. The linear algebra here is the textbook Joseph-form update.
+that injection. The linear algebra is the textbook update (Joseph form for
+the Schmidt variant), run in the compiled `kernels` (this module keeps the
+state and says what each step means; the kernels do the arithmetic).
 
 Pure and deterministic: time comes in with the measurements; no clock, no
 I/O, no randomness.
@@ -40,8 +42,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from hybridd.fusion import kernels
 from hybridd.fusion.motion import BODY_DIM, Body
-from hybridd.fusion.so3 import exp_so3, log_so3, orthonormalize, skew
+from hybridd.fusion.so3 import exp_so3, orthonormalize, skew
 
 FIX_DIM = BODY_DIM + 6  # the fixture also carries its linear and angular acceleration
 TX0 = FIX_DIM  # where the transmitter's block starts
@@ -101,6 +104,7 @@ class ObjectFilter:
         self.R_X = X_fixture_refrx[:3, :3].copy()
         self.p_X = X_fixture_refrx[:3, 3].copy()
         self.noise = noise or ProcessNoise()
+        self._q = kernels.process_params(self.noise)
         self.fixture: Body | None = None
         self.f_acc = np.zeros(3)  # fixture linear acceleration, world, m/s^2
         self.f_alpha = np.zeros(3)  # fixture angular acceleration, world, rad/s^2
@@ -122,8 +126,8 @@ class ObjectFilter:
 
     def snapshot(self) -> tuple:
         return (
-            self.f_acc,
-            self.f_alpha,
+            self.f_acc.copy(),
+            self.f_alpha.copy(),
             None if self.fixture is None else self.fixture.copy(),
             None if self.tx is None else self.tx.copy(),
             self.P.copy(),
@@ -147,6 +151,7 @@ class ObjectFilter:
             self.drift_rot_var,
             self.drift_pos_var,
         ) = snap
+        self.f_acc, self.f_alpha = self.f_acc.copy(), self.f_alpha.copy()
         self.fixture = None if f is None else f.copy()
         self.tx = None if t is None else t.copy()
         self.P = P.copy()
@@ -199,58 +204,23 @@ class ObjectFilter:
 
     # ------------------------------------------------------------ prediction
 
+    def _tx_arrays(self) -> tuple[bool, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        t = self.tx
+        if t is None:
+            return False, _NO_R, _NO_V, _NO_V, _NO_V
+        return True, t.R, t.p, t.v, t.w
+
     def predict(self, t_ns: int) -> None:
         """Carry the state forward to `t_ns` (no-op for earlier times)."""
         dt = (t_ns - self.t_ns) * 1e-9
         if dt <= 0 or self.fixture is None:
             self.t_ns = max(self.t_ns, t_ns)
             return
-        n = self.noise
-        F = np.eye(DIM)
-        Q = np.zeros((DIM, DIM))
-        decay_f = math.exp(-dt / n.fixture_w_tau_s)
-        tau_a = n.fixture_acc_tau_outage_s if self.freeze_motion else n.fixture_acc_tau_s
-        decay_a = math.exp(-dt / tau_a)
         f = self.fixture
-        half = 0.5 * dt * dt
-        # accelerations first: the constant-velocity step below then uses the mid-step rates
-        f.p = f.p + self.f_acc * half
-        f.v = f.v + self.f_acc * dt
-        f.R = exp_so3(self.f_alpha * half) @ f.R
-        f.w = f.w + self.f_alpha * dt
-        self.f_acc = self.f_acc * decay_a
-        self.f_alpha = self.f_alpha * decay_a
-        step_f = f.advance(dt, decay_f)
-        qa_f, qw_f = (
-            (n.fixture_accel_outage, n.fixture_angacc_outage)
-            if self.freeze_motion
-            else (n.fixture_accel, n.fixture_angacc)
-        )
-        _fill_body(F, Q, 0, step_f, dt, decay_f, 1.0, qa_f, qw_f)
-        _fill_accelerations(F, Q, dt, decay_a, n)
-        if self.tx is not None:
-            if not self.freeze_motion:
-                # only while the laser pins the transmitter is its speed worth believing;
-                # re-estimated in an outage it would feed on itself
-                v = self.tx.v
-                speed2 = float(v[0] * v[0] + v[1] * v[1] + v[2] * v[2])
-                self.tx_moving = min(1.0, speed2 / n.tx_moving_speed_m_s**2)
-            m = self.tx_moving
-            decay_t = math.exp(-dt / n.tx_w_tau_s)
-            v_decay = math.exp(-dt / n.tx_v_tau_outage_s) if self.freeze_motion else 1.0
-            step_t = self.tx.advance(dt, decay_t, v_decay)
-            _fill_body(
-                F,
-                Q,
-                TX0,
-                step_t,
-                dt,
-                decay_t,
-                v_decay,
-                n.tx_accel_still + m * (n.tx_accel_moving - n.tx_accel_still),
-                n.tx_angacc_still + m * (n.tx_angacc_moving - n.tx_angacc_still),
-            )
-        self.P = F @ self.P @ F.T + Q
+        self.tx_moving = kernels.object_predict(
+            self.P, f.R, f.p, f.v, f.w, self.f_acc, self.f_alpha, *self._tx_arrays(),
+            dt, self._q, self.freeze_motion, self.tx_moving,
+        )  # fmt: skip
         self.version += 1
         if self.tx is not None and self.freeze_motion:
             self._bounded_drift(dt)
@@ -292,31 +262,15 @@ class ObjectFilter:
     def _apply(
         self, H: np.ndarray, y: np.ndarray, Rm: np.ndarray, consider_fixture: bool = False
     ) -> None:
-        P = self.P
-        PHt = P @ H.T
-        S = H @ PHt + Rm
-        K = PHt @ np.linalg.inv(S)
-        if consider_fixture:
-            # Schmidt ("consider") update: the reading corrects the transmitter only; the
-            # fixture's uncertainty is accounted for but its estimate left to the laser
-            K[FIX, :] = 0.0
-            IKH = np.eye(DIM) - K @ H
-            P = IKH @ P @ IKH.T + K @ Rm @ K.T
-        else:
-            P = P - K @ PHt.T
-        dx = K @ y
-        self.P = 0.5 * (P + P.T)
+        dx = kernels.kalman_update(self.P, H, y, Rm, consider_fixture)
         self.version += 1
         self.inject(dx)
 
     def inject(self, dx: np.ndarray) -> None:
         """Fold a full error-state estimate into the nominal state."""
         assert self.fixture is not None
-        self.fixture.inject(dx[:BODY_DIM])
-        self.f_acc = self.f_acc + dx[F_A]
-        self.f_alpha = self.f_alpha + dx[F_AL]
-        if self.tx is not None:
-            self.tx.inject(dx[TX])
+        f = self.fixture
+        kernels.object_inject(dx, f.R, f.p, f.v, f.w, self.f_acc, self.f_alpha, *self._tx_arrays())
 
     def laser_points(
         self, s_fixture: np.ndarray, z_world: np.ndarray, sigma_m: float, gate: bool = True
@@ -324,28 +278,19 @@ class ObjectFilter:
         """Update with PTs seen in the world; return which ones passed the gate."""
         assert self.fixture is not None
         f = self.fixture
-        n = len(s_fixture)
-        Rs = s_fixture @ f.R.T  # (n, 3) lever arms in the world
-        h = f.p + Rs
-        y = (z_world - h).reshape(-1)
-        H = np.zeros((3 * n, DIM))
-        for i in range(n):
-            H[3 * i : 3 * i + 3, F_TH] = -skew(Rs[i])
-            H[3 * i : 3 * i + 3, F_P] = np.eye(3)
+        y, H = kernels.laser_model(f.R, f.p, s_fixture, z_world)
         var = sigma_m * sigma_m
-        ok = np.ones(n, dtype=bool)
-        if gate:
-            PHt = self.P @ H.T
-            S = H @ PHt
-            for i in range(n):
-                b = slice(3 * i, 3 * i + 3)
-                Si = S[b, b] + np.eye(3) * var
-                yi = y[b]
-                ok[i] = float(yi @ np.linalg.solve(Si, yi)) <= CHI2_3_999
+        if not gate:
+            ok = np.ones(len(s_fixture), dtype=bool)
+            self._apply(H, y, np.eye(len(y)) * var)
+            return ok
+        ok = kernels.laser_gate(self.P, H, y, var)
         if not ok.any():
             return ok
-        rows = np.repeat(ok, 3)
-        self._apply(H[rows], y[rows], np.eye(int(rows.sum())) * var)
+        if not ok.all():
+            rows = np.repeat(ok, 3)
+            H, y = H[rows], y[rows]
+        self._apply(H, y, np.eye(len(y)) * var)
         return ok
 
     def predicted_refrx(self) -> tuple[np.ndarray, np.ndarray]:
@@ -355,6 +300,14 @@ class ObjectFilter:
         R_hat = t.R.T @ f.R @ self.R_X
         p_hat = t.R.T @ (f.p + f.R @ self.p_X - t.p)
         return R_hat, p_hat
+
+    def refrx_model(
+        self, R_tx_refrx: np.ndarray, p_tx_refrx: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """(innovation [rot, pos], Jacobian 6x30) of a reference reading."""
+        assert self.fixture is not None and self.tx is not None
+        f, t = self.fixture, self.tx
+        return kernels.refrx_model(f.R, f.p, t.R, t.p, self.R_X, self.p_X, R_tx_refrx, p_tx_refrx)
 
     def refrx(
         self,
@@ -374,49 +327,13 @@ class ObjectFilter:
         """
         assert self.fixture is not None and self.tx is not None
         f, t = self.fixture, self.tx
-        R_hat, p_hat = self.predicted_refrx()
-        r_rot = log_so3(R_hat.T @ R_tx_refrx)
-        r_pos = p_tx_refrx - p_hat
-        y = np.concatenate([r_rot, r_pos])
-        J = (f.R @ self.R_X).T
-        RtT = t.R.T
-        q = f.p + f.R @ self.p_X - t.p
-        H = np.zeros((6, DIM))
-        H[0:3, F_TH] = J
-        H[0:3, T_TH] = -J
-        H[3:6, F_TH] = -RtT @ skew(f.R @ self.p_X)
-        H[3:6, F_P] = RtT
-        H[3:6, T_TH] = RtT @ skew(q)
-        H[3:6, T_P] = -RtT
+        y, H = self.refrx_model(R_tx_refrx, p_tx_refrx)
         var_r, var_p = sig_r * sig_r, sig_p * sig_p
-        S = H @ self.P @ H.T
-        S[0:3, 0:3] += np.eye(3) * var_r
-        S[3:6, 3:6] += np.eye(3) * var_p
-        d2_rot = float(r_rot @ np.linalg.solve(S[0:3, 0:3], r_rot))
-        d2_pos = float(r_pos @ np.linalg.solve(S[3:6, 3:6], r_pos))
-        worst = max(d2_rot, d2_pos)
-        inflation = 1.0
-        if worst > CHI2_3_999:
-            if not robust:
-                return GateResult(False, d2_rot, d2_pos)
-            # inflate the reading's noise until its innovation sits on the gate
-            HPH = S.copy()
-            HPH[0:3, 0:3] -= np.eye(3) * var_r
-            HPH[3:6, 3:6] -= np.eye(3) * var_p
-            inflation = worst / CHI2_3_999
-            for _ in range(30):
-                Si = HPH.copy()
-                Si[0:3, 0:3] += np.eye(3) * var_r * inflation
-                Si[3:6, 3:6] += np.eye(3) * var_p * inflation
-                d2 = max(
-                    float(r_rot @ np.linalg.solve(Si[0:3, 0:3], r_rot)),
-                    float(r_pos @ np.linalg.solve(Si[3:6, 3:6], r_pos)),
-                )
-                if d2 <= CHI2_3_999:
-                    break
-                inflation *= d2 / CHI2_3_999
-        Rm = np.diag([var_r * inflation] * 3 + [var_p * inflation] * 3)
-        self._apply(H, y, Rm, consider_fixture)
+        accepted, d2_rot, d2_pos, inflation = kernels.refrx_gate(self.P, H, y, var_r, var_p, robust)
+        if not accepted:
+            return GateResult(False, d2_rot, d2_pos)
+        r, q = var_r * inflation, var_p * inflation
+        self._apply(H, y, np.diag([r, r, r, q, q, q]), consider_fixture)
         self._updates += 1
         if self._updates % 1024 == 0:  # rounding creeps into the rotations over many steps
             f.R, t.R = orthonormalize(f.R), orthonormalize(t.R)
@@ -431,25 +348,10 @@ class ObjectFilter:
         dt = (t_ns - self.t_ns) * 1e-9
         if dt <= 0:
             return f, self.P[:6, :6].copy()
-        n = self.noise
-        half = 0.5 * dt * dt
-        R = exp_so3(f.w * dt + self.f_alpha * half) @ f.R
-        body = Body(
-            R, f.p + f.v * dt + self.f_acc * half, f.v + self.f_acc * dt, f.w + self.f_alpha * dt
+        R, p, v, w, cov = kernels.fixture_at(
+            self.P, f.R, f.p, f.v, f.w, self.f_acc, self.f_alpha, dt, self._q, self.freeze_motion
         )
-        F = np.eye(FIX_DIM)
-        Q = np.zeros((FIX_DIM, FIX_DIM))
-        tau_a = n.fixture_acc_tau_outage_s if self.freeze_motion else n.fixture_acc_tau_s
-        decay_a = math.exp(-dt / tau_a)
-        qa, qw = (
-            (n.fixture_accel_outage, n.fixture_angacc_outage)
-            if self.freeze_motion
-            else (n.fixture_accel, n.fixture_angacc)
-        )
-        _fill_body(F, Q, 0, np.eye(3), dt, math.exp(-dt / n.fixture_w_tau_s), 1.0, qa, qw)
-        _fill_accelerations(F, Q, dt, decay_a, n)
-        Pf = F @ self.P[FIX, FIX] @ F.T + Q
-        return body, Pf[:6, :6]
+        return Body(R, p, v, w), cov
 
     def fixture_cov6(self) -> np.ndarray:
         """Fixture pose covariance, [rotation, position], world frame."""
@@ -460,55 +362,8 @@ class ObjectFilter:
         return self.P[TX, TX].copy()
 
 
-_I3 = np.eye(3)
-
-
-def _fill_accelerations(
-    F: np.ndarray, Q: np.ndarray, dt: float, decay: float, n: ProcessNoise
-) -> None:
-    """Write the fixture's acceleration couplings and their (white jerk) noise."""
-    half = 0.5 * dt * dt
-    F[F_TH, F_AL] = _I3 * half
-    F[F_P, F_A] = _I3 * half
-    F[F_V, F_A] = _I3 * dt
-    F[F_W, F_AL] = _I3 * dt
-    F[F_A, F_A] = _I3 * decay
-    F[F_AL, F_AL] = _I3 * decay
-    Q[F_A, F_A] = _I3 * (n.fixture_jerk * dt)
-    Q[F_AL, F_AL] = _I3 * (n.fixture_angjerk * dt)
-
-
-def _fill_body(
-    F: np.ndarray,
-    Q: np.ndarray,
-    off: int,
-    step_R: np.ndarray,
-    dt: float,
-    decay: float,
-    v_decay: float,
-    accel_psd: float,
-    angacc_psd: float,
-) -> None:
-    """Write one body's transition and process noise blocks at offset `off` (0 or TX0).
-
-    The same matrices as `motion.transition_block` and `motion.noise_block`,
-    written in place with slices (fancy indexing costs several times more):
-    this runs at every measurement.
-    """
-    o = off
-    F[o : o + 3, o : o + 3] = step_R
-    F[o : o + 3, o + 9 : o + 12] = _I3 * dt
-    F[o + 3 : o + 6, o + 6 : o + 9] = _I3 * dt
-    F[o + 9 : o + 12, o + 9 : o + 12] = _I3 * decay
-    if v_decay != 1.0:
-        F[o + 6 : o + 9, o + 6 : o + 9] = _I3 * v_decay
-    d1, d2, d3 = dt, dt * dt / 2.0, dt**3 / 3.0
-    Q[o + 3 : o + 6, o + 3 : o + 6] = _I3 * (accel_psd * d3)
-    Q[o + 3 : o + 6, o + 6 : o + 9] = Q[o + 6 : o + 9, o + 3 : o + 6] = _I3 * (accel_psd * d2)
-    Q[o + 6 : o + 9, o + 6 : o + 9] = _I3 * (accel_psd * d1)
-    Q[o : o + 3, o : o + 3] = _I3 * (angacc_psd * d3)
-    Q[o : o + 3, o + 9 : o + 12] = Q[o + 9 : o + 12, o : o + 3] = _I3 * (angacc_psd * d2)
-    Q[o + 9 : o + 12, o + 9 : o + 12] = _I3 * (angacc_psd * d1)
+_NO_R = np.eye(3)  # stands in for the transmitter's arrays before it is placed (unused)
+_NO_V = np.zeros(3)
 
 
 __all__ = ["CHI2_3_999", "DIM", "GateResult", "ObjectFilter", "ProcessNoise", "exp_so3"]

@@ -1,0 +1,518 @@
+"""The estimator's inner loop, compiled: predict, update and output steps on plain arrays.
+
+Why compiled (numba) and not numpy: the filter's matrices are small (30x30
+at most, mostly 3x3 blocks), where numpy spends about a microsecond of call
+overhead per operation and the arithmetic is nearly free; one reference
+reading took some 200 numpy calls (about 200 µs), against the issue's
+50 µs per measurement and a shop floor of 50 objects at 12k readings per
+second on one core. These kernels do the same arithmetic in one call each.
+They are the equations of `object_filter`, `component_filter` and `motion`
+(whose docstrings give the model), written out on arrays: bodies as
+`R (3x3), p, v, w`, mutated in place; the process noise as the flat
+parameter vector of `process_params`. Same inputs, same output bits: no
+fastmath, no parallelism.
+
+Compiled on first use and cached next to this file (or in `NUMBA_CACHE_DIR`,
+which the systemd unit points at its cache directory); a cold start costs a
+few seconds once.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+CHI2_3_999 = 16.266  # 3 degrees of freedom, 99.9 %
+FIX_DIM = 18  # fixture: [theta, p, v, w, acc, alpha]
+TX0 = 18  # the transmitter's [theta, p, v, w] start here
+DIM = 30
+
+# process_params layout (ProcessNoise fields)
+Q_F_ACC, Q_F_ANG, Q_F_ACC_OUT, Q_F_ANG_OUT = 0, 1, 2, 3
+Q_T_ACC_MOV, Q_T_ANG_MOV, Q_T_ACC_STILL, Q_T_ANG_STILL = 4, 5, 6, 7
+Q_T_SPEED, Q_F_W_TAU, Q_T_W_TAU, Q_T_V_TAU_OUT = 8, 9, 10, 11
+Q_F_JERK, Q_F_ANGJERK, Q_F_ACC_TAU, Q_F_ACC_TAU_OUT = 12, 13, 14, 15
+N_PARAMS = 16
+
+_jit = njit(cache=True, nogil=True)
+
+
+# ------------------------------------------------------------------ SO(3)
+
+
+@_jit
+def exp3(x: float, y: float, z: float) -> np.ndarray:
+    """Rotation matrix of the rotation vector (x, y, z), Rodrigues' formula."""
+    th2 = x * x + y * y + z * z
+    R = np.empty((3, 3))
+    if th2 < 1e-16:
+        R[0, 0], R[0, 1], R[0, 2] = 1.0, -z, y
+        R[1, 0], R[1, 1], R[1, 2] = z, 1.0, -x
+        R[2, 0], R[2, 1], R[2, 2] = -y, x, 1.0
+        return R
+    th = math.sqrt(th2)
+    a = math.sin(th) / th
+    b = (1.0 - math.cos(th)) / th2
+    bxy, bxz, byz = b * x * y, b * x * z, b * y * z
+    R[0, 0], R[0, 1], R[0, 2] = 1.0 - b * (y * y + z * z), bxy - a * z, bxz + a * y
+    R[1, 0], R[1, 1], R[1, 2] = bxy + a * z, 1.0 - b * (x * x + z * z), byz - a * x
+    R[2, 0], R[2, 1], R[2, 2] = bxz - a * y, byz + a * x, 1.0 - b * (x * x + y * y)
+    return R
+
+
+@_jit
+def log3(R: np.ndarray) -> np.ndarray:
+    """Rotation vector (radians) of the rotation matrix R."""
+    tr = R[0, 0] + R[1, 1] + R[2, 2]
+    c = max(-1.0, min(1.0, 0.5 * (tr - 1.0)))
+    w = np.empty(3)
+    w[0], w[1], w[2] = R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]
+    if c > 0.999999:
+        return 0.5 * w
+    th = math.atan2(0.5 * math.sqrt(w[0] * w[0] + w[1] * w[1] + w[2] * w[2]), c)
+    if c > -0.99:
+        return w * (0.5 * th / math.sin(th))
+    # near 180 degrees: the symmetric part gives the axis
+    best, i = -1e300, 0
+    for k in range(3):
+        if R[k, k] - c > best:
+            best, i = R[k, k] - c, k
+    axis = np.empty(3)
+    for k in range(3):
+        axis[k] = 0.5 * (R[k, i] + R[i, k]) - (c if k == i else 0.0)
+    n = math.sqrt(axis[0] ** 2 + axis[1] ** 2 + axis[2] ** 2)
+    s = 1.0 / n
+    if axis[0] * w[0] + axis[1] * w[1] + axis[2] * w[2] < 0:
+        s = -s
+    return axis * (s * th)
+
+
+@_jit
+def mul3(A: np.ndarray, B: np.ndarray) -> np.ndarray:
+    """A @ B for 3x3 matrices (BLAS costs more than the product at this size)."""
+    C = np.empty((3, 3))
+    for i in range(3):
+        for j in range(3):
+            C[i, j] = A[i, 0] * B[0, j] + A[i, 1] * B[1, j] + A[i, 2] * B[2, j]
+    return C
+
+
+@_jit
+def mul3t(A: np.ndarray, B: np.ndarray) -> np.ndarray:
+    """A.T @ B for 3x3 matrices."""
+    C = np.empty((3, 3))
+    for i in range(3):
+        for j in range(3):
+            C[i, j] = A[0, i] * B[0, j] + A[1, i] * B[1, j] + A[2, i] * B[2, j]
+    return C
+
+
+@_jit
+def mv3(A: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """A @ v for a 3x3 matrix."""
+    out = np.empty(3)
+    for i in range(3):
+        out[i] = A[i, 0] * v[0] + A[i, 1] * v[1] + A[i, 2] * v[2]
+    return out
+
+
+@_jit
+def mtv3(A: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """A.T @ v for a 3x3 matrix."""
+    out = np.empty(3)
+    for i in range(3):
+        out[i] = A[0, i] * v[0] + A[1, i] * v[1] + A[2, i] * v[2]
+    return out
+
+
+@_jit
+def _skew_into(M: np.ndarray, r0: int, c0: int, v: np.ndarray, sign: float) -> None:
+    """M[r0:r0+3, c0:c0+3] = sign * [v]x."""
+    x, y, z = sign * v[0], sign * v[1], sign * v[2]
+    M[r0, c0], M[r0, c0 + 1], M[r0, c0 + 2] = 0.0, -z, y
+    M[r0 + 1, c0], M[r0 + 1, c0 + 1], M[r0 + 1, c0 + 2] = z, 0.0, -x
+    M[r0 + 2, c0], M[r0 + 2, c0 + 1], M[r0 + 2, c0 + 2] = -y, x, 0.0
+
+
+@_jit
+def _rotate_left(R: np.ndarray, x: float, y: float, z: float) -> None:
+    """R <- Exp((x, y, z)) @ R, in place."""
+    R[:, :] = mul3(exp3(x, y, z), R)
+
+
+# ------------------------------------------------------------------ object filter
+
+
+@_jit
+def _fill_body(F, Q, o, step_R, dt, decay, v_decay, accel_psd, angacc_psd) -> None:
+    """One body's transition and white-acceleration noise blocks at offset o."""
+    d1, d2, d3 = dt, dt * dt / 2.0, dt**3 / 3.0
+    for i in range(3):
+        for j in range(3):
+            F[o + i, o + j] = step_R[i, j]
+        F[o + i, o + 9 + i] = dt
+        F[o + 3 + i, o + 6 + i] = dt
+        F[o + 9 + i, o + 9 + i] = decay
+        F[o + 6 + i, o + 6 + i] = v_decay
+        Q[o + 3 + i, o + 3 + i] = accel_psd * d3
+        Q[o + 3 + i, o + 6 + i] = accel_psd * d2
+        Q[o + 6 + i, o + 3 + i] = accel_psd * d2
+        Q[o + 6 + i, o + 6 + i] = accel_psd * d1
+        Q[o + i, o + i] = angacc_psd * d3
+        Q[o + i, o + 9 + i] = angacc_psd * d2
+        Q[o + 9 + i, o + i] = angacc_psd * d2
+        Q[o + 9 + i, o + 9 + i] = angacc_psd * d1
+
+
+@_jit
+def _fill_accelerations(F, Q, dt, decay, jerk, angjerk) -> None:
+    """The fixture's acceleration couplings and their white-jerk noise."""
+    half = 0.5 * dt * dt
+    for i in range(3):
+        F[i, 15 + i] = half
+        F[3 + i, 12 + i] = half
+        F[6 + i, 12 + i] = dt
+        F[9 + i, 15 + i] = dt
+        F[12 + i, 12 + i] = decay
+        F[15 + i, 15 + i] = decay
+        Q[12 + i, 12 + i] = jerk * dt
+        Q[15 + i, 15 + i] = angjerk * dt
+
+
+@_jit
+def _fixture_rates(q: np.ndarray, freeze: bool) -> tuple[float, float, float]:
+    """(acceleration time constant, accel PSD, angular accel PSD) in or out of an outage."""
+    if freeze:
+        return q[Q_F_ACC_TAU_OUT], q[Q_F_ACC_OUT], q[Q_F_ANG_OUT]
+    return q[Q_F_ACC_TAU], q[Q_F_ACC], q[Q_F_ANG]
+
+
+@_jit
+def _sandwich(F: np.ndarray, P: np.ndarray, Q: np.ndarray) -> np.ndarray:
+    """F @ P @ F.T + Q, symmetric."""
+    return F @ P @ F.T + Q
+
+
+@_jit
+def object_predict(
+    P, fR, fp, fv, fw, facc, falpha, has_tx, tR, tp, tv, tw, dt, q, freeze, tx_moving
+) -> float:
+    """Carry the fixture (+ transmitter) and P forward by dt > 0; return the new tx_moving."""
+    decay_f = math.exp(-dt / q[Q_F_W_TAU])
+    tau_a, qa_f, qw_f = _fixture_rates(q, freeze)
+    decay_a = math.exp(-dt / tau_a)
+    half = 0.5 * dt * dt
+    # accelerations first: the constant-velocity step below then uses the mid-step rates
+    for i in range(3):
+        fp[i] += facc[i] * half
+        fv[i] += facc[i] * dt
+    _rotate_left(fR, falpha[0] * half, falpha[1] * half, falpha[2] * half)
+    for i in range(3):
+        fw[i] += falpha[i] * dt
+        facc[i] *= decay_a
+        falpha[i] *= decay_a
+    step_f = exp3(fw[0] * dt, fw[1] * dt, fw[2] * dt)
+    fR[:, :] = mul3(step_f, fR)
+    for i in range(3):
+        fp[i] += fv[i] * dt
+        fw[i] *= decay_f
+    F = np.eye(DIM)
+    Q = np.zeros((DIM, DIM))
+    _fill_body(F, Q, 0, step_f, dt, decay_f, 1.0, qa_f, qw_f)
+    _fill_accelerations(F, Q, dt, decay_a, q[Q_F_JERK], q[Q_F_ANGJERK])
+    if has_tx:
+        if not freeze:
+            # only while the laser pins the transmitter is its speed worth believing
+            speed2 = tv[0] * tv[0] + tv[1] * tv[1] + tv[2] * tv[2]
+            tx_moving = min(1.0, speed2 / q[Q_T_SPEED] ** 2)
+        m = tx_moving
+        decay_t = math.exp(-dt / q[Q_T_W_TAU])
+        v_decay = math.exp(-dt / q[Q_T_V_TAU_OUT]) if freeze else 1.0
+        step_t = exp3(tw[0] * dt, tw[1] * dt, tw[2] * dt)
+        tR[:, :] = mul3(step_t, tR)
+        for i in range(3):
+            tp[i] += tv[i] * dt
+            tw[i] *= decay_t
+            tv[i] *= v_decay
+        qa_t = q[Q_T_ACC_STILL] + m * (q[Q_T_ACC_MOV] - q[Q_T_ACC_STILL])
+        qw_t = q[Q_T_ANG_STILL] + m * (q[Q_T_ANG_MOV] - q[Q_T_ANG_STILL])
+        _fill_body(F, Q, TX0, step_t, dt, decay_t, v_decay, qa_t, qw_t)
+    P[:, :] = _sandwich(F, P, Q)
+    return tx_moving
+
+
+@_jit
+def _inject_body(dx, o, R, p, v, w) -> None:
+    _rotate_left(R, dx[o], dx[o + 1], dx[o + 2])
+    for i in range(3):
+        p[i] += dx[o + 3 + i]
+        v[i] += dx[o + 6 + i]
+        w[i] += dx[o + 9 + i]
+
+
+@_jit
+def object_inject(dx, fR, fp, fv, fw, facc, falpha, has_tx, tR, tp, tv, tw) -> None:
+    """Fold a 30-vector error estimate into the nominal state."""
+    _inject_body(dx, 0, fR, fp, fv, fw)
+    for i in range(3):
+        facc[i] += dx[12 + i]
+        falpha[i] += dx[15 + i]
+    if has_tx:
+        _inject_body(dx, TX0, tR, tp, tv, tw)
+
+
+@_jit
+def kalman_update(P: np.ndarray, H: np.ndarray, y: np.ndarray, Rm: np.ndarray, consider: bool):
+    """Update P in place; return the error-state estimate dx.
+
+    Short form `P - K H P`, symmetrised. `consider`: Schmidt update, the
+    fixture's rows of the gain are zeroed (the reading corrects the
+    transmitter only) and the Joseph form keeps P right for that gain.
+    """
+    PHt = P @ H.T
+    S = H @ PHt + Rm
+    K = PHt @ np.linalg.inv(S)
+    if consider:
+        K[:FIX_DIM, :] = 0.0
+        IKH = np.eye(DIM) - K @ H
+        Pn = IKH @ P @ IKH.T + K @ Rm @ K.T
+    else:
+        Pn = P - K @ PHt.T
+    P[:, :] = 0.5 * (Pn + Pn.T)
+    return K @ y
+
+
+@_jit
+def _quad3(S: np.ndarray, r0: int, y: np.ndarray, y0: int, extra: float) -> float:
+    """y[y0:y0+3] @ inv(S[r0:r0+3, r0:r0+3] + extra I) @ y[y0:y0+3]."""
+    A = S[r0 : r0 + 3, r0 : r0 + 3].copy()
+    for i in range(3):
+        A[i, i] += extra
+    b = y[y0 : y0 + 3].copy()
+    return float(b @ np.linalg.solve(A, b))
+
+
+@_jit
+def laser_model(fR, fp, s_fixture, z_world):
+    """(y, H) of PTs `s_fixture` (n, 3) seen at `z_world` (n, 3): p_world = p + R s."""
+    n = s_fixture.shape[0]
+    y = np.empty(3 * n)
+    H = np.zeros((3 * n, DIM))
+    for k in range(n):
+        Rs = mv3(fR, s_fixture[k])
+        for i in range(3):
+            y[3 * k + i] = z_world[k, i] - (fp[i] + Rs[i])
+            H[3 * k + i, 3 + i] = 1.0
+        _skew_into(H, 3 * k, 0, Rs, -1.0)
+    return y, H
+
+
+@_jit
+def laser_gate(P: np.ndarray, H: np.ndarray, y: np.ndarray, var: float) -> np.ndarray:
+    """Per PT: is its innovation inside the 3-D 99.9 % gate?"""
+    n = H.shape[0] // 3
+    S = H @ (P @ H.T)
+    ok = np.empty(n, dtype=np.bool_)
+    for k in range(n):
+        ok[k] = _quad3(S, 3 * k, y, 3 * k, var) <= CHI2_3_999
+    return ok
+
+
+@_jit
+def refrx_model(fR, fp, tR, tp, R_X, p_X, R_meas, p_meas):
+    """(y, H) of a reference reading `T_tx_refrx = inv(T_world_tx) @ T_world_fixture @ X`."""
+    R_hat = mul3t(tR, mul3(fR, R_X))
+    Xp_w = mv3(fR, p_X)
+    q = fp + Xp_w - tp
+    p_hat = mtv3(tR, q)
+    y = np.empty(6)
+    y[:3] = log3(mul3t(R_hat, R_meas))
+    y[3:] = p_meas - p_hat
+    H = np.zeros((6, DIM))
+    J = mul3t(mul3(fR, R_X), np.eye(3))  # (R_f R_X)^T
+    Sx = np.zeros((3, 3))
+    _skew_into(Sx, 0, 0, Xp_w, 1.0)
+    Sq = np.zeros((3, 3))
+    _skew_into(Sq, 0, 0, q, 1.0)
+    A = mul3t(tR, Sx)
+    B = mul3t(tR, Sq)
+    for i in range(3):
+        for j in range(3):
+            H[i, j] = J[i, j]
+            H[i, TX0 + j] = -J[i, j]
+            H[3 + i, j] = -A[i, j]
+            H[3 + i, 3 + j] = tR[j, i]
+            H[3 + i, TX0 + j] = B[i, j]
+            H[3 + i, TX0 + 3 + j] = -tR[j, i]
+    return y, H
+
+
+@_jit
+def refrx_gate(P, H, y, var_r, var_p, robust):
+    """(accepted, d2_rot, d2_pos, inflation) of a reference reading.
+
+    Rotation and position are gated apart at the 3-D 99.9 % quantile; with
+    `robust`, a reading outside is not dropped but its noise inflated until
+    its innovation sits on the gate.
+    """
+    HPH = H @ P @ H.T
+    d2_rot = _quad3(HPH, 0, y, 0, var_r)
+    d2_pos = _quad3(HPH, 3, y, 3, var_p)
+    worst = max(d2_rot, d2_pos)
+    inflation = 1.0
+    if worst > CHI2_3_999:
+        if not robust:
+            return False, d2_rot, d2_pos, inflation
+        inflation = worst / CHI2_3_999
+        for _ in range(30):
+            d2 = max(
+                _quad3(HPH, 0, y, 0, var_r * inflation), _quad3(HPH, 3, y, 3, var_p * inflation)
+            )
+            if d2 <= CHI2_3_999:
+                break
+            inflation *= d2 / CHI2_3_999
+    return True, d2_rot, d2_pos, inflation
+
+
+@_jit
+def fixture_at(P, fR, fp, fv, fw, facc, falpha, dt, q, freeze):
+    """The fixture predicted dt > 0 ahead: (R, p, v, w, 6x6 pose covariance); state untouched."""
+    half = 0.5 * dt * dt
+    r = fw * dt + falpha * half
+    R = mul3(exp3(r[0], r[1], r[2]), fR)
+    p = fp + fv * dt + facc * half
+    v = fv + facc * dt
+    w = fw + falpha * dt
+    tau_a, qa, qw = _fixture_rates(q, freeze)
+    F = np.eye(FIX_DIM)
+    Q = np.zeros((FIX_DIM, FIX_DIM))
+    _fill_body(F, Q, 0, np.eye(3), dt, math.exp(-dt / q[Q_F_W_TAU]), 1.0, qa, qw)
+    _fill_accelerations(F, Q, dt, math.exp(-dt / tau_a), q[Q_F_JERK], q[Q_F_ANGJERK])
+    F6 = F[:6, :].copy()
+    cov = F6 @ P[:FIX_DIM, :FIX_DIM].copy() @ F6.T + Q[:6, :6]
+    return R, p, v, w, cov
+
+
+# ------------------------------------------------------------------ components
+
+
+@_jit
+def _cv_predict(P: np.ndarray, o: int, dt: float, q: float) -> None:
+    """(var x, cov xv, var v) at P[o:o+3] after dt with white acceleration PSD q, in place."""
+    pxx, pxv, pvv = P[o], P[o + 1], P[o + 2]
+    P[o] = pxx + 2 * dt * pxv + dt * dt * pvv + q * dt**3 / 3
+    P[o + 1] = pxv + dt * pvv + q * dt * dt / 2
+    P[o + 2] = pvv + q * dt
+
+
+@_jit
+def _cv_var(P: np.ndarray, o: int, dt: float, q: float) -> float:
+    pxx, pxv, pvv = P[o], P[o + 1], P[o + 2]
+    return pxx + 2 * dt * pxv + dt * dt * pvv + q * dt**3 / 3
+
+
+@_jit
+def _scalar_update(P: np.ndarray, o: int, y2: float, var: float):
+    """One axis's update shared by three axes, in place: (in gate, k0, k1)."""
+    pxx, pxv, pvv = P[o], P[o + 1], P[o + 2]
+    ok = True
+    if y2 / (pxx + var) > CHI2_3_999:
+        ok = False
+        var *= y2 / (pxx + var) / CHI2_3_999
+    s = pxx + var
+    k0, k1 = pxx / s, pxv / s
+    P[o], P[o + 1], P[o + 2] = pxx - k0 * pxx, pxv - k0 * pxv, pvv - k1 * pxv
+    return ok, k0, k1
+
+
+@_jit
+def component_update(R, p, v, w, Pc, dt, R_meas, p_meas, sig_p, sig_r, accel_psd, angacc_psd):
+    """One reading into a component's constant-velocity body in the transmitter frame.
+
+    Pc = [pos: var, cov, var v, rot: var, cov, var w] per axis. Returns
+    whether the reading was inside the gate (else it was down-weighted).
+    """
+    if dt > 0:
+        _rotate_left(R, w[0] * dt, w[1] * dt, w[2] * dt)
+        for i in range(3):
+            p[i] += v[i] * dt
+        _cv_predict(Pc, 0, dt, accel_psd)
+        _cv_predict(Pc, 3, dt, angacc_psd)
+    y_r = log3(mul3(R_meas, R.T.copy()))
+    y_p = p_meas - p
+    ok_r, k0, k1 = _scalar_update(Pc, 3, float(y_r @ y_r), sig_r * sig_r)
+    _rotate_left(R, k0 * y_r[0], k0 * y_r[1], k0 * y_r[2])
+    for i in range(3):
+        w[i] += k1 * y_r[i]
+    ok_p, k0, k1 = _scalar_update(Pc, 0, float(y_p @ y_p), sig_p * sig_p)
+    for i in range(3):
+        p[i] += k0 * y_p[i]
+        v[i] += k1 * y_p[i]
+    return ok_r and ok_p
+
+
+@_jit
+def component_world(P, tR, tp, tv, tw, dt_tx, qa, qw, R, p, v, w, Pc, dt_c, accel_psd, angacc_psd):
+    """A component's world pose, velocities and 6x6 covariance from the transmitter and its body.
+
+    The transmitter and the component body are each carried to the instant
+    (dt_tx, dt_c ahead of their states), the transmitter's pose covariance
+    grown as the filter's prediction would grow it, and the component's
+    isotropic covariance added (rotating it changes nothing).
+    """
+    Ppose = P[TX0 : TX0 + 6, TX0 : TX0 + 6].copy()
+    if dt_tx > 0:
+        tR2 = mul3(exp3(tw[0] * dt_tx, tw[1] * dt_tx, tw[2] * dt_tx), tR)
+        tp2 = tp + tv * dt_tx
+        d3 = dt_tx**3 / 3.0
+        for i in range(6):
+            for j in range(6):
+                Ppose[i, j] += dt_tx * (P[TX0 + i, TX0 + 6 + j] + P[TX0 + j, TX0 + 6 + i])
+                Ppose[i, j] += dt_tx * dt_tx * P[TX0 + 6 + i, TX0 + 6 + j]
+        for i in range(3):
+            Ppose[i, i] += qw * d3
+            Ppose[3 + i, 3 + i] += qa * d3
+    else:
+        tR2 = tR.copy()
+        tp2 = tp.copy()
+    if dt_c > 0:
+        bR = mul3(exp3(w[0] * dt_c, w[1] * dt_c, w[2] * dt_c), R)
+        bp = p + v * dt_c
+        var_rot = _cv_var(Pc, 3, dt_c, angacc_psd)
+        var_pos = _cv_var(Pc, 0, dt_c, accel_psd)
+    else:
+        bR, bp, var_rot, var_pos = R.copy(), p.copy(), Pc[3], Pc[0]
+    R_wc = mul3(tR2, bR)
+    lever = mv3(tR2, bp)
+    p_wc = tp2 + lever
+    bv = mv3(tR2, v)
+    bw = mv3(tR2, w)
+    v_wc = np.empty(3)
+    v_wc[0] = tv[0] + tw[1] * lever[2] - tw[2] * lever[1] + bv[0]
+    v_wc[1] = tv[1] + tw[2] * lever[0] - tw[0] * lever[2] + bv[1]
+    v_wc[2] = tv[2] + tw[0] * lever[1] - tw[1] * lever[0] + bv[2]
+    w_wc = tw + bw
+    J = np.eye(6)
+    _skew_into(J, 3, 0, lever, -1.0)
+    cov = J @ Ppose @ J.T
+    for i in range(3):
+        cov[i, i] += var_rot
+        cov[3 + i, 3 + i] += var_pos
+    return R_wc, p_wc, v_wc, w_wc, cov
+
+
+def process_params(noise) -> np.ndarray:
+    """The ProcessNoise dataclass as the kernels' flat parameter vector."""
+    q = np.empty(N_PARAMS)
+    q[Q_F_ACC], q[Q_F_ANG] = noise.fixture_accel, noise.fixture_angacc
+    q[Q_F_ACC_OUT], q[Q_F_ANG_OUT] = noise.fixture_accel_outage, noise.fixture_angacc_outage
+    q[Q_T_ACC_MOV], q[Q_T_ANG_MOV] = noise.tx_accel_moving, noise.tx_angacc_moving
+    q[Q_T_ACC_STILL], q[Q_T_ANG_STILL] = noise.tx_accel_still, noise.tx_angacc_still
+    q[Q_T_SPEED] = noise.tx_moving_speed_m_s
+    q[Q_F_W_TAU], q[Q_T_W_TAU] = noise.fixture_w_tau_s, noise.tx_w_tau_s
+    q[Q_T_V_TAU_OUT] = noise.tx_v_tau_outage_s
+    q[Q_F_JERK], q[Q_F_ANGJERK] = noise.fixture_jerk, noise.fixture_angjerk
+    q[Q_F_ACC_TAU], q[Q_F_ACC_TAU_OUT] = noise.fixture_acc_tau_s, noise.fixture_acc_tau_outage_s
+    return q
