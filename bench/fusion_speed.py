@@ -8,6 +8,8 @@ the real decoders into the tracker:
   with `time.perf_counter_ns`, laser cycles and magnetic readings apart
   (the reference receiver and the components also apart) and together,
   median and 99th percentile in µs;
+- the estimator's compiled kernels are loaded first (`kernels.warm_up`),
+  as the daemon does before it opens its ports, and their load time printed;
 - whole replay: decode + clock mapping + estimator for the 60 s, as a
   multiple of real time (median of `--runs` untimed replays), with the
   decoders alone for comparison.
@@ -36,6 +38,7 @@ from hybridd.evaluation.replay import (
     replay,
     tracker_for_truth,
 )
+from hybridd.fusion import kernels
 from hybridd.fusion.observations import LaserObservation, Observation, PoseEstimate
 
 MEDIAN_GOAL_US = 50.0
@@ -109,9 +112,11 @@ def main() -> None:
     parser.add_argument("--runs", type=int, default=3)
     args = parser.parse_args()
 
+    load_s = kernels.warm_up()  # compiled kernels loaded (or compiled) before timing
     session = emulated_session(seconds=args.seconds, seed=args.seed)
     us = per_measurement(session, args.mode)
     print(f"{args.mode} estimator, {args.seconds:g} s one-object replay, seed {args.seed}")
+    print(f"compiled kernels ready in {load_s:.2f} s (from numba's cache; ~20 s when cold)")
     print(f"{'observations':14s}{'count':>8s}{'median us':>11s}{'p99 us':>9s}{'mean us':>9s}")
     for kind in ("laser", "reference", "component", "magnetic", "all"):
         v = us[kind]

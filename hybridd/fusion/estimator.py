@@ -254,10 +254,9 @@ class ObjectEstimator:
 
     def _rigid(self, idx: list[int], pts_world: np.ndarray) -> bool:
         """Do the seen PTs keep the fixture's distances (no reflection, no moved PT)?"""
-        d_meas = np.linalg.norm(pts_world[:, None, :] - pts_world[None, :, :], axis=2)
-        d_true = self._pt_dist[np.ix_(idx, idx)]
+        misfit = kernels.rigid_misfit(pts_world, np.array(idx), self._pt_dist)
         # a distance between two PTs with per-axis noise sigma has sigma*sqrt(2) of noise
-        return bool(np.abs(d_meas - d_true).max() <= 6.0 * math.sqrt(2) * self.config.laser_sigma_m)
+        return bool(misfit <= 6.0 * math.sqrt(2) * self.config.laser_sigma_m)
 
     def _register(self, s: np.ndarray, pts_world: np.ndarray) -> tuple | None:
         """(R, p, cov6 in world/left form) of a rigid fix, or None if not consistent."""

@@ -395,6 +395,20 @@ def fixture_at(P, fR, fp, fv, fw, facc, falpha, dt, q, freeze):
     return R, p, v, w, cov
 
 
+@_jit
+def rigid_misfit(pts_world: np.ndarray, idx: np.ndarray, dist_fixture: np.ndarray) -> float:
+    """The largest |measured - designed| distance between two of the seen PTs (m)."""
+    worst = 0.0
+    n = pts_world.shape[0]
+    for a in range(n):
+        for b in range(a + 1, n):
+            d = 0.0
+            for i in range(3):
+                d += (pts_world[a, i] - pts_world[b, i]) ** 2
+            worst = max(worst, abs(math.sqrt(d) - dist_fixture[idx[a], idx[b]]))
+    return worst
+
+
 # ------------------------------------------------------------------ components
 
 
@@ -516,3 +530,38 @@ def process_params(noise) -> np.ndarray:
     q[Q_F_JERK], q[Q_F_ANGJERK] = noise.fixture_jerk, noise.fixture_angjerk
     q[Q_F_ACC_TAU], q[Q_F_ACC_TAU_OUT] = noise.fixture_acc_tau_s, noise.fixture_acc_tau_outage_s
     return q
+
+
+def warm_up() -> float:
+    """Compile (or load from the cache) every kernel now, not at the first measurement.
+
+    The daemon calls this before it opens its ports, so that the first
+    poses are not late by the compilation; returns the seconds it took.
+    """
+    import time
+
+    t0 = time.perf_counter()
+    from hybridd.fusion.object_filter import ObjectFilter, ProcessNoise
+
+    f = ObjectFilter(np.eye(4), ProcessNoise())
+    eye = np.eye(3)
+    f.init_fixture(0, eye.copy(), np.zeros(3), np.eye(6) * 1e-6)
+    f.init_transmitter(eye.copy(), np.array([0.3, 0.0, 0.0]), 1e-3, 1e-3)
+    pts = np.array([[0.1, 0.0, 0.0], [0.0, 0.1, 0.0], [0.0, 0.0, 0.1]])
+    for freeze in (False, True):
+        f.freeze_motion = freeze
+        f.predict(f.t_ns + 5_000_000)
+        f.laser_points(pts, pts, 2e-4, gate=True)
+        f.laser_points(pts, pts, 2e-4, gate=False)
+        for consider in (False, True):
+            f.refrx(eye.copy(), np.array([0.3, 0, 0.0]), 1e-3, 1e-3, True, consider)
+        f.fixture_at(f.t_ns + 1_000_000)
+    rigid_misfit(pts, np.arange(3), np.zeros((3, 3)))
+    c = np.zeros(6)
+    R, p = eye.copy(), np.zeros(3)
+    component_update(R, p, p.copy(), p.copy(), c, 0.005, eye, p, 1e-3, 1e-3, 1.0, 1.0)
+    t = f.tx
+    assert t is not None
+    component_world(f.P, t.R, t.p, t.v, t.w, 0.001, 1.0, 1.0, R, p, p, p, c, 0.001, 1.0, 1.0)
+    log3(np.diag([1.0, -1.0, -1.0]))
+    return time.perf_counter() - t0
