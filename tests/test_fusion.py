@@ -66,9 +66,8 @@ def _random_filter(seed: int) -> tuple[ObjectFilter, np.ndarray]:
 def test_reference_reading_jacobian_matches_finite_differences():
     f, X = _random_filter(3)
     R0, p0 = f.predicted_refrx()
-    captured = {}
-    f._apply = lambda H, y, Rm, *_: captured.update(H=H)  # type: ignore[method-assign]
-    f.refrx(R0, p0, 0.001, 0.001, robust=True)
+    y, H = f.refrx_model(R0, p0)
+    np.testing.assert_allclose(y, 0.0, atol=1e-12)
     eps = 1e-7
     H_num = np.zeros((6, DIM))
     for j in range(DIM):
@@ -80,7 +79,7 @@ def test_reference_reading_jacobian_matches_finite_differences():
         R1, p1 = g.predicted_refrx()
         H_num[:3, j] = log_so3(R0.T @ R1) / eps
         H_num[3:, j] = (p1 - p0) / eps
-    np.testing.assert_allclose(captured["H"], H_num, atol=1e-6)
+    np.testing.assert_allclose(H, H_num, atol=1e-6)
 
 
 def _config(sc: Scenario) -> EstimatorConfig:

@@ -37,11 +37,19 @@ class ComponentFilter:
     def __init__(self, accel_psd: float = 2000.0, angacc_psd: float = 20000.0) -> None:
         self.accel_psd = accel_psd
         self.angacc_psd = angacc_psd
-        self.body: Body | None = None
+        # the nominal state, one vector (kernels.C_DIM: R, p, v, w); `body` views it
+        self.c = np.zeros(kernels.C_DIM)
+        self._body = Body(self.c[0:9].reshape(3, 3), self.c[9:12], self.c[12:15], self.c[15:18])
+        self._started = False
         # per axis: [var p, cov pv, var v (m, m/s), var theta, cov theta-w, var w (rad, rad/s)]
         self.Pc = np.zeros(6)
         self.t_ns = 0
         self.downweighted = 0
+
+    @property
+    def body(self) -> Body | None:
+        """`T_transmitter_rx` with velocities (views into `c`), None before the first reading."""
+        return self._body if self._started else None
 
     @property
     def Pp(self) -> tuple[float, float, float]:
@@ -72,17 +80,17 @@ class ComponentFilter:
         the prediction is believed, only less: its noise is inflated until
         it sits on the 99.9 % gate.
         """
-        if self.body is None:
-            self.body = Body(R_tx_rx.copy(), np.array(p_tx_rx, float), np.zeros(3), np.zeros(3))
+        if not self._started:
+            self._started = True
+            b = self._body
+            b.R[:], b.p[:], b.v[:], b.w[:] = R_tx_rx, p_tx_rx, 0.0, 0.0
             self.Pc = np.array([sig_p * sig_p, 0.0, 2.0**2, sig_r * sig_r, 0.0, 10.0**2])
             self.t_ns = t_ns
             return True
         dt = (t_ns - self.t_ns) * 1e-9
-        b = self.body
-        ok = kernels.component_update(
-            b.R, b.p, b.v, b.w, self.Pc, dt, R_tx_rx, p_tx_rx, sig_p, sig_r,
-            self.accel_psd, self.angacc_psd,
-        )  # fmt: skip
+        ok = kernels.component_update_c(
+            self.c, self.Pc, dt, R_tx_rx, p_tx_rx, sig_p, sig_r, self.accel_psd, self.angacc_psd
+        )
         if dt > 0:
             self.t_ns = t_ns
         if not ok:

@@ -311,15 +311,13 @@ class ObjectEstimator:
     def _component_estimate(self, name: str, comp: ComponentFilter, t_ns: int) -> PoseEstimate:
         """The component's world pose: the transmitter at `t_ns` composed with its body."""
         f = self.filter
-        t, b = f.tx, comp.body
-        assert t is not None and b is not None
+        assert f.initialised and comp.body is not None
         n, m = f.noise, f.tx_moving
-        R, p, v, w, cov = kernels.component_world(
-            f.P, t.R, t.p, t.v, t.w, (t_ns - f.t_ns) * 1e-9,
+        R, p, v, w, cov = kernels.component_world_c(
+            f.P, f.x, (t_ns - f.t_ns) * 1e-9,
             n.tx_accel_still + m * (n.tx_accel_moving - n.tx_accel_still),
             n.tx_angacc_still + m * (n.tx_angacc_moving - n.tx_angacc_still),
-            b.R, b.p, b.v, b.w, comp.Pc, (t_ns - comp.t_ns) * 1e-9,
-            comp.accel_psd, comp.angacc_psd,
+            comp.c, comp.Pc, (t_ns - comp.t_ns) * 1e-9, comp.accel_psd, comp.angacc_psd,
         )  # fmt: skip
         return self._estimate(name, t_ns, R, p, v, w, cov, fresh=True)
 

@@ -12,8 +12,8 @@ from collections.abc import Iterable, Sequence
 
 import numpy as np
 
+from hybridd.fusion.kernels import quat3
 from hybridd.fusion.observations import LaserObservation, MagneticObservation
-from hybridd.fusion.so3 import quat_to_matrix
 from hybridd.records import LaserCycle, MagneticRecord
 from hybridd.timebase import LaserClock, SlotClock
 
@@ -55,6 +55,6 @@ class MagneticFeed:
         return MagneticObservation(
             t_ns,
             record.address,
-            quat_to_matrix(q[0], q[1], q[2], q[3]),
+            quat3(q[0], q[1], q[2], q[3]),
             np.array(record.pos_m, float),
         )

@@ -90,6 +90,18 @@ def log3(R: np.ndarray) -> np.ndarray:
 
 
 @_jit
+def quat3(w: float, x: float, y: float, z: float) -> np.ndarray:
+    """Rotation matrix of the quaternion (w, x, y, z), normalised first."""
+    n = math.sqrt(w * w + x * x + y * y + z * z)
+    w, x, y, z = w / n, x / n, y / n, z / n
+    R = np.empty((3, 3))
+    R[0, 0], R[0, 1], R[0, 2] = 1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)
+    R[1, 0], R[1, 1], R[1, 2] = 2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)
+    R[2, 0], R[2, 1], R[2, 2] = 2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)
+    return R
+
+
+@_jit
 def mul3(A: np.ndarray, B: np.ndarray) -> np.ndarray:
     """A @ B for 3x3 matrices (BLAS costs more than the product at this size)."""
     C = np.empty((3, 3))
@@ -517,6 +529,118 @@ def component_world(P, tR, tp, tv, tw, dt_tx, qa, qw, R, p, v, w, Pc, dt_c, acce
     return R_wc, p_wc, v_wc, w_wc, cov
 
 
+# ------------------------------------------------------------------ on state vectors
+#
+# An object's nominal state is one vector x (X_DIM): the fixture's R (9, row-major),
+# p, v, w, linear and angular acceleration, then the transmitter's R, p, v, w; a
+# component's is c (C_DIM): R, p, v, w. One array per call keeps the calls cheap
+# and a snapshot one copy.
+
+X_DIM = 42
+C_DIM = 18
+
+
+@_jit
+def _object_views(x):
+    return (
+        x[0:9].reshape((3, 3)),
+        x[9:12],
+        x[12:15],
+        x[15:18],
+        x[18:21],
+        x[21:24],
+        x[24:33].reshape((3, 3)),
+        x[33:36],
+        x[36:39],
+        x[39:42],
+    )
+
+
+@_jit
+def predict_x(P, x, has_tx, dt, q, freeze, tx_moving) -> float:
+    """`object_predict` on a state vector."""
+    fR, fp, fv, fw, facc, falpha, tR, tp, tv, tw = _object_views(x)
+    return object_predict(
+        P, fR, fp, fv, fw, facc, falpha, has_tx, tR, tp, tv, tw, dt, q, freeze, tx_moving
+    )
+
+
+@_jit
+def inject_x(dx, x, has_tx) -> None:
+    """`object_inject` on a state vector."""
+    fR, fp, fv, fw, facc, falpha, tR, tp, tv, tw = _object_views(x)
+    object_inject(dx, fR, fp, fv, fw, facc, falpha, has_tx, tR, tp, tv, tw)
+
+
+@_jit
+def laser_update(P, x, has_tx, s_fixture, z_world, var, gate):
+    """PTs seen in the world: gate each (if `gate`), update with those inside; which passed."""
+    fR, fp = x[0:9].reshape((3, 3)), x[9:12]
+    y, H = laser_model(fR, fp, s_fixture, z_world)
+    n = s_fixture.shape[0]
+    ok = laser_gate(P, H, y, var) if gate else np.ones(n, dtype=np.bool_)
+    m = 0
+    for k in range(n):
+        m += ok[k]
+    if m == 0:
+        return ok
+    if m < n:
+        rows = np.empty(3 * m, dtype=np.int64)
+        j = 0
+        for k in range(n):
+            if ok[k]:
+                for i in range(3):
+                    rows[j] = 3 * k + i
+                    j += 1
+        H = H[rows]
+        y = y[rows]
+    dx = kalman_update(P, H, y, np.eye(3 * m) * var, False)
+    inject_x(dx, x, has_tx)
+    return ok
+
+
+@_jit
+def refrx_update(P, x, R_X, p_X, R_meas, p_meas, var_r, var_p, robust, consider):
+    """A reference reading: model, gate, update; (accepted, d2_rot, d2_pos, inflation)."""
+    fR, fp, _, _, _, _, tR, tp, _, _ = _object_views(x)
+    y, H = refrx_model(fR, fp, tR, tp, R_X, p_X, R_meas, p_meas)
+    accepted, d2_rot, d2_pos, inflation = refrx_gate(P, H, y, var_r, var_p, robust)
+    if accepted:
+        Rm = np.zeros((6, 6))
+        for i in range(3):
+            Rm[i, i] = var_r * inflation
+            Rm[3 + i, 3 + i] = var_p * inflation
+        dx = kalman_update(P, H, y, Rm, consider)
+        inject_x(dx, x, True)
+    return accepted, d2_rot, d2_pos, inflation
+
+
+@_jit
+def fixture_at_x(P, x, dt, q, freeze):
+    """`fixture_at` on a state vector."""
+    fR, fp, fv, fw, facc, falpha, _, _, _, _ = _object_views(x)
+    return fixture_at(P, fR, fp, fv, fw, facc, falpha, dt, q, freeze)
+
+
+@_jit
+def component_update_c(c, Pc, dt, R_meas, p_meas, sig_p, sig_r, accel_psd, angacc_psd):
+    """`component_update` on a component state vector."""
+    return component_update(
+        c[0:9].reshape((3, 3)), c[9:12], c[12:15], c[15:18], Pc, dt, R_meas, p_meas,
+        sig_p, sig_r, accel_psd, angacc_psd,
+    )  # fmt: skip
+
+
+@_jit
+def component_world_c(P, x, dt_tx, qa, qw, c, Pc, dt_c, accel_psd, angacc_psd):
+    """`component_world` on the object's and the component's state vectors."""
+    _, _, _, _, _, _, tR, tp, tv, tw = _object_views(x)
+    return component_world(
+        P, tR, tp, tv, tw, dt_tx, qa, qw, c[0:9].reshape((3, 3)), c[9:12], c[12:15],
+        c[15:18], Pc, dt_c, accel_psd, angacc_psd,
+    )  # fmt: skip
+
+
 def process_params(noise) -> np.ndarray:
     """The ProcessNoise dataclass as the kernels' flat parameter vector."""
     q = np.empty(N_PARAMS)
@@ -557,11 +681,11 @@ def warm_up() -> float:
             f.refrx(eye.copy(), np.array([0.3, 0, 0.0]), 1e-3, 1e-3, True, consider)
         f.fixture_at(f.t_ns + 1_000_000)
     rigid_misfit(pts, np.arange(3), np.zeros((3, 3)))
-    c = np.zeros(6)
-    R, p = eye.copy(), np.zeros(3)
-    component_update(R, p, p.copy(), p.copy(), c, 0.005, eye, p, 1e-3, 1e-3, 1.0, 1.0)
-    t = f.tx
-    assert t is not None
-    component_world(f.P, t.R, t.p, t.v, t.w, 0.001, 1.0, 1.0, R, p, p, p, c, 0.001, 1.0, 1.0)
+    c = np.zeros(C_DIM)
+    c[0:9] = eye.ravel()
+    Pc = np.ones(6)
+    component_update_c(c, Pc, 0.005, eye, np.zeros(3), 1e-3, 1e-3, 1.0, 1.0)
+    component_world_c(f.P, f.x, 0.001, 1.0, 1.0, c, Pc, 0.001, 1.0, 1.0)
     log3(np.diag([1.0, -1.0, -1.0]))
+    quat3(1.0, 0.0, 0.0, 0.0)
     return time.perf_counter() - t0

@@ -105,10 +105,13 @@ class ObjectFilter:
         self.p_X = X_fixture_refrx[:3, 3].copy()
         self.noise = noise or ProcessNoise()
         self._q = kernels.process_params(self.noise)
-        self.fixture: Body | None = None
-        self.f_acc = np.zeros(3)  # fixture linear acceleration, world, m/s^2
-        self.f_alpha = np.zeros(3)  # fixture angular acceleration, world, rad/s^2
-        self.tx: Body | None = None
+        # the nominal state, one vector (kernels.X_DIM); the bodies are views into it
+        self.x = np.zeros(kernels.X_DIM)
+        x = self.x
+        self._fixture = Body(x[0:9].reshape(3, 3), x[9:12], x[12:15], x[15:18])
+        self._tx = Body(x[24:33].reshape(3, 3), x[33:36], x[36:39], x[39:42])
+        self._has_fixture = False
+        self._has_tx = False
         self.P = np.zeros((DIM, DIM))
         self.t_ns = 0
         self.tx_moving = 1.0  # 0 still .. 1 walking, from the transmitter's speed
@@ -121,16 +124,55 @@ class ObjectFilter:
     # ------------------------------------------------------------ state
 
     @property
+    def fixture(self) -> Body | None:
+        """The fixture's nominal state (views into `x`), None before the first fix."""
+        return self._fixture if self._has_fixture else None
+
+    @fixture.setter
+    def fixture(self, body: Body | None) -> None:
+        self._has_fixture = body is not None
+        if body is not None:
+            _copy_into(self._fixture, body)
+
+    @property
+    def tx(self) -> Body | None:
+        """The transmitter's nominal state (views into `x`), None before it is placed."""
+        return self._tx if self._has_tx else None
+
+    @tx.setter
+    def tx(self, body: Body | None) -> None:
+        self._has_tx = body is not None
+        if body is not None:
+            _copy_into(self._tx, body)
+
+    @property
+    def f_acc(self) -> np.ndarray:
+        """The fixture's linear acceleration, world, m/s^2 (a view into `x`)."""
+        return self.x[18:21]
+
+    @f_acc.setter
+    def f_acc(self, value: np.ndarray) -> None:
+        self.x[18:21] = value
+
+    @property
+    def f_alpha(self) -> np.ndarray:
+        """The fixture's angular acceleration, world, rad/s^2 (a view into `x`)."""
+        return self.x[21:24]
+
+    @f_alpha.setter
+    def f_alpha(self, value: np.ndarray) -> None:
+        self.x[21:24] = value
+
+    @property
     def initialised(self) -> bool:
-        return self.fixture is not None and self.tx is not None
+        return self._has_fixture and self._has_tx
 
     def snapshot(self) -> tuple:
         return (
-            self.f_acc.copy(),
-            self.f_alpha.copy(),
-            None if self.fixture is None else self.fixture.copy(),
-            None if self.tx is None else self.tx.copy(),
+            self.x.copy(),
             self.P.copy(),
+            self._has_fixture,
+            self._has_tx,
             self.t_ns,
             self.tx_moving,
             self.freeze_motion,
@@ -139,26 +181,11 @@ class ObjectFilter:
         )
 
     def restore(self, snap: tuple) -> None:
-        (
-            self.f_acc,
-            self.f_alpha,
-            f,
-            t,
-            P,
-            t_ns,
-            moving,
-            freeze,
-            self.drift_rot_var,
-            self.drift_pos_var,
-        ) = snap
-        self.f_acc, self.f_alpha = self.f_acc.copy(), self.f_alpha.copy()
-        self.fixture = None if f is None else f.copy()
-        self.tx = None if t is None else t.copy()
+        x, P, self._has_fixture, self._has_tx, self.t_ns, self.tx_moving = snap[:6]
+        self.freeze_motion, self.drift_rot_var, self.drift_pos_var = snap[6:]
+        self.x[:] = x
         self.P = P.copy()
         self.version += 1
-        self.t_ns = t_ns
-        self.tx_moving = moving
-        self.freeze_motion = freeze
 
     def init_fixture(self, t_ns: int, R_wf: np.ndarray, p_wf: np.ndarray, cov6: np.ndarray) -> None:
         """Start (or restart) the fixture at a laser registration; velocities unknown."""
@@ -204,23 +231,15 @@ class ObjectFilter:
 
     # ------------------------------------------------------------ prediction
 
-    def _tx_arrays(self) -> tuple[bool, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        t = self.tx
-        if t is None:
-            return False, _NO_R, _NO_V, _NO_V, _NO_V
-        return True, t.R, t.p, t.v, t.w
-
     def predict(self, t_ns: int) -> None:
         """Carry the state forward to `t_ns` (no-op for earlier times)."""
         dt = (t_ns - self.t_ns) * 1e-9
         if dt <= 0 or self.fixture is None:
             self.t_ns = max(self.t_ns, t_ns)
             return
-        f = self.fixture
-        self.tx_moving = kernels.object_predict(
-            self.P, f.R, f.p, f.v, f.w, self.f_acc, self.f_alpha, *self._tx_arrays(),
-            dt, self._q, self.freeze_motion, self.tx_moving,
-        )  # fmt: skip
+        self.tx_moving = kernels.predict_x(
+            self.P, self.x, self._has_tx, dt, self._q, self.freeze_motion, self.tx_moving
+        )
         self.version += 1
         if self.tx is not None and self.freeze_motion:
             self._bounded_drift(dt)
@@ -268,29 +287,18 @@ class ObjectFilter:
 
     def inject(self, dx: np.ndarray) -> None:
         """Fold a full error-state estimate into the nominal state."""
-        assert self.fixture is not None
-        f = self.fixture
-        kernels.object_inject(dx, f.R, f.p, f.v, f.w, self.f_acc, self.f_alpha, *self._tx_arrays())
+        assert self._has_fixture
+        kernels.inject_x(dx, self.x, self._has_tx)
 
     def laser_points(
         self, s_fixture: np.ndarray, z_world: np.ndarray, sigma_m: float, gate: bool = True
     ) -> np.ndarray:
         """Update with PTs seen in the world; return which ones passed the gate."""
-        assert self.fixture is not None
-        f = self.fixture
-        y, H = kernels.laser_model(f.R, f.p, s_fixture, z_world)
-        var = sigma_m * sigma_m
-        if not gate:
-            ok = np.ones(len(s_fixture), dtype=bool)
-            self._apply(H, y, np.eye(len(y)) * var)
-            return ok
-        ok = kernels.laser_gate(self.P, H, y, var)
-        if not ok.any():
-            return ok
-        if not ok.all():
-            rows = np.repeat(ok, 3)
-            H, y = H[rows], y[rows]
-        self._apply(H, y, np.eye(len(y)) * var)
+        assert self._has_fixture
+        ok = kernels.laser_update(
+            self.P, self.x, self._has_tx, s_fixture, z_world, sigma_m * sigma_m, gate
+        )
+        self.version += 1
         return ok
 
     def predicted_refrx(self) -> tuple[np.ndarray, np.ndarray]:
@@ -325,18 +333,18 @@ class ObjectFilter:
         down-weighted to the gate's edge (what a magnetic distortion calls
         for when nothing else constrains the fixture); otherwise dropped.
         """
-        assert self.fixture is not None and self.tx is not None
-        f, t = self.fixture, self.tx
-        y, H = self.refrx_model(R_tx_refrx, p_tx_refrx)
-        var_r, var_p = sig_r * sig_r, sig_p * sig_p
-        accepted, d2_rot, d2_pos, inflation = kernels.refrx_gate(self.P, H, y, var_r, var_p, robust)
+        assert self._has_fixture and self._has_tx
+        accepted, d2_rot, d2_pos, inflation = kernels.refrx_update(
+            self.P, self.x, self.R_X, self.p_X, R_tx_refrx, p_tx_refrx,
+            sig_r * sig_r, sig_p * sig_p, robust, consider_fixture,
+        )  # fmt: skip
         if not accepted:
             return GateResult(False, d2_rot, d2_pos)
-        r, q = var_r * inflation, var_p * inflation
-        self._apply(H, y, np.diag([r, r, r, q, q, q]), consider_fixture)
+        self.version += 1
         self._updates += 1
         if self._updates % 1024 == 0:  # rounding creeps into the rotations over many steps
-            f.R, t.R = orthonormalize(f.R), orthonormalize(t.R)
+            self._fixture.R[:] = orthonormalize(self._fixture.R)
+            self._tx.R[:] = orthonormalize(self._tx.R)
         return GateResult(True, d2_rot, d2_pos, inflation)
 
     # ------------------------------------------------------------ outputs
@@ -348,9 +356,7 @@ class ObjectFilter:
         dt = (t_ns - self.t_ns) * 1e-9
         if dt <= 0:
             return f, self.P[:6, :6].copy()
-        R, p, v, w, cov = kernels.fixture_at(
-            self.P, f.R, f.p, f.v, f.w, self.f_acc, self.f_alpha, dt, self._q, self.freeze_motion
-        )
+        R, p, v, w, cov = kernels.fixture_at_x(self.P, self.x, dt, self._q, self.freeze_motion)
         return Body(R, p, v, w), cov
 
     def fixture_cov6(self) -> np.ndarray:
@@ -362,8 +368,11 @@ class ObjectFilter:
         return self.P[TX, TX].copy()
 
 
-_NO_R = np.eye(3)  # stands in for the transmitter's arrays before it is placed (unused)
-_NO_V = np.zeros(3)
+def _copy_into(view: Body, body: Body) -> None:
+    view.R[:] = body.R
+    view.p[:] = body.p
+    view.v[:] = body.v
+    view.w[:] = body.w
 
 
 __all__ = ["CHI2_3_999", "DIM", "GateResult", "ObjectFilter", "ProcessNoise", "exp_so3"]
