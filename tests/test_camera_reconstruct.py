@@ -1,4 +1,4 @@
-"""Reconstruction of the rendered box from tracked views at 3-5 m (first cut, issue 6 item 3)."""
+"""Reconstruction of the rendered box from tracked views at 3-5 m (issue 6 item 3), coverage."""
 
 from __future__ import annotations
 
@@ -10,20 +10,24 @@ import numpy as np
 import pytest
 
 from hybridd.camera import calfile
+from hybridd.camera.coverage import coverage, face_samples, visible_views
 from hybridd.camera.picture import cloud_picture
 from hybridd.camera.pinhole import Pinhole
 from hybridd.camera.reconstruct import reconstruct, write_ply
 from hybridd.camera.render import render
 from hybridd.camera.scene import Box, Scene, box_surface_distance_m
 from hybridd.camera.synthetic import default_T_fixture_camera, look_at, tracked_fixture
-from hybridd.geometry.se3 import T_inv
+from hybridd.geometry.se3 import T_inv, adjoint
 
 pytest.importorskip("cv2")
 
 
 @pytest.fixture(scope="module")
 def views():
-    """Seven views of the box's -x and -y faces from 3-5 m, rendered, with tracked poses."""
+    """Seven views of the box's -x and -y faces from 3-5 m, rendered, with tracked poses.
+
+    The same scene as seed 0 of bench/reconstruction.py.
+    """
     rng = np.random.default_rng(0)
     camera = Pinhole.default()
     box = Box.textured()
@@ -42,28 +46,67 @@ def views():
         render(scene, camera, T, supersample=2, rng=rng, rays_camera=rays) for T in T_world_camera
     ]
     X = default_T_fixture_camera()
-    T_world_fixture, _ = tracked_fixture(T_world_camera @ T_inv(X), rng)
-    return images, T_world_fixture @ X, camera, box, T_world_fixture
+    T_world_fixture, cov_fixture = tracked_fixture(T_world_camera @ T_inv(X), rng)
+    Ad = adjoint(T_inv(X))
+    cov_camera = np.einsum("ij,njk,lk->nil", Ad, cov_fixture, Ad)
+    return images, T_world_fixture @ X, camera, box, T_world_fixture, T_world_camera, cov_camera
 
 
 def test_points_lie_on_the_box_with_tracked_poses(views, tmp_path):
-    images, T_tracked, camera, box, _ = views
-    cloud = reconstruct(images, T_tracked, camera)
+    images, T_tracked, camera, box, _, T_true, cov_camera = views
+    cloud = reconstruct(images, T_tracked, camera, cov_camera=cov_camera)
     d, face = box_surface_distance_m(box, cloud.points_m)
-    assert len(d) > 300 and np.all(d < 0.05)  # measured: 530 points, worst 26 mm off
-    # measured 3.6 mm RMS, 2.1 mm median (issue bar: 2 mm RMS; tuning is the next step)
-    assert np.sqrt(np.mean(d**2)) < 5e-3
-    assert np.median(d) < 3e-3
+    # measured: 11034 points, 0.87 mm RMS, 0.31 median, 1.76 p95, 18 mm worst (the issue: 2 mm)
+    assert len(d) > 8000 and d.max() < 0.03
+    assert np.sqrt(np.mean(d**2)) < 1.3e-3
+    assert np.median(d) < 0.6e-3 and np.percentile(d, 95) < 2.5e-3
     counts = np.bincount(face, minlength=6)
-    assert counts[0] > 30 and counts[2] > 200  # both visible sides: -x (65), -y (465)
-    assert np.all(cloud.n_views >= 3)
+    assert counts[0] > 2500 and counts[2] > 5000  # both visible sides: -x (3829), -y (7190)
+    assert np.all(cloud.n_views >= 3) and np.all(cloud.sigma_m <= 4e-3)
+    assert np.median(cloud.sigma_m) < 1.5e-3 and np.median(cloud.reproj_px) < 0.2
+    # measured 96.9 % of the visible faces within 2 cm, 99.4 % within 5 cm (the issue: 80 %)
+    cov = coverage(box, cloud.points_m, T_true, camera)
+    assert cov.at(0.02) > 0.92 and cov.at(0.05) > 0.97
+    assert np.all(cov.fraction_by_face[0, [0, 2]] > 0.9)
     pic = cloud_picture(cloud, box)
-    green = (pic[..., 1] > 200) & (pic[..., 0] < 100)
-    assert pic.shape == (360, 1080, 3) and green.sum() > 500  # the true box's edges are drawn
+    green = (pic[..., 1] > 200) & (pic[..., 0] < 100) & (pic[..., 2] < 100)
+    assert pic.shape == (360, 1440, 3) and green.sum() > 500  # the true box's edges are drawn
     write_ply(tmp_path / "box.ply", cloud)
     text = (tmp_path / "box.ply").read_text().splitlines()
     assert text[0] == "ply" and f"element vertex {len(cloud.points_m)}" in text
     assert len(text) == 11 + len(cloud.points_m)
+
+
+def test_coverage_of_known_clouds():
+    """Two cameras 4 m in front of the -y face: only it is visible; covered by its own samples."""
+    camera = Pinhole.default()
+    box = Box()
+    T = box.T_world_box
+    front = T[:3, :3] @ [0.0, -1.0, 0.0]
+    centre = T[:3, :3] @ [0.0, 0.0, 0.5] + T[:3, 3]
+    side = T[:3, :3] @ [1.0, 0.0, 0.0]
+    cams = np.stack([look_at(centre + 4.0 * front + s * side, centre, 0.0) for s in (-0.3, 0.3)])
+    p, n, face = face_samples(box, 0.01)
+    assert np.bincount(face).tolist() == [8000, 8000, 12000, 12000, 9600, 9600]
+    vis = visible_views(p, n, cams, camera)
+    assert set(face[vis.all(axis=1)]) == {2} and vis[face == 2].all()
+    full = coverage(box, p[face == 2], cams, camera)
+    assert full.visible_by_face.tolist() == [0, 0, 12000, 0, 0, 0] and full.at(0.02) == 1.0
+    half = p[(face == 2) & (p @ side < centre @ side)]  # the -x half of the face
+    c = coverage(box, half, cams, camera)
+    # within 2 cm of the half: its 60 columns of 120 and one or two more (5 cm: four or five)
+    assert abs(c.at(0.02) - 61.5 / 120) < 0.005 and abs(c.at(0.05) - 64.5 / 120) < 0.005
+    off = half + front * 0.03  # 3 cm in front of the face: covered at 5 cm only
+    c = coverage(box, off, cams, camera)
+    assert c.at(0.02) == 0.0 and c.at(0.05) > 0.5
+    assert coverage(box, np.zeros((0, 3)), cams, camera).at(0.02) == 0.0
+    # one camera is not enough; a grazing pair (beyond 75 degrees) neither
+    assert coverage(box, p, cams[:1], camera).visible_by_face.sum() == 0
+    grazing = np.stack(
+        [look_at(centre + 4.0 * (0.2 * front + side), centre + s * front, 0.0) for s in (0.0, 0.1)]
+    )
+    vis = visible_views(p, n, grazing, camera)
+    assert not vis[face == 2].any() and vis[face == 1].all()
 
 
 def test_surface_distance_of_known_points():
@@ -105,7 +148,7 @@ def _camera_file(camera: Pinhole) -> calfile.CameraFile:
 def test_reconstruct_command_writes_the_ply(views, tmp_path):
     import cv2
 
-    images, _, camera, box, T_world_fixture = views
+    images, _, camera, box, T_world_fixture, _, _ = views
     paths = []
     with open(tmp_path / "poses.jsonl", "w") as fh:
         for i, (img, T) in enumerate(zip(images, T_world_fixture, strict=True)):
@@ -119,7 +162,7 @@ def test_reconstruct_command_writes_the_ply(views, tmp_path):
     cmd = [sys.executable, "-m", "hybridd", "reconstruct", *map(str, paths), *args]
     pic = tmp_path / "cloud.png"
     r = subprocess.run(
-        [*cmd, "--out", str(out), "--picture", str(pic)],
+        [*cmd, "--out", str(out), "--picture", str(pic), "--sparse"],
         capture_output=True,
         text=True,
         timeout=120,
@@ -128,10 +171,10 @@ def test_reconstruct_command_writes_the_ply(views, tmp_path):
     assert cv2.imread(str(pic)).shape == (360, 1080, 3)
     lines = out.read_text().splitlines()
     n = int(next(x for x in lines if x.startswith("element vertex")).split()[-1])
-    assert n > 300
+    assert n > 300 and "points from 7 images" in r.stdout  # --sparse: the SIFT tracks, 518
     pts = np.array([[float(v) for v in x.split()[:3]] for x in lines[11:]])
     d, _ = box_surface_distance_m(box, pts)
-    assert np.median(d) < 3e-3
+    assert np.median(d) < 3e-3  # measured 2.0 mm (3.3 mm RMS): SIFT positions, no refinement
     # an image without a pose line: exit 2 naming it
     extra = tmp_path / "stray.png"
     cv2.imwrite(str(extra), images[0])

@@ -1,4 +1,4 @@
-"""Triangulation with tracked poses: midpoint and DLT exact without noise, checks that reject."""
+"""Triangulation with tracked poses: midpoint, DLT and refinement, predicted covariance, checks."""
 
 from __future__ import annotations
 
@@ -8,10 +8,12 @@ from hybridd.camera.synthetic import look_at
 from hybridd.camera.triangulate import (
     dlt,
     midpoint,
+    point_covariance,
+    refine,
     reprojection_error,
     sampson_error,
 )
-from hybridd.geometry.se3 import T_inv
+from hybridd.geometry.se3 import T_inv, se3_exp
 
 
 def _views_and_points(rng: np.random.Generator, n_views: int = 4, n_pts: int = 200):
@@ -70,3 +72,59 @@ def test_wrong_matches_fail_the_epipolar_and_reprojection_checks():
     x = dlt(T[:2], bad_xy)
     err = reprojection_error(T[:2], bad_xy, x)
     assert np.median(err.max(axis=0)) * 520 > 5.0  # pixels (measured: 22)
+
+
+def test_refinement_reaches_the_least_squares_point_from_a_poor_start():
+    rng = np.random.default_rng(3)
+    T, p = _views_and_points(rng, n_views=5, n_pts=300)
+    xy = _observe(T, p)
+    seen = np.ones((len(p), len(T)), bool)
+    start = p + rng.normal(scale=0.05, size=p.shape)  # 5 cm off
+    exact = refine(T, np.swapaxes(xy, 0, 1), seen, start)
+    assert np.abs(exact - p).max() < 1e-9
+    f_px = 520.0
+    noisy = xy + rng.normal(scale=0.3 / f_px, size=xy.shape)
+    x_dlt = dlt(T, noisy)
+    x_gn = refine(T, np.swapaxes(noisy, 0, 1), seen, x_dlt)
+    x_far = refine(T, np.swapaxes(noisy, 0, 1), seen, start)
+    assert np.abs(x_gn - x_far).max() < 1e-7  # one minimum, whatever the start
+    sq_dlt = np.sum(reprojection_error(T, noisy, x_dlt) ** 2, axis=0)
+    sq_gn = np.sum(reprojection_error(T, noisy, x_gn) ** 2, axis=0)
+    assert np.all(sq_gn <= sq_dlt * (1 + 1e-9)) and np.mean(sq_gn) < np.mean(sq_dlt)
+    # a point seen by only some views: the others are ignored
+    part = seen.copy()
+    part[:, 3:] = False
+    wrong = np.swapaxes(noisy, 0, 1).copy()
+    wrong[:, 3:] += 0.1  # far off, but unseen
+    x_part = refine(T, wrong, part, start)
+    assert np.sqrt(np.mean(np.sum((x_part - p) ** 2, axis=1))) < 0.01
+
+
+def test_predicted_covariance_matches_the_scatter():
+    """Monte Carlo: 0.3 px noise on five views, and then the cameras' pose noise as well."""
+    rng = np.random.default_rng(4)
+    T, p = _views_and_points(rng, n_views=5, n_pts=1)
+    n = 3000
+    truth = np.repeat(p, n, axis=0)
+    seen = np.ones((n, len(T)), bool)
+    sigma_xy = 0.3 / 520.0
+    xy = _observe(T, truth) + rng.normal(scale=sigma_xy, size=(len(T), n, 2))
+    x = refine(T, np.swapaxes(xy, 0, 1), seen, truth)
+    C = point_covariance(T, p, seen[:1], sigma_xy)[0]
+    C_mc = np.cov((x - truth).T)
+    assert abs(np.trace(C_mc) / np.trace(C) - 1) < 0.1
+    w, _ = np.linalg.eigh(C)
+    w_mc = np.linalg.eigvalsh(C_mc)
+    assert np.allclose(w_mc, w, rtol=0.15)
+    # pose noise: 0.02 deg and 0.05 mm per camera, right perturbation in the camera frame
+    cov_pose = np.diag([np.radians(0.02) ** 2] * 3 + [5e-5**2] * 3)
+    C_pose = point_covariance(T, p, seen[:1], sigma_xy, np.stack([cov_pose] * len(T)))[0]
+    assert np.trace(C_pose) > 1.2 * np.trace(C)
+    out = []
+    for _ in range(600):
+        xi = rng.multivariate_normal(np.zeros(6), cov_pose, size=len(T))
+        T_k = T @ se3_exp(xi)  # the true poses; T is what the tracker says
+        xy_k = _observe(T_k, p) + rng.normal(scale=sigma_xy, size=(len(T), 1, 2))
+        out.append(refine(T, np.swapaxes(xy_k, 0, 1), seen[:1], p)[0])
+    C_mc = np.cov((np.array(out) - p).T)
+    assert abs(np.trace(C_mc) / np.trace(C_pose) - 1) < 0.2

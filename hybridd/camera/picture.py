@@ -1,8 +1,14 @@
-"""A picture of a point cloud: top (x-y) and side (x-z, y-z) views, optionally with the true box.
+"""A picture of a point cloud: top and side views, optionally beside the true box.
 
-For looking at a reconstruction: three orthographic panels side by side,
-points drawn in their grey level on a dark blue background (so the
-texture shows), the true box's edges (if given) in green. OpenCV draws.
+For looking at a reconstruction: orthographic panels side by side, points
+drawn in their grey level on a dark blue background (so the texture
+shows). Without a box the panels look along the world's axes (x-y from
+above, x-z and y-z from the side). With the true box they look along the
+box's own axes, so that its faces are seen head-on (top; the -y and +y
+faces; the -x and +x faces), its edges drawn in green, and a fourth panel
+shows the top view again with every point coloured by its distance to the
+true surface (green 0, yellow 2 mm, red 5 mm and more) and the RMS.
+OpenCV draws.
 """
 
 from __future__ import annotations
@@ -12,50 +18,106 @@ from pathlib import Path
 import numpy as np
 
 from hybridd.camera.reconstruct import Cloud
-from hybridd.camera.scene import Box
+from hybridd.camera.scene import Box, box_surface_distance_m
 
 PANEL_PX = 360
+EDGE_BGR = (80, 220, 80)
+BACKGROUND_BGR = (60, 25, 15)
 
 
-def _box_edges_world(box: Box) -> np.ndarray:
+def _box_corners(box: Box) -> np.ndarray:
     sx, sy, sz = box.size_m
-    c = np.array([[x, y, z] for x in (-sx / 2, sx / 2) for y in (-sy / 2, sy / 2) for z in (0, sz)])
-    w = c @ box.T_world_box[:3, :3].T + box.T_world_box[:3, 3]
+    return np.array(
+        [[x, y, z] for x in (-sx / 2, sx / 2) for y in (-sy / 2, sy / 2) for z in (0, sz)]
+    )
+
+
+def _box_edges(box: Box) -> np.ndarray:
+    """The 12 edges (12, 2, 3) in the box frame."""
+    c = _box_corners(box)
     edges = [(i, j) for i in range(8) for j in range(i + 1, 8) if bin(i ^ j).count("1") == 1]
-    return np.array([[w[i], w[j]] for i, j in edges])
+    return np.array([[c[i], c[j]] for i, j in edges])
+
+
+def _distance_bgr(d_m: np.ndarray) -> np.ndarray:
+    """Colours (N, 3) BGR: green at 0, yellow at 2 mm, red from 5 mm."""
+    t = np.clip(np.asarray(d_m) / 0.005, 0.0, 1.0)
+    red = np.clip(t / 0.4, 0.0, 1.0) * 255
+    green = np.clip((1.0 - t) / 0.6, 0.0, 1.0) * 255
+    return np.column_stack([np.zeros_like(t), green, red]).astype(int)
 
 
 def cloud_picture(cloud: Cloud, box: Box | None = None, margin_m: float = 0.2) -> np.ndarray:
-    """The picture (H, 3W, 3) uint8 BGR: panels x-y (top), x-z and y-z."""
+    """The picture (360, 3 x 360, 3) uint8 BGR, or (360, 4 x 360, 3) with the true box."""
     import cv2
 
-    pts = cloud.points_m
-    ref = pts if box is None else np.concatenate([pts, _box_edges_world(box).reshape(-1, 3)])
-    if len(ref) == 0:
-        ref = np.zeros((1, 3))
+    pts = np.asarray(cloud.points_m, float).reshape(-1, 3)
+    colours = [(int(max(g, 60)),) * 3 for g in cloud.grey]
+    if box is None:
+        local, edges, frame = pts, np.zeros((0, 2, 3)), "world"
+    else:  # the box's frame: its faces seen head-on
+        T = np.linalg.inv(box.T_world_box)
+        local, edges, frame = pts @ T[:3, :3].T + T[:3, 3], _box_edges(box), "box"
+    ref = (
+        np.concatenate([local, edges.reshape(-1, 3)])
+        if len(local) + len(edges)
+        else np.zeros((1, 3))
+    )
     lo, hi = ref.min(axis=0) - margin_m, ref.max(axis=0) + margin_m
-    panels = []
-    for a, b, name in ((0, 1, "top x-y"), (0, 2, "side x-z"), (1, 2, "side y-z")):
+    panels = [
+        (0, 1, f"top x-y ({frame})"),
+        (0, 2, f"side x-z ({frame})"),
+        (1, 2, f"side y-z ({frame})"),
+    ]
+    if box is not None:
+        panels.append((0, 1, "distance to the box"))
+        d_m, _ = box_surface_distance_m(box, pts)
+    out = []
+    for k, (a, b, name) in enumerate(panels):
         span = max(hi[a] - lo[a], hi[b] - lo[b])
         scale = (PANEL_PX - 20) / span
 
         def px(p: np.ndarray, a=a, b=b, scale=scale) -> np.ndarray:
             return np.column_stack(
                 [10 + (p[:, a] - lo[a]) * scale, PANEL_PX - 10 - (p[:, b] - lo[b]) * scale]
-            )
+            ).astype(int)
 
         img = np.zeros((PANEL_PX, PANEL_PX, 3), np.uint8)
-        img[:] = (60, 25, 15)
-        for (u, v), g in zip(px(pts).astype(int), cloud.grey, strict=True):
-            g = int(max(g, 60))
-            cv2.circle(img, (int(u), int(v)), 1, (g, g, g), -1)
-        if box is not None:
-            for e in _box_edges_world(box):
-                p0, p1 = px(e).astype(int)
-                cv2.line(img, tuple(map(int, p0)), tuple(map(int, p1)), (80, 220, 80), 1)
+        img[:] = BACKGROUND_BGR
+        cols = colours if k < 3 else [tuple(map(int, c)) for c in _distance_bgr(d_m)]
+        order = np.arange(len(local)) if k < 3 else np.argsort(d_m)  # worst drawn last
+        uv = px(local)
+        for i in order:
+            cv2.circle(img, (int(uv[i, 0]), int(uv[i, 1])), 1, cols[i], -1)
+        for e in edges:
+            p0, p1 = px(e)
+            cv2.line(img, (int(p0[0]), int(p0[1])), (int(p1[0]), int(p1[1])), EDGE_BGR, 1)
         cv2.putText(img, name, (8, 18), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (200, 200, 200), 1)
-        panels.append(img)
-    return np.hstack(panels)
+        if k == 3:
+            rms = float(np.sqrt(np.mean(d_m**2))) * 1000 if len(d_m) else float("nan")
+            cv2.putText(
+                img,
+                f"RMS {rms:.2f} mm, {len(d_m)} points",
+                (8, 38),
+                cv2.FONT_HERSHEY_SIMPLEX,
+                0.45,
+                (200, 200, 200),
+                1,
+            )
+            for j, (label, d) in enumerate((("0", 0.0), ("2 mm", 0.002), (">=5 mm", 0.005))):
+                c = tuple(map(int, _distance_bgr(np.array([d]))[0]))
+                cv2.circle(img, (14, PANEL_PX - 50 + 16 * j), 4, c, -1)
+                cv2.putText(
+                    img,
+                    label,
+                    (24, PANEL_PX - 46 + 16 * j),
+                    cv2.FONT_HERSHEY_SIMPLEX,
+                    0.4,
+                    (200, 200, 200),
+                    1,
+                )
+        out.append(img)
+    return np.hstack(out)
 
 
 def write_picture(path: str | Path, cloud: Cloud, box: Box | None = None) -> None:
