@@ -148,13 +148,16 @@ def _camera_file(camera: Pinhole) -> calfile.CameraFile:
 def test_reconstruct_command_writes_the_ply(views, tmp_path):
     import cv2
 
-    images, _, camera, box, T_world_fixture, _, _ = views
+    images, _, camera, box, T_world_fixture, _, cov_camera = views
+    Ad = adjoint(default_T_fixture_camera())  # back to the fixture frame, as the tracker gives it
+    cov_fixture = np.einsum("ij,njk,lk->nil", Ad, cov_camera, Ad)
     paths = []
     with open(tmp_path / "poses.jsonl", "w") as fh:
         for i, (img, T) in enumerate(zip(images, T_world_fixture, strict=True)):
             paths.append(tmp_path / f"view_{i}.png")
             cv2.imwrite(str(paths[-1]), img)
             line = {"image": paths[-1].name, "t_ns": 10**12 + i, "T_world_fixture": T.tolist()}
+            line["cov_fixture"] = cov_fixture[i].tolist()
             fh.write(json.dumps(line) + "\n")
     calfile.write(tmp_path / "camera.toml", _camera_file(camera))
     args = ["--poses", str(tmp_path / "poses.jsonl"), "--camera", str(tmp_path / "camera.toml")]
@@ -171,7 +174,7 @@ def test_reconstruct_command_writes_the_ply(views, tmp_path):
     assert cv2.imread(str(pic)).shape == (360, 1080, 3)
     lines = out.read_text().splitlines()
     n = int(next(x for x in lines if x.startswith("element vertex")).split()[-1])
-    assert n > 300 and "points from 7 images" in r.stdout  # --sparse: the SIFT tracks, 518
+    assert n > 300 and "points from 7 images" in r.stdout and "1-sigma" in r.stdout  # 518
     pts = np.array([[float(v) for v in x.split()[:3]] for x in lines[11:]])
     d, _ = box_surface_distance_m(box, pts)
     assert np.median(d) < 3e-3  # measured 2.0 mm (3.3 mm RMS): SIFT positions, no refinement

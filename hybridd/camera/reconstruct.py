@@ -356,7 +356,7 @@ def _depth_map(
     before = np.full((ch, cw), np.nan, np.float32)
     after = np.full((ch, cw), np.nan, np.float32)
     prev = np.full((ch, cw), np.nan, np.float32)
-    src = [np.nan_to_num(views.images[j], nan=np.nan) for j in nb]
+    src = [views.images[j] for j in nb]
     for i, iz in enumerate(inv_z):
         score = np.zeros((ch, cw), np.float32)
         for Tjr, img in zip(rel, src, strict=True):
