@@ -135,3 +135,56 @@ def test_rigid_misfit_is_the_largest_distance_error():
 
 def test_warm_up_runs_every_kernel():
     assert kernels.warm_up() >= 0.0
+
+
+def _error_between(a: ObjectFilter, b: ObjectFilter) -> np.ndarray:
+    """The 30-vector error state that takes a's nominal state to b's (left rotations)."""
+    fa, fb, ta, tb = a.fixture, b.fixture, a.tx, b.tx
+    return np.concatenate(
+        [
+            log_so3(fb.R @ fa.R.T), fb.p - fa.p, fb.v - fa.v, fb.w - fa.w,
+            b.f_acc - a.f_acc, b.f_alpha - a.f_alpha,
+            log_so3(tb.R @ ta.R.T), tb.p - ta.p, tb.v - ta.v, tb.w - ta.w,
+        ]
+    )  # fmt: skip
+
+
+def test_nominal_prediction_agrees_with_its_transition_matrix():
+    """Finite differences of the nominal step give the columns of F (F P F^T with P = e_j e_j^T).
+
+    A nominal step that integrates the accelerations differently from F (as
+    an earlier version did: 1.5 a dt^2 instead of a dt^2 / 2) fails here.
+    """
+    rng = np.random.default_rng(8)
+    base = ObjectFilter(np.eye(4), ProcessNoise())
+    base.init_fixture(0, Rotation.random(random_state=9).as_matrix(), rng.normal(size=3), np.eye(6))
+    base.init_transmitter(np.eye(3), np.array([0.3, 0.1, 0.0]), 1e-3, 1e-3)
+    f = base.fixture
+    f.v[:], f.w[:] = rng.normal(size=3), rng.normal(size=3) * 0.3
+    base.f_acc, base.f_alpha = rng.normal(size=3) * 3, rng.normal(size=3) * 3
+    base.tx.v[:], base.tx.w[:] = rng.normal(size=3) * 0.2, rng.normal(size=3) * 0.2
+    dt_ns, eps = 20_000_000, 1e-6
+
+    def stepped(dx: np.ndarray | None, P: np.ndarray) -> ObjectFilter:
+        g = ObjectFilter(np.eye(4), ProcessNoise())
+        g.restore(base.snapshot())
+        if dx is not None:
+            g.inject(dx)
+        g.P = P
+        g.predict(dt_ns)
+        return g
+
+    nominal = stepped(None, np.zeros((DIM, DIM)))
+    Q = nominal.P
+    for j in range(DIM):
+        dx = np.zeros(DIM)
+        dx[j] = eps
+        column = _error_between(nominal, stepped(dx, np.zeros((DIM, DIM)))) / eps
+        E = np.zeros((DIM, DIM))
+        E[j, j] = 1.0
+        FEF = stepped(None, E).P - Q
+        np.testing.assert_allclose(FEF, np.outer(column, column), atol=2e-4, err_msg=f"state {j}")
+    # and the step itself is constant acceleration
+    np.testing.assert_allclose(
+        nominal.fixture.p, f.p + f.v * 0.02 + base.f_acc * 0.02**2 / 2, atol=1e-12
+    )

@@ -87,7 +87,7 @@ class EstimatorConfig:
     head_from_laser: bool = True
     head_process: ProcessNoise = field(
         default_factory=lambda: ProcessNoise(
-            fixture_accel=0.03, fixture_angacc=0.5, fixture_jerk=20.0, fixture_angjerk=150.0
+            fixture_accel=0.003, fixture_angacc=0.05, fixture_jerk=50.0, fixture_angjerk=80.0
         )
     )
 

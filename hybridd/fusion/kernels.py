@@ -216,20 +216,19 @@ def object_predict(
     tau_a, qa_f, qw_f = _fixture_rates(q, freeze)
     decay_a = math.exp(-dt / tau_a)
     half = 0.5 * dt * dt
-    # accelerations first: the constant-velocity step below then uses the mid-step rates
-    for i in range(3):
-        fp[i] += facc[i] * half
-        fv[i] += facc[i] * dt
-    _rotate_left(fR, falpha[0] * half, falpha[1] * half, falpha[2] * half)
-    for i in range(3):
-        fw[i] += falpha[i] * dt
-        facc[i] *= decay_a
-        falpha[i] *= decay_a
-    step_f = exp3(fw[0] * dt, fw[1] * dt, fw[2] * dt)
+    # constant acceleration over the step, exactly as the transition F below has it:
+    # p + v dt + a dt^2/2, v + a dt, Exp(w dt) Exp(alpha dt^2/2) R, decay w + alpha dt
+    step_f = mul3(
+        exp3(fw[0] * dt, fw[1] * dt, fw[2] * dt),
+        exp3(falpha[0] * half, falpha[1] * half, falpha[2] * half),
+    )
     fR[:, :] = mul3(step_f, fR)
     for i in range(3):
-        fp[i] += fv[i] * dt
-        fw[i] *= decay_f
+        fp[i] += fv[i] * dt + facc[i] * half
+        fv[i] += facc[i] * dt
+        fw[i] = fw[i] * decay_f + falpha[i] * dt
+        facc[i] *= decay_a
+        falpha[i] *= decay_a
     F = np.eye(DIM)
     Q = np.zeros((DIM, DIM))
     _fill_body(F, Q, 0, step_f, dt, decay_f, 1.0, qa_f, qw_f)

@@ -84,8 +84,8 @@ class ProcessNoise:
     fixture_acc_tau_outage_s: float = 0.03
     # ... and to drift, in an outage, within bounds (a bending worker's lower back moves
     # up to ~15 mm and 3 degrees): the uncertainty grows quickly, then saturates
-    tx_drift_pos_m: float = 0.005  # per axis
-    tx_drift_rot_rad: float = math.radians(1.0)  # per axis
+    tx_drift_pos_m: float = 0.003  # per axis
+    tx_drift_rot_rad: float = math.radians(0.6)  # per axis
     tx_drift_tau_s: float = 0.4
 
 
