@@ -3,10 +3,11 @@
 Exit 0 if the daemon could run it; 2 with one line per problem otherwise,
 `FILE: KEY: what is wrong` (unknown and missing keys, wrong types and
 ranges, unknown laser names, duplicate receiver addresses, a fixture with
-fewer than three PTs, calibration files that do not exist, ports that do not
-exist). A port that is not plugged in yet is an error here (it is usually a
-typo in a by-id path); `--allow-missing-ports` turns it into a warning, as
-`hybridd run` treats it.
+fewer than three PTs, calibration files that do not exist, camera
+calibration files that are missing or no camera calibration, camera names
+that clash with a component, ports that do not exist). A port that is not
+plugged in yet is an error here (it is usually a typo in a by-id path);
+`--allow-missing-ports` turns it into a warning, as `hybridd run` treats it.
 """
 
 from __future__ import annotations
@@ -52,8 +53,10 @@ def run(args: argparse.Namespace) -> int:
         print(w.line(file), file=sys.stderr)
     cfg = loaded.config
     n_comp = sum(1 + len(o.component) for o in cfg.object)
+    n_cam = sum(len(o.camera) for o in cfg.object)
+    cameras = f", {n_cam} camera(s)" if n_cam else ""
     print(
         f"{file}: ok: site {cfg.site.name!r}, {len(cfg.laser)} laser(s), "
-        f"{len(cfg.object)} object(s), {n_comp} component(s)"
+        f"{len(cfg.object)} object(s), {n_comp} component(s){cameras}"
     )
     return 0

@@ -8,7 +8,10 @@ echo` in another terminal sees the poses). The live view shows, per
 component, the published pose, its source (laser, bridged, magnetic-only),
 its error against the emulator's ground truth, the predicted error, the
 outage timer and the rate; per port its state and counters. Until Ctrl-C or
-`--seconds`. `--plain` prints one JSON line per second instead.
+`--seconds`. `--plain` prints one JSON line per second instead. `--camera`
+mounts the emulated camera on the worker's fixture (its true mounting as the
+calibration): one more component, whose truth is the fixture's true pose
+composed with the mounting, and its `pose_at` queryable.
 """
 
 from __future__ import annotations
@@ -33,7 +36,7 @@ from scipy.spatial.transform import Rotation
 
 from hybridd.cli._loop import run as run_loop
 from hybridd.cli.simulate import add_scenario_arguments, options_from_args
-from hybridd.config.emulated import emulated_config
+from hybridd.config.emulated import emulated_config, write_camera_calibration
 from hybridd.config.load import load_config
 from hybridd.config.toml_out import dumps
 from hybridd.emulator.shopfloor import ShopFloor
@@ -64,15 +67,24 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--no-scouting", action="store_true", help="Zenoh scouting off")
     p.add_argument("--encoding", choices=["json", "binary"], default="json")
+    p.add_argument(
+        "--camera",
+        action="store_true",
+        help="a camera on the worker's fixture, published as one more component",
+    )
     p.set_defaults(func=run)
 
 
 class Truth:
     """Errors of the latest published poses against the emulator's ground truth."""
 
-    def __init__(self, floor: ShopFloor, parts: dict[tuple[str, str], str]) -> None:
+    def __init__(
+        self, floor: ShopFloor, parts: dict[tuple[str, str], tuple[str, np.ndarray]]
+    ) -> None:
         self.floor = floor
-        self.parts = parts  # (object, component) -> truth body part
+        # (object, component) -> (truth body part, T_part_component): the identity for a
+        # part that is itself tracked, the mounting for a camera on the fixture
+        self.parts = parts
         self.pos_mm: dict[tuple[str, str], deque[float]] = {k: deque(maxlen=200) for k in parts}
         self.last: dict[tuple[str, str], tuple[float, float]] = {}
 
@@ -81,7 +93,8 @@ class Truth:
             if m is None or key not in self.parts:
                 continue
             t_s = (m.t_mono_ns - self.floor.t0_ns) / 1e9  # type: ignore[attr-defined]
-            T = self.floor.scenario.body(np.array([t_s]))[self.parts[key]][0]
+            part, T_part_component = self.parts[key]
+            T = self.floor.scenario.body(np.array([t_s]))[part][0] @ T_part_component
             e_pos = float(np.linalg.norm(np.asarray(m.pos_m) - T[:3, 3])) * 1e3  # type: ignore[attr-defined]
             q = m.quat_wxyz  # type: ignore[attr-defined]
             R = Rotation.from_quat([q[1], q[2], q[3], q[0]])
@@ -176,6 +189,7 @@ async def _main(args: argparse.Namespace) -> int:
     for sig in (signal.SIGINT, signal.SIGTERM):
         loop.add_signal_handler(sig, stop.set)
     console = Console()
+    camera = write_camera_calibration(directory / "camera.toml") if args.camera else None
     async with ShopFloor(opts) as floor:
         doc = emulated_config(
             floor.ports,
@@ -185,15 +199,18 @@ async def _main(args: argparse.Namespace) -> int:
             encoding=args.encoding,
             laser_baud=opts.laser_baud,
             magnetic_baud=opts.magnetic_baud,
+            camera_calibration=None if camera is None else str(camera),
         )
         config_path = directory / "hybridd.toml"
         config_path.write_text(dumps(doc))
         daemon = Daemon(load_config(config_path), Notifier(env={}))
         parts = {}
         for obj in daemon.cfg.object:
-            parts[(obj.name, obj.fixture.component)] = "fixture"
+            parts[(obj.name, obj.fixture.component)] = ("fixture", np.eye(4))
             for c in obj.component:
-                parts[(obj.name, c.name)] = f"rx{c.address}"
+                parts[(obj.name, c.name)] = (f"rx{c.address}", np.eye(4))
+        for cam in daemon.plan.cameras:
+            parts[(cam.object, cam.name)] = ("fixture", cam.mount.T_parent_child)
         truth = Truth(floor, parts)
         port_names = {"laser": "laser", "magnetic": "worker1/magnetic"}
         task = asyncio.create_task(daemon.run(stop))

@@ -7,6 +7,11 @@ arrives at once (advanced subscriber with history, served by the daemon's
 publisher caches). Connect it like any Zenoh peer (`--connect tcp/HOST:PORT`,
 scouting on by default), or give the daemon's `--config` to connect to its
 listen endpoints and use its key prefix and site.
+
+`--at T_NS` asks instead of subscribing: a camera's pose at that instant
+(host monotonic ns, or UTC ns with `--utc`) from its `pose_at` queryable
+(default KEYEXPR: every camera, `hybridd/**/pose_at`), one line per reply;
+an error reply prints as `{"key", "error", ...}`. Exit 1 if no pose came.
 """
 
 from __future__ import annotations
@@ -38,6 +43,14 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--config", type=Path, help="the daemon's configuration: connect to it")
     p.add_argument("--count", type=int, default=0, help="stop after N samples")
     p.add_argument("--seconds", type=float, default=0.0, help="stop after S seconds")
+    p.add_argument(
+        "--at",
+        type=int,
+        default=None,
+        metavar="T_NS",
+        help="ask the cameras' pose_at queryables for their pose at this instant (ns)",
+    )
+    p.add_argument("--utc", action="store_true", help="--at is UTC ns, not host monotonic")
     p.set_defaults(func=run)
 
 
@@ -51,7 +64,8 @@ def _from_daemon_config(args: argparse.Namespace) -> tuple[str, list[str]] | int
     connect = [e.replace("0.0.0.0", "127.0.0.1").replace("[::]", "[::1]") for e in z.listen] + list(
         z.connect
     )
-    return f"{z.key_prefix}/{loaded.config.site.name}/*/*/pose", connect
+    pose = "pose_at" if args.at is not None else "pose"
+    return f"{z.key_prefix}/{loaded.config.site.name}/*/*/{pose}", connect
 
 
 def line_of(key: str, payload: bytes) -> str | None:
@@ -69,11 +83,32 @@ def line_of(key: str, payload: bytes) -> str | None:
     return json.dumps({"key": key, **doc} if isinstance(doc, dict) else {"key": key, "value": doc})
 
 
+def ask_pose_at(session, key: str, t_ns: int, utc: bool, timeout_s: float) -> int:
+    """Print the replies of a pose_at query; 0 if a pose came, 1 if not."""
+    selector = f"{key}?{'utc_ns' if utc else 't_ns'}={t_ns}"
+    got = 0
+    for reply in session.get(selector, timeout=timeout_s):
+        if reply.ok is not None:
+            text = line_of(str(reply.ok.key_expr), reply.ok.payload.to_bytes())
+            got += text is not None
+        else:
+            raw = reply.err.payload.to_bytes()
+            try:
+                doc = json.loads(raw)
+            except (UnicodeDecodeError, json.JSONDecodeError):
+                doc = {"error": raw.decode(errors="replace")}
+            doc = doc if isinstance(doc, dict) else {"error": doc}
+            text = json.dumps({**doc, "key": doc.get("key") or key})
+        if text is not None:
+            print(text, flush=True)
+    return 0 if got else 1
+
+
 def run(args: argparse.Namespace) -> int:
     import zenoh
     import zenoh.ext as zext
 
-    key = args.key or "hybridd/**/pose"
+    key = args.key or ("hybridd/**/pose_at" if args.at is not None else "hybridd/**/pose")
     connect = list(args.connect)
     if args.config is not None:
         got = _from_daemon_config(args)
@@ -95,6 +130,11 @@ def run(args: argparse.Namespace) -> int:
     except zenoh.ZError as exc:
         print(f"hybridd echo: cannot open a Zenoh session: {exc}", file=sys.stderr)
         return 1
+    if args.at is not None:
+        try:
+            return ask_pose_at(session, key, args.at, args.utc, args.seconds or 5.0)
+        finally:
+            session.close()
     samples: queue.Queue[tuple[str, bytes]] = queue.Queue()
     try:
         sub = zext.declare_advanced_subscriber(

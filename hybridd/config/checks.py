@@ -20,6 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from hybridd.config.calibration import CalibrationFileError, load_calibration
+from hybridd.config.camera import CameraFileError, load_camera_mount
 from hybridd.config.model import HybriddConfig, Transform
 from hybridd.config.problems import Problem
 from hybridd.output.ros2 import name_token_problem
@@ -109,6 +110,7 @@ def _ros2(cfg: HybriddConfig) -> list[Problem]:
     for i, obj in enumerate(cfg.object):
         names = [("name", obj.name), ("fixture.component", obj.fixture.component)]
         names += [(f"component[{j}].name", c.name) for j, c in enumerate(obj.component)]
+        names += [(f"camera[{j}].name", c.name) for j, c in enumerate(obj.camera)]
         for sub, name in names:
             why = name_token_problem(name)
             if why:
@@ -188,6 +190,30 @@ def _object(
             )
         elif comp.address not in mag.addresses:
             out.append(Problem(ck, f"address {comp.address} is not in magnetic.addresses"))
+    out += _cameras(key, obj, base_dir)
+    return out
+
+
+def _cameras(key: str, obj, base_dir: Path) -> list[Problem]:
+    """[[object.camera]]: names free among the object's components, calibration files usable."""
+    out: list[Problem] = []
+    taken = {obj.fixture.component: "the fixture's component"}
+    taken |= {c.name: f"component[{j}]" for j, c in enumerate(obj.component)}
+    for j, cam in enumerate(obj.camera):
+        ck = f"{key}.camera[{j}]"
+        if cam.name in taken:
+            out.append(
+                Problem(
+                    f"{ck}.name",
+                    f"{cam.name!r} is already {taken[cam.name]} of object {obj.name!r}: "
+                    "a camera is a component and needs its own name",
+                )
+            )
+        taken.setdefault(cam.name, f"camera[{j}]")
+        try:
+            load_camera_mount(resolve(base_dir, cam.calibration))
+        except CameraFileError as exc:
+            out.append(Problem(f"{ck}.calibration", str(exc)))
     return out
 
 

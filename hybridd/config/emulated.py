@@ -4,13 +4,40 @@ The demo, the end-to-end tests and the benchmarks run the daemon against the
 emulator; this builds their configuration from the emulator's own site (the
 survey, the fixture, the true X as if calibrated) so it always matches the
 scenario. It is the example file (`config/hybridd.example.toml`) with the
-ports, the Zenoh endpoints and the receivers of the session.
+ports, the Zenoh endpoints and the receivers of the session. Optionally a
+camera on the fixture (`camera_calibration`): `write_camera_calibration`
+writes the emulated camera's true mounting in the camera calibration file's
+layout (the mounting only, what the daemon reads), so the camera's truth is
+the fixture's true pose composed with it.
 """
 
 from __future__ import annotations
 
+from pathlib import Path
+
+import numpy as np
+
+from hybridd.calibration.calfile import transform_tables
 from hybridd.emulator.scenario import component_name, default_site, fixture_points_m
 from hybridd.geometry.se3 import pose_from_T
+from hybridd.tomltext import table
+
+CAMERA = "camera"  # the emulated camera's component name
+
+
+def write_camera_calibration(path: str | Path, T_fixture_camera: np.ndarray | None = None) -> Path:
+    """A camera calibration file with the emulated camera's true mounting (no covariance)."""
+    # imported here: the camera package is for the sessions that have a camera
+    from hybridd.camera.calfile import COV_PERTURBATION
+    from hybridd.camera.synthetic import default_T_fixture_camera
+
+    T = default_T_fixture_camera() if T_fixture_camera is None else np.asarray(T_fixture_camera)
+    lines = ["# the emulated camera's true mounting (hybridd.config.emulated)", ""]
+    lines += table("camera", {"frame": "fixture", "child": "camera", "method": "emulator-truth"})
+    lines += transform_tables("camera", T, np.zeros((6, 6)), COV_PERTURBATION, 0.0, 0.0)
+    p = Path(path)
+    p.write_text("\n".join(lines), encoding="utf-8")
+    return p
 
 
 def _transform(T) -> dict[str, list[float]]:
@@ -31,12 +58,14 @@ def emulated_config(
     key_prefix: str = "hybridd",
     laser_baud: int = 115200,
     magnetic_baud: int = 115200,
+    camera_calibration: str | None = None,
 ) -> dict[str, object]:
-    """A configuration document (the TOML's dict) for one emulated worker."""
+    """A configuration document (the TOML's dict) for one emulated worker; with
+    `camera_calibration` (a file's path) a camera named `CAMERA` on its fixture."""
     s = default_site()
     pts = fixture_points_m()
     addresses = list(range(1, receivers + 1))
-    return {
+    doc: dict[str, object] = {
         "site": {"name": site},
         "laser": [
             {
@@ -80,3 +109,7 @@ def emulated_config(
         },
         "output": {"encoding": encoding, "status_hz": status_hz},
     }
+    if camera_calibration is not None:
+        worker = doc["object"][0]  # type: ignore[index]
+        worker["camera"] = [{"name": CAMERA, "calibration": str(camera_calibration)}]
+    return doc

@@ -125,8 +125,35 @@ class Component(Strict):
     accuracy_limit_deg: float = Field(default=2.0, gt=0, description="see [object.fixture]")
 
 
+class Camera(Strict):
+    """A camera rigidly mounted on the fixture: published as one more component of the object."""
+
+    name: Name = Field(description="component name of the camera's pose, a key chunk")
+    calibration: str = Field(
+        min_length=1,
+        description="camera calibration TOML (hybridd calibrate-camera) holding "
+        "T_fixture_camera (relative to this file)",
+    )
+    accuracy_limit_mm: float = Field(default=10.0, gt=0, description="see [object.fixture]")
+    accuracy_limit_deg: float = Field(default=2.0, gt=0, description="see [object.fixture]")
+    history_s: float = Field(
+        default=10.0,
+        gt=0,
+        le=600,
+        description="fixture poses kept to answer pose_at queries (the camera's pose at an "
+        "image's time stamp), s",
+    )
+    max_gap_ms: float = Field(
+        default=50.0,
+        gt=0,
+        le=10_000,
+        description="a pose_at instant between two fixture poses further apart than this "
+        "(the tracker lost the fixture) gets an error, ms",
+    )
+
+
 class Object(Strict):
-    """One tracked object (a worker): fixture, magnetic tracker, components."""
+    """One tracked object (a worker): fixture, magnetic tracker, components, cameras."""
 
     name: Name = Field(description="unique object name, a key chunk")
     lasers: list[Name] | None = Field(
@@ -142,6 +169,9 @@ class Object(Strict):
     fixture: Fixture
     magnetic: Magnetic
     component: list[Component] = Field(default_factory=list, description="[[object.component]]")
+    camera: list[Camera] = Field(
+        default_factory=list, description="[[object.camera]]: cameras mounted on the fixture"
+    )
 
 
 class MagneticNoise(Strict):

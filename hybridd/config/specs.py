@@ -4,23 +4,28 @@ This is the one edge where the file's units (mm, ms, degrees) become SI
 (m, ns, rad), and where names become the port ids the tracker dispatches
 on: a laser's port id is its name, an object's magnetic tracker's is
 `<object>/magnetic` ('/' cannot occur in a name, so the two never clash).
+A camera becomes a rigid mount on its object's fixture (the tracker derives
+its poses) and a `CameraSpec` (the daemon keeps the fixture's recent poses
+for its `pose_at` queries).
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Literal
 
 import numpy as np
 
 from hybridd.config.calibration import load_calibration
+from hybridd.config.camera import load_camera_mount
 from hybridd.config.checks import resolve
 from hybridd.config.model import HybriddConfig, Object, Transform
 from hybridd.drivers import DriverOptions
 from hybridd.fusion.estimator import AccuracyLimit, EstimatorConfig
 from hybridd.fusion.noise import MagneticNoiseModel
+from hybridd.fusion.rigid_mount import RigidMount
 from hybridd.fusion.tracker import LaserSpec, ObjectSpec
 from hybridd.geometry.fixture import FixtureGeometry
 from hybridd.geometry.se3 import T_from_pose
@@ -40,10 +45,25 @@ class PortPlan:
 
 
 @dataclass(frozen=True, slots=True)
+class CameraSpec:
+    """One camera: its mount on the fixture and how far back `pose_at` reaches."""
+
+    object: str
+    mount: RigidMount  # name: the camera's component; parent: the fixture's component
+    history_ns: int
+    max_gap_ns: int
+
+    @property
+    def name(self) -> str:
+        return self.mount.name
+
+
+@dataclass(frozen=True, slots=True)
 class Plan:
     lasers: list[LaserSpec]
     objects: list[ObjectSpec]
     ports: list[PortPlan]
+    cameras: list[CameraSpec] = field(default_factory=list)
 
 
 def magnetic_port_id(object_name: str) -> str:
@@ -60,6 +80,24 @@ def X_of(obj: Object, base_dir: Path) -> np.ndarray:
         return transform(obj.X_fixture_refrx)
     assert obj.calibration is not None
     return load_calibration(resolve(base_dir, obj.calibration)).X_fixture_refrx
+
+
+def cameras_of(obj: Object, base_dir: Path) -> list[CameraSpec]:
+    """The object's cameras, their calibration files read (CameraFileError if unusable)."""
+    out = []
+    for cam in obj.camera:
+        m = load_camera_mount(resolve(base_dir, cam.calibration))
+        mount = RigidMount(
+            name=cam.name,
+            parent=obj.fixture.component,
+            T_parent_child=m.T_fixture_camera,
+            cov_mount=m.cov,
+            limit=AccuracyLimit(cam.accuracy_limit_mm / 1e3, math.radians(cam.accuracy_limit_deg)),
+        )
+        out.append(
+            CameraSpec(obj.name, mount, round(cam.history_s * 1e9), round(cam.max_gap_ms * 1e6))
+        )
+    return out
 
 
 def estimator_config(cfg: HybriddConfig, obj: Object, base_dir: Path) -> EstimatorConfig:
@@ -119,9 +157,12 @@ def plan(cfg: HybriddConfig, base_dir: Path) -> Plan:
         for laser in cfg.laser
     ]
     objects = []
+    cameras: list[CameraSpec] = []
     for obj in cfg.object:
         mag = obj.magnetic
         pid = magnetic_port_id(obj.name)
+        obj_cameras = cameras_of(obj, base_dir)
+        cameras += obj_cameras
         objects.append(
             ObjectSpec(
                 name=obj.name,
@@ -136,6 +177,7 @@ def plan(cfg: HybriddConfig, base_dir: Path) -> Plan:
                 record_bytes=record_size(
                     DataFormat.POSITION_QUATERNION, button_mode=False, group_mode=True
                 ),
+                mounts=tuple(c.mount for c in obj_cameras),
             )
         )
         ports.append(
@@ -151,4 +193,4 @@ def plan(cfg: HybriddConfig, base_dir: Path) -> Plan:
                 ),
             )
         )
-    return Plan(lasers, objects, ports)
+    return Plan(lasers, objects, ports, cameras)

@@ -6,6 +6,11 @@
     status task: status document at status_hz and on every port state change
     ready task: sd_notify READY=1 once every port streams and every object has a pose out
     watchdog task: sd_notify WATCHDOG=1 every WatchdogSec/2, from the loop itself
+    queries (state, latest poses, cameras' pose_at): answered on the loop
+
+A camera ([[object.camera]]) is one more component: the tracker follows
+each fixture pose with the camera's, and the pipeline keeps the fixture's
+recent poses for the camera's `pose_at` queryable (hybridd.daemon.pose_at).
 
 Every task belongs to one TaskGroup: a stop request (SIGTERM, SIGINT) or a
 task that fails unwinds them all (the ports write their devices' stop
@@ -28,10 +33,12 @@ from hybridd.config.load import Loaded
 from hybridd.config.specs import plan
 from hybridd.daemon.cpu import CpuMeter
 from hybridd.daemon.pipeline import ComponentState, PosePipeline
+from hybridd.daemon.pose_at import PoseAt, Reply, histories_for
 from hybridd.daemon.publisher import PosePublisher
 from hybridd.daemon.sd_notify import Notifier, watchdog_interval_s
 from hybridd.daemon.status import status_document, summary
 from hybridd.drivers import make_driver
+from hybridd.fusion.kernels import warm_up
 from hybridd.fusion.modes import make_estimator
 from hybridd.fusion.tracker import Tracker
 from hybridd.output.keys import Keys
@@ -64,11 +71,13 @@ class Daemon:
             self.plan.objects,
             estimator_factory=lambda name, c: make_estimator(mode, name, c),  # type: ignore[arg-type,return-value]
         )
-        self.pipeline = PosePipeline(self.tracker, cfg.output.queue_size)
+        self.histories = histories_for(self.plan.cameras)
+        self.pipeline = PosePipeline(self.tracker, cfg.output.queue_size, self.histories)
         self.keys = Keys(cfg.zenoh.key_prefix, cfg.site.name)
         self.components: dict[tuple[str, str], ComponentState] = {}
         for obj in cfg.object:
-            for comp in [obj.fixture.component, *(c.name for c in obj.component)]:
+            names = [obj.fixture.component, *(c.name for c in obj.component)]
+            for comp in [*names, *(c.name for c in obj.camera)]:
                 self.components[(obj.name, comp)] = ComponentState()
         self.output = ZenohOutput(
             self.keys,
@@ -92,6 +101,9 @@ class Daemon:
                 on_state=self._on_state,
             )
         self.utc_offset_ns = utc_offset_ns()
+        self.pose_at = PoseAt(
+            self.keys, self.plan.cameras, self.histories, cfg.output.encoding, self.utc_offset_ns
+        )
         self.publisher = PosePublisher(
             self.pipeline,
             self.output,
@@ -190,9 +202,16 @@ class Daemon:
                 out.append((k, cs.last_payload))
         return out
 
+    def _pose_at(self, query_key: str, parameters: dict[str, str]) -> list[Reply]:
+        return self.pose_at.answer(zenoh.KeyExpr(query_key).intersects, parameters)
+
     # ------------------------------------------------------------ run
 
     async def run(self, stop: asyncio.Event) -> int:
+        # compiled (or loaded from numba's cache) before any port opens: a cold start would
+        # otherwise stall the first records for seconds while the serial buffers overflow
+        self.notifier.status("loading the estimator's compiled kernels")
+        log.info("estimator kernels ready in %.1f s", warm_up())
         self.notifier.status("opening the Zenoh session")
         try:
             await self.output.open()
@@ -201,7 +220,11 @@ class Daemon:
             await self.output.close(CLOSE_TIMEOUT_S)
             return 1
         try:
-            await self.output.serve(self._state_bytes, self._latest_poses)
+            await self.output.serve(
+                self._state_bytes,
+                self._latest_poses,
+                self._pose_at if self.plan.cameras else None,
+            )
             self.notifier.status("starting the devices")
             async with asyncio.TaskGroup() as tg:
                 for name, port in self.ports.items():

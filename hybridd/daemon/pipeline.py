@@ -6,7 +6,9 @@ order with no queue in front of it). The poses it returns go into a bounded
 queue towards the publisher: when the publisher falls behind, the oldest
 poses are dropped and counted, so the estimator is never slowed by its
 consumers. An exception from the tracker (a bug) is counted and logged, never
-raised into the transport, which would close the port.
+raised into the transport, which would close the port. The poses of a
+component carrying cameras (the fixture) also go into its bounded history,
+before the queue, for the cameras' `pose_at` queries.
 """
 
 from __future__ import annotations
@@ -17,6 +19,7 @@ from collections import deque
 from dataclasses import dataclass, field
 
 from hybridd.fusion.observations import PoseEstimate
+from hybridd.fusion.pose_history import PoseHistory
 from hybridd.fusion.tracker import Tracker
 from hybridd.recording.capture import CaptureWriter
 from hybridd.transport.stats import SourceTiming
@@ -52,8 +55,15 @@ class ComponentState:
 
 
 class PosePipeline:
-    def __init__(self, tracker: Tracker, capacity: int) -> None:
+    def __init__(
+        self,
+        tracker: Tracker,
+        capacity: int,
+        histories: dict[tuple[str, str], PoseHistory] | None = None,
+    ) -> None:
+        """`histories`: (object, component) -> the history its poses are kept in."""
         self.tracker = tracker
+        self.histories = histories or {}
         self.queue: deque[PoseEstimate] = deque()
         self.capacity = capacity
         self.stats = QueueStats(capacity)
@@ -80,6 +90,11 @@ class PosePipeline:
             return
         if not poses:
             return
+        if self.histories:
+            for p in poses:
+                h = self.histories.get((p.object, p.component))
+                if h is not None:
+                    h.add(p)
         q = self.queue
         for p in poses:
             if len(q) >= self.capacity:

@@ -11,14 +11,19 @@ Version 1, JSON:
                        "outage_ms": float|null,   # since the laser last saw it; 0 in LOS
                        "poses": int, "estimator": {...EstimatorStats},
                        "components": {COMP: {"published", "rate_hz", "source",
-                                             "accuracy_ok", "age_ms"}}}},
+                                             "accuracy_ok", "age_ms"}},
+                       "cameras": {CAM: {"on", "history_ns": [first, last] | null,
+                                         "pose_at_answered", "pose_at_refused"}}}},
      "tracker": {"records", "unknown_port", "poses", "errors"},
      "queue": {"capacity", "depth", "max_depth", "enqueued", "dropped"},
      "output": {"published", "put_errors", "status_published", "queries", "query_errors",
                 "ros2_published"},
      "cpu": {"process_s", "percent", "max_rss_mib"}}
 
-Port names are the laser names and `<object>/magnetic`.
+Port names are the laser names and `<object>/magnetic`. A camera is also
+one of its object's components (its publications); `cameras` (only for an
+object that has some) adds the component it is mounted on, the span of the
+fixture poses its `pose_at` queries can reach, and how many it answered.
 """
 
 from __future__ import annotations
@@ -79,6 +84,9 @@ def status_document(d: Daemon, now_ns: int, cpu: Mapping[str, float]) -> dict[st
             ),
             "components": comps,
         }
+        cams = _cameras(d, spec.name)
+        if cams:
+            objects[spec.name]["cameras"] = cams
     ts = d.tracker.stats
     return {
         "v": VERSION,
@@ -99,6 +107,22 @@ def status_document(d: Daemon, now_ns: int, cpu: Mapping[str, float]) -> dict[st
         "output": d.output.stats.as_dict(),
         "cpu": dict(cpu),
     }
+
+
+def _cameras(d: Daemon, obj: str) -> dict[str, object]:
+    out: dict[str, object] = {}
+    for c in d.plan.cameras:
+        if c.object != obj:
+            continue
+        h = d.histories.get((obj, c.mount.parent))
+        q = d.pose_at.stats[(obj, c.name)]
+        out[c.name] = {
+            "on": c.mount.parent,
+            "history_ns": [h.first_ns, h.last_ns] if h is not None and len(h) else None,
+            "pose_at_answered": q.answered,
+            "pose_at_refused": q.refused,
+        }
+    return out
 
 
 def summary(doc: Mapping[str, object]) -> str:

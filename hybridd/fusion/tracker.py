@@ -5,7 +5,9 @@ every object whose PTs it serves (each controller with its own
 `T_world_beacon`, so several beacon pairs can cover a long floor), a
 magnetic tracker's readings to the one object that carries it. The daemon
 feeds it live; replays and benchmarks feed it captures; both get the same
-poses, because nothing here reads a clock.
+poses, because nothing here reads a clock. An object's rigid mounts (a
+camera on the fixture, `ObjectSpec.mounts`) follow each pose of their
+parent component with their own (`hybridd.fusion.rigid_mount`).
 """
 
 from __future__ import annotations
@@ -18,6 +20,7 @@ import numpy as np
 from hybridd.fusion.estimator import EstimatorConfig, ObjectEstimator
 from hybridd.fusion.feeds import LaserFeed, MagneticFeed
 from hybridd.fusion.observations import PoseEstimate
+from hybridd.fusion.rigid_mount import RigidMount
 from hybridd.records import LaserCycle, MagneticRecord
 from hybridd.timebase import LaserClock, SlotClock
 
@@ -46,6 +49,7 @@ class ObjectSpec:
     latency_ns: int = 2_500_000
     byte_ns: int = 86806
     record_bytes: int = 15
+    mounts: tuple[RigidMount, ...] = ()  # components rigidly fixed to another (cameras)
 
 
 @dataclass(slots=True)
@@ -77,6 +81,10 @@ class Tracker:
             clock = SlotClock(o.addresses, o.slot_ns, o.latency_ns, o.byte_ns, o.record_bytes)
             self.magnetic_feeds[o.magnetic_port] = (o.name, MagneticFeed(clock, o.addresses))
         self.stats = TrackerStats(per_object={o.name: 0 for o in objects})
+        self.mounts: dict[tuple[str, str], tuple[RigidMount, ...]] = {}
+        for o in objects:
+            for m in o.mounts:
+                self.mounts[(o.name, m.parent)] = (*self.mounts.get((o.name, m.parent), ()), m)
 
     def on_record(self, port: str, record: object, maybe_lost: bool = False) -> list[PoseEstimate]:
         """One decoded record from `port`; the poses it produced."""
@@ -96,9 +104,20 @@ class Tracker:
                 return out
             name, mfeed = entry
             out.extend(self.estimators[name].observe(mfeed.observation(record, maybe_lost)))
+        if self.mounts and out:
+            out = self._with_mounts(out)
         self.stats.poses += len(out)
         for p in out:
             self.stats.per_object[p.object] += 1
+        return out
+
+    def _with_mounts(self, poses: list[PoseEstimate]) -> list[PoseEstimate]:
+        """Each pose followed by the poses of the components mounted on it."""
+        out: list[PoseEstimate] = []
+        for p in poses:
+            out.append(p)
+            for m in self.mounts.get((p.object, p.component), ()):
+                out.append(m.apply(p))
         return out
 
     def reset_port(self, port: str) -> None:

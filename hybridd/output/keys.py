@@ -1,6 +1,9 @@
 """The key expressions hybridd publishes on, in one place.
 
     <prefix>/<site>/<object>/<component>/pose    one pose per measurement (put)
+    <prefix>/<site>/<object>/<camera>/pose_at    queryable: a camera's pose at an instant,
+                                                 ?t_ns=<host monotonic ns> or ?utc_ns=<ns>
+                                                 (interpolated, hybridd.daemon.pose_at)
     <prefix>/<site>/status                       health, status_hz and on port state changes
     <prefix>/<site>/state                        queryable: latest poses, stats, configuration
     <prefix>/<site>/@alive/daemon                liveliness: the daemon runs
@@ -36,6 +39,15 @@ class Keys:
         """Every pose of the site."""
         return f"{self.base}/*/*/pose"
 
+    def pose_at(self, obj: str, camera: str) -> str:
+        """A camera's pose at any recent instant (a queryable)."""
+        return f"{self.base}/{obj}/{camera}/pose_at"
+
+    @property
+    def poses_at(self) -> str:
+        """Every camera's pose_at queryable of the site."""
+        return f"{self.base}/*/*/pose_at"
+
     @property
     def status(self) -> str:
         return f"{self.base}/status"
@@ -53,8 +65,8 @@ class Keys:
 
 
 def split_pose_key(key: str) -> tuple[str, str, str] | None:
-    """(site, object, component) of a pose key, whatever the prefix; None if not one."""
+    """(site, object, component) of a pose (or pose_at) key, whatever the prefix; None if not."""
     parts = key.split("/")
-    if len(parts) < 5 or parts[-1] != "pose":
+    if len(parts) < 5 or parts[-1] not in ("pose", "pose_at"):
         return None
     return parts[-4], parts[-3], parts[-2]

@@ -8,7 +8,9 @@
   joins, even between two publications.
 - For plain subscribers and `z_get` tools, a queryable on
   `<prefix>/<site>/*/*/pose` answers the latest pose of each matching key,
-  and one on `<prefix>/<site>/state` the whole current state.
+  and one on `<prefix>/<site>/state` the whole current state. With cameras
+  configured, one on `<prefix>/<site>/*/*/pose_at` answers a camera's pose at
+  the instant in the query's parameters (or an error reply).
 - Liveliness tokens for the daemon, each object and each component, for as
   long as the session lives.
 - With `[output.ros2] enabled`, one more declared publisher per component
@@ -88,6 +90,8 @@ class _Declared:
 # the loop-side answers the query threads ask for
 StateAnswer = Callable[[], bytes]
 PoseAnswer = Callable[[str], list[tuple[str, bytes]]]  # query key -> [(key, payload)]
+# (query key, parameters) -> [(key, payload, ok)]; not ok: an error reply (JSON)
+PoseAtAnswer = Callable[[str, dict[str, str]], list[tuple[str, bytes, bool]]]
 
 
 class ZenohOutput:
@@ -238,20 +242,28 @@ class ZenohOutput:
 
     # ------------------------------------------------------------ queries (threads)
 
-    async def serve(self, state: StateAnswer, poses: PoseAnswer, timeout_s: float = 5.0) -> None:
-        """Declare the queryables and start the threads that answer them."""
+    async def serve(
+        self,
+        state: StateAnswer,
+        poses: PoseAnswer,
+        pose_at: PoseAtAnswer | None = None,
+        timeout_s: float = 5.0,
+    ) -> None:
+        """Declare the queryables and start the threads that answer them (`pose_at`: the
+        cameras' queryable, declared only if given)."""
         d = self._d
         assert d is not None
         loop = asyncio.get_running_loop()
 
         def declare() -> list[zenoh.Queryable]:
-            return [
-                d.session.declare_queryable(self.keys.state),
-                d.session.declare_queryable(self.keys.poses),
-            ]
+            keys = [self.keys.state, self.keys.poses]
+            keys += [self.keys.poses_at] if pose_at is not None else []
+            return [d.session.declare_queryable(k) for k in keys]
 
-        state_q, pose_q = await in_thread(declare, timeout_s, "hybridd-zenoh-declare")
-        d.queryables += [state_q, pose_q]
+        queryables = await in_thread(declare, timeout_s, "hybridd-zenoh-declare")
+        d.queryables += queryables
+        state_q, pose_q = queryables[:2]
+        pose_encoding = JSON if self.encoding == "json" else POSE_BINARY
 
         def ask(fn: Callable[[], object]) -> object:
             fut: concurrent.futures.Future[object] = concurrent.futures.Future()
@@ -272,12 +284,25 @@ class ZenohOutput:
             key = str(q.key_expr)
             replies = ask(lambda: poses(key))
             for k, payload in replies:  # type: ignore[attr-defined]
-                q.reply(k, payload, encoding=JSON if self.encoding == "json" else POSE_BINARY)
+                q.reply(k, payload, encoding=pose_encoding)
 
-        for queryable, answer, name in (
+        def answer_pose_at(q: zenoh.Query) -> None:
+            assert pose_at is not None
+            key, parameters = str(q.key_expr), dict(q.parameters)
+            replies = ask(lambda: pose_at(key, parameters))
+            for k, payload, ok in replies:  # type: ignore[attr-defined]
+                if ok:
+                    q.reply(k, payload, encoding=pose_encoding)
+                else:
+                    q.reply_err(payload, encoding=JSON)
+
+        served = [
             (state_q, answer_state, "hybridd-query-state"),
             (pose_q, answer_poses, "hybridd-query-poses"),
-        ):
+        ]
+        if pose_at is not None:
+            served.append((queryables[2], answer_pose_at, "hybridd-query-pose-at"))
+        for queryable, answer, name in served:
             t = threading.Thread(
                 target=self._serve_forever, args=(queryable, answer), name=name, daemon=True
             )

@@ -1,0 +1,128 @@
+"""`pose_at` queries: a camera's world pose at any instant of its fixture's recent history.
+
+    <prefix>/<site>/<object>/<camera>/pose_at?t_ns=<host CLOCK_MONOTONIC ns>
+    <prefix>/<site>/<object>/<camera>/pose_at?utc_ns=<ns since 1970, the payloads' t_utc_ns>
+
+An image is stamped when it is taken, in general between two fixture poses.
+The daemon keeps each object's fixture poses of the last `history_s`
+(`hybridd.fusion.pose_history`, fed from the tracker's output before the
+publisher's queue, so a dropped publication does not leave a hole) and
+answers with the fixture's pose interpolated to that instant, carried
+through the camera's mount (`hybridd.fusion.rigid_mount`): the same payload
+as a published pose, in the configured encoding, `seq` 0 (it is no
+publication), `t_mono_ns` the asked instant. A pose at an instant the
+tracker published is the published one, bit for bit.
+
+Refused with an error reply (JSON `{"error", "key", "t_ns", "history_ns":
+[first, last] | null}`): an instant outside the history, in a gap wider than
+the camera's `max_gap_ms`, a missing or malformed parameter, a key that
+names no camera. A wildcard key (`.../*/pose_at`) gets one reply per camera
+it matches.
+
+Pure: keys are matched with the function the caller passes (Zenoh's
+`KeyExpr.intersects` in the daemon); answered on the event loop, which owns
+the histories.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass
+from typing import NamedTuple
+
+from hybridd.config.specs import CameraSpec
+from hybridd.fusion.pose_history import OutsideHistoryError, PoseHistory
+from hybridd.output.keys import Keys
+from hybridd.output.payload import Encoding, encode, message_of
+
+
+class Reply(NamedTuple):
+    """One reply to a query: a pose payload on `key`, or an error (`ok` False)."""
+
+    key: str
+    payload: bytes
+    ok: bool
+
+
+@dataclass(slots=True)
+class CameraQueries:
+    answered: int = 0
+    refused: int = 0
+
+
+def histories_for(cameras: Sequence[CameraSpec]) -> dict[tuple[str, str], PoseHistory]:
+    """One history per (object, fixture component) carrying cameras, long enough for each."""
+    spans: dict[tuple[str, str], int] = {}
+    for c in cameras:
+        k = (c.object, c.mount.parent)
+        spans[k] = max(spans.get(k, 0), c.history_ns)
+    return {k: PoseHistory(span) for k, span in spans.items()}
+
+
+def instant_of(parameters: Mapping[str, str], utc_offset_ns: int) -> int:
+    """The monotonic instant asked for (`t_ns` or `utc_ns`); ValueError saying what is wrong."""
+    given = [k for k in ("t_ns", "utc_ns") if k in parameters]
+    if len(given) != 1:
+        raise ValueError("give exactly one of the parameters t_ns (host monotonic) and utc_ns")
+    text = parameters[given[0]].strip()
+    try:
+        t = int(text)
+    except ValueError:
+        raise ValueError(f"{given[0]}={text!r} is not an integer number of ns") from None
+    return t if given[0] == "t_ns" else t - utc_offset_ns
+
+
+class PoseAt:
+    """Answers `pose_at` queries from the fixture histories the pipeline feeds."""
+
+    def __init__(
+        self,
+        keys: Keys,
+        cameras: Sequence[CameraSpec],
+        histories: Mapping[tuple[str, str], PoseHistory],
+        encoding: Encoding,
+        utc_offset_ns: int,
+    ) -> None:
+        self.keys = keys
+        self.cameras = list(cameras)
+        self.histories = histories
+        self.encoding: Encoding = encoding
+        self.utc_offset_ns = utc_offset_ns
+        self.stats = {(c.object, c.name): CameraQueries() for c in self.cameras}
+
+    def _error(self, key: str, message: str, t_ns: int | None, h: PoseHistory | None) -> Reply:
+        span = [h.first_ns, h.last_ns] if h is not None and len(h) else None
+        doc = {"error": message, "key": key, "t_ns": t_ns, "history_ns": span}
+        return Reply(key, json.dumps(doc, separators=(",", ":")).encode(), False)
+
+    def answer(self, matches: Callable[[str], bool], parameters: Mapping[str, str]) -> list[Reply]:
+        """The replies to a query whose key expression `matches` a key."""
+        hit = [c for c in self.cameras if matches(self.keys.pose_at(c.object, c.name))]
+        if not hit:
+            names = ", ".join(f"{c.object}/{c.name}" for c in self.cameras) or "none"
+            return [self._error("", f"the key names no camera (cameras: {names})", None, None)]
+        try:
+            t_ns = instant_of(parameters, self.utc_offset_ns)
+        except ValueError as exc:
+            for c in hit:
+                self.stats[(c.object, c.name)].refused += 1
+            keys = [self.keys.pose_at(c.object, c.name) for c in hit]
+            return [self._error(k, str(exc), None, None) for k in keys]
+        out = []
+        for c in hit:
+            key = self.keys.pose_at(c.object, c.name)
+            h = self.histories.get((c.object, c.mount.parent))
+            st = self.stats[(c.object, c.name)]
+            try:
+                if h is None:
+                    raise OutsideHistoryError("no fixture poses kept")
+                fixture = h.at(t_ns, c.max_gap_ns)
+            except OutsideHistoryError as exc:
+                st.refused += 1
+                out.append(self._error(key, str(exc), t_ns, h))
+                continue
+            msg = message_of(c.mount.apply(fixture), self.keys.site, 0, self.utc_offset_ns)
+            st.answered += 1
+            out.append(Reply(key, encode(msg, self.encoding), True))
+        return out
