@@ -86,22 +86,28 @@ def mounted(
     R_wp = parent.R_world
     R_wc = R_wp @ T_parent_child[:3, :3]
     lever = R_wp @ T_parent_child[:3, 3]
-    J = mount_jacobian(lever)
-    Rc6 = np.zeros((6, 6))
-    Rc6[:3, :3] = R_wc
-    Rc6[3:, 3:] = R_wc
-    cov = J @ parent.cov @ J.T + Rc6 @ cov_mount @ Rc6.T
-    cov = 0.5 * (cov + cov.T)
-    d = cov.diagonal()
+    lx, ly, lz = float(lever[0]), float(lever[1]), float(lever[2])
+    J = np.eye(6)  # mount_jacobian(lever), written out: this runs once per fixture pose
+    J[3, 1], J[3, 2], J[4, 0], J[4, 2], J[5, 0], J[5, 1] = lz, -ly, -lz, lx, ly, -lx
+    cov = J @ parent.cov @ J.T
+    if cov_mount.any():
+        Rc6 = np.zeros((6, 6))
+        Rc6[:3, :3] = R_wc
+        Rc6[3:, 3:] = R_wc
+        cov += Rc6 @ cov_mount @ Rc6.T
+    d = cov.diagonal().tolist()
     ok = d[3] + d[4] + d[5] <= limit.pos_m**2 and d[0] + d[1] + d[2] <= limit.rot_rad**2
+    w = parent.w_world_rad_s
+    wx, wy, wz = float(w[0]), float(w[1]), float(w[2])
+    w_cross_lever = np.array([wy * lz - wz * ly, wz * lx - wx * lz, wx * ly - wy * lx])
     return PoseEstimate(
         object=parent.object,
         component=name,
         t_ns=parent.t_ns,
         R_world=R_wc,
         p_world_m=parent.p_world_m + lever,
-        v_world_m_s=parent.v_world_m_s + np.cross(parent.w_world_rad_s, lever),
-        w_world_rad_s=parent.w_world_rad_s.copy(),
+        v_world_m_s=parent.v_world_m_s + w_cross_lever,
+        w_world_rad_s=w.copy(),
         cov=cov,
         source=parent.source,
         bridged_ms=parent.bridged_ms,
