@@ -49,8 +49,6 @@ TOKENS = {
 }
 
 
-
-
 class Probe:
     """The test's Zenoh subscriber (another process than the daemon)."""
 
