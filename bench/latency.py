@@ -89,6 +89,7 @@ async def measure(args: argparse.Namespace, tmp: Path) -> tuple[list, list[int],
         endpoint = f"tcp/127.0.0.1:{free_port()}"
         cfg = tmp / "hybridd.toml"
         doc = emulated_config(floor.ports, listen=[endpoint], encoding=args.encoding)
+        doc["output"]["express"] = args.express
         cfg.write_text(dumps(doc))
         daemon = await asyncio.create_subprocess_exec(
             sys.executable, "-m", "hybridd", "run", "--config", str(cfg),
@@ -130,6 +131,12 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seconds", type=float, default=10.0, help="measurement window")
     ap.add_argument("--encoding", choices=["json", "binary"], default="json")
+    ap.add_argument(
+        "--express",
+        action=argparse.BooleanOptionalAction,
+        default=True,
+        help="[output] express: each put sent at once (default), or batched by Zenoh",
+    )
     args = ap.parse_args()
     tmp = Path(tempfile.mkdtemp(prefix="hybridd-latency-"))
     samples, writes, truth = uvloop.run(measure(args, tmp))

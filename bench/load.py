@@ -128,7 +128,7 @@ async def run(args: argparse.Namespace) -> dict[str, float]:
     }
     keys = Keys(cfg.zenoh.key_prefix, cfg.site.name)
     z_conf = zenoh_config(cfg.zenoh, Path("."))
-    output = ZenohOutput(keys, list(components), args.encoding, True, z_conf)
+    output = ZenohOutput(keys, list(components), args.encoding, args.express, z_conf)
     await output.open()
     sub = subprocess.Popen(
         [sys.executable, "-c", SUBSCRIBER, endpoint, f"{keys.base}/**"],
@@ -225,6 +225,12 @@ def main() -> int:
     ap.add_argument("--receivers", type=int, default=6, help="per object, reference included")
     ap.add_argument("--seconds", type=float, default=20.0)
     ap.add_argument("--encoding", choices=["json", "binary"], default="json")
+    ap.add_argument(
+        "--express",
+        action=argparse.BooleanOptionalAction,
+        default=True,
+        help="[output] express: each put sent at once (default), or batched by Zenoh",
+    )
     args = ap.parse_args()
     r = uvloop.run(run(args))
     for k, v in r.items():
