@@ -40,16 +40,27 @@ GOAL_RMS_MM = 2.0
 GOAL_COVERAGE = 0.80
 
 
-def box_views(seed: int, n_views: int, camera: Pinhole, box: Box):
-    """(images, true T_world_camera, tracked T_world_camera, camera-frame covariances)."""
+def box_views(seed: int, n_views: int, camera: Pinhole, box: Box, around: bool = False):
+    """(images, true T_world_camera, tracked T_world_camera, camera-frame covariances).
+
+    By default the views span 110 degrees around two sides of the box, from
+    a worker's eye height (0.6-1.2 m above the box's middle); `around`: all
+    the way round, half of them raised (a camera held up, 1.5-2.0 m above
+    the middle) so that the top is seen too.
+    """
     rng = np.random.default_rng(seed)
     scene = Scene(box=box)
     centre = box.T_world_box[:3, 3] + [0.0, 0.0, 0.5]
     T_true = []
     for k in range(n_views):
-        az = np.radians(165.0 + 110.0 * k / (n_views - 1))
+        if around:
+            az = 2 * np.pi * k / n_views
+            up = rng.uniform(1.5, 2.0) if k % 2 else rng.uniform(0.6, 1.2)
+        else:
+            az = np.radians(165.0 + 110.0 * k / (n_views - 1))
+            up = rng.uniform(0.6, 1.2)
         r = rng.uniform(3.0, 5.0)
-        eye = centre + [r * np.cos(az), r * np.sin(az), rng.uniform(0.6, 1.2)]
+        eye = centre + [r * np.cos(az), r * np.sin(az), up]
         aim = centre + rng.uniform(-0.1, 0.1, 3)
         T_true.append(look_at(eye, aim, rng.uniform(-0.1, 0.1)))
     T_true = np.stack(T_true)
@@ -73,6 +84,8 @@ def figures(cloud: Cloud, box: Box, T_true: np.ndarray, camera: Pinhole) -> dict
         "p95": float(np.percentile(d_mm, 95)) if len(d_mm) else np.nan,
         "cov2": cov.at(0.02),
         "cov5": cov.at(0.05),
+        # informative: every face turned towards two cameras counts, edge-on ones too
+        "cov2_any": coverage(box, cloud.points_m, T_true, camera, max_incidence_deg=89.9).at(0.02),
     }
 
 
@@ -82,6 +95,9 @@ def main() -> None:
     ap.add_argument("--views", type=int, default=7)
     ap.add_argument("--png", default="/tmp/hybridd-reconstruction.png")
     ap.add_argument("--true-poses", action="store_true", help="also from noise-free poses")
+    ap.add_argument(
+        "--around", action="store_true", help="views all round the box, half of them raised"
+    )
     a = ap.parse_args()
     camera = Pinhole.default()
     box = Box.textured()
@@ -92,7 +108,7 @@ def main() -> None:
     print(header)
     rows = []
     for seed in range(a.seeds):
-        images, T_true, T_tracked, cov_camera = box_views(seed, a.views, camera, box)
+        images, T_true, T_tracked, cov_camera = box_views(seed, a.views, camera, box, a.around)
         t0 = time.perf_counter()
         cloud = reconstruct(images, T_tracked, camera, cov_camera=cov_camera)
         dt = time.perf_counter() - t0
@@ -101,11 +117,13 @@ def main() -> None:
             f"{seed:4d} {f['points']:6d} {f['rms']:7.2f} {f['median']:7.2f} {f['p95']:7.2f}"
             f" {f['cov2'] * 100:6.1f}% {f['cov5'] * 100:6.1f}% {dt:6.1f}"
         )
-        row = [f["rms"], f["median"], f["p95"], f["cov2"], f["cov5"], dt]
+        row = [f["rms"], f["median"], f["p95"], f["cov2"], f["cov5"], dt, f["cov2_any"]]
         if a.true_poses:
             ideal = figures(reconstruct(images, T_true, camera), box, T_true, camera)
             line += f" {ideal['rms']:14.2f}"
             row.append(ideal["rms"])
+        else:
+            row.append(np.nan)
         print(line, flush=True)
         rows.append(row)
         if seed == 0:
@@ -113,7 +131,11 @@ def main() -> None:
     m = np.median(np.array(rows), axis=0)
     line = f"{'med':>4} {'':>6} {m[0]:7.2f} {m[1]:7.2f} {m[2]:7.2f}"
     line += f" {m[3] * 100:6.1f}% {m[4] * 100:6.1f}% {m[5]:6.1f}"
-    print(line + (f" {m[6]:14.2f}" if a.true_poses else ""))
+    print(line + (f" {m[7]:14.2f}" if a.true_poses else ""))
+    print(
+        f"(informative: counting every face turned towards two cameras, also those seen "
+        f"edge-on at 75-90 degrees of incidence, coverage at 2 cm is {m[6] * 100:.0f} %)"
+    )
     print(f"picture of seed 0: {a.png}")
     ok = m[0] <= GOAL_RMS_MM and m[3] >= GOAL_COVERAGE
     worst = max(r[0] for r in rows)
