@@ -13,7 +13,7 @@ from e2e_helpers import free_tcp_port, start_simulator, until
 
 from hybridd.config.emulated import emulated_config
 from hybridd.config.toml_out import dumps
-from hybridd.recording.capture import read_capture
+from hybridd.recording.capture import CaptureWriter, read_capture
 
 
 def _records_in(path) -> int:
@@ -86,3 +86,19 @@ def test_replay_refuses_a_file_that_is_not_a_capture(tmp_path):
     )
     assert out.returncode == 2
     assert "not a hybridd-capture/1 capture" in out.stderr
+
+
+def test_replay_names_a_calibration_file_that_has_gone(tmp_path):
+    doc = emulated_config({"laser": "/dev/null", "magnetic": "/dev/null"})
+    doc["object"][0].pop("X_fixture_refrx", None)
+    doc["object"][0]["calibration"] = "calibration/worker1.toml"
+    capture = tmp_path / "session.jsonl"
+    CaptureWriter(capture, dumps(doc), tmp_path).close()
+    out = subprocess.run(
+        [sys.executable, "-m", "hybridd", "replay", str(capture)],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert out.returncode == 2, out.stderr
+    assert "worker1.toml" in out.stderr and "Traceback" not in out.stderr

@@ -57,7 +57,12 @@ def run(args: argparse.Namespace) -> int:
         for p in problems:
             print(p.line(f"{args.capture} (configuration)"), file=sys.stderr)
         return 2
-    specs = plan(cfg, Path(header.get("config_dir", ".")))
+    try:
+        specs = plan(cfg, Path(header.get("config_dir", ".")))
+    except (OSError, ValueError) as exc:
+        # a calibration file the recorded configuration names has moved or changed
+        print(f"hybridd replay: {args.capture}: {exc}", file=sys.stderr)
+        return 2
     mode = args.mode or cfg.estimator.mode
     mode = "hybridd" if mode == "hybrid" else mode
     tracker = Tracker(
