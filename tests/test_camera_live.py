@@ -44,30 +44,7 @@ RECEIVER_CALIBRATION = ROOT / "config" / "calibration" / "worker1.toml"
 
 def write_camera_file(path: Path, T_fixture_camera: np.ndarray, cov: np.ndarray | None = None):
     """A camera calibration file as `hybridd calibrate-camera` writes it, for a known mounting."""
-    e = np.zeros(0)
-    c = calfile.CameraFile(
-        camera=Pinhole.default(),
-        T_fixture_camera=T_fixture_camera,
-        cov=np.eye(6) * 1e-8 if cov is None else cov,
-        rot_deg_1sigma=0.01,
-        trans_mm_1sigma=0.1,
-        reprojection_rms_px=0.05,
-        method="robust",
-        date_utc="2026-01-01T00:00:00Z",
-        names=(),
-        t_ns=np.zeros(0, np.int64),
-        image_rms_px=e,
-        residual_rot_deg=e,
-        residual_trans_mm=e,
-        mahalanobis2=e,
-        outlier=np.zeros(0, bool),
-        used=np.zeros(0, bool),
-        no_target=(),
-        target_frame="world",
-        T_frame_target=np.eye(4),
-        pattern=(9, 6),
-        square_m=0.04,
-    )
+    c = calfile.of_known_mounting(Pinhole.default(), T_fixture_camera, cov)
     calfile.write(path, c)
     return path
 

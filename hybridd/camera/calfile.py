@@ -102,6 +102,37 @@ class CameraFile:
         )
 
 
+def of_known_mounting(
+    camera: Pinhole, T_fixture_camera: np.ndarray, cov: np.ndarray | None = None
+) -> CameraFile:
+    """The file `calibrate-camera` would write for a camera and mounting known by construction
+    (tests, emulated set-ups): no images behind it, a small covariance unless given."""
+    e = np.zeros(0)
+    return CameraFile(
+        camera=camera,
+        T_fixture_camera=np.asarray(T_fixture_camera, float),
+        cov=np.eye(6) * 1e-8 if cov is None else cov,
+        rot_deg_1sigma=0.01,
+        trans_mm_1sigma=0.1,
+        reprojection_rms_px=0.05,
+        method="robust",
+        date_utc="2026-01-01T00:00:00Z",
+        names=(),
+        t_ns=np.zeros(0, np.int64),
+        image_rms_px=e,
+        residual_rot_deg=e,
+        residual_trans_mm=e,
+        mahalanobis2=e,
+        outlier=np.zeros(0, bool),
+        used=np.zeros(0, bool),
+        no_target=(),
+        target_frame="world",
+        T_frame_target=np.eye(4),
+        pattern=(9, 6),
+        square_m=0.04,
+    )
+
+
 def dumps(c: CameraFile) -> str:
     """The file's text."""
     pt, qt = pose_from_T(c.T_frame_target)
