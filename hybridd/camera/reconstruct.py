@@ -16,11 +16,22 @@ plane between two views is a homography.
    DLT over all views, Gauss-Newton on the reprojection error, kept when
    every error is within `sparse_reproj_px` and the rays' widest angle at
    least `min_angle_deg`. With `dense=False` these are the output.
-2. Dense: per reference view, a plane sweep against its two nearest views
-   (5-45 degrees apart; zero-mean NCC of 7x7 windows with some texture, fronto-parallel planes in
-   0.5 px steps over the depth range of the sparse points the view sees,
-   within their convex hull), the best depth per pixel with a parabola
-   through its neighbours; a pixel on a `dense_step_px` grid becomes a
+2. Dense: per reference view, plane sweeps (zero-mean NCC of 7x7 windows
+   with some texture, averaged over two neighbouring views) in two
+   families, a Manhattan-world prior (Gallup et al. 2007, "multiple
+   sweeping directions"; Furukawa et al. 2009): fronto-parallel planes,
+   against the two nearest views (5-45 degrees apart) in 0.5 px steps over
+   the depth range of the sparse points the view sees, within their convex
+   hull; and, in a view that sees the world's horizontal planes within 75
+   degrees of head-on, horizontal planes z = const (the tracker's world is
+   z up; a box's top, the floor) against the two views 5-70 degrees away
+   that see them most nearly head-on, in 1 px steps over the sparse
+   points' heights, 40 px beyond their hull (a top seen at 60-75 degrees
+   has too few SIFT points of its own). A fronto-parallel window on a
+   surface that slanted is foreshortened differently in each view and
+   does not match; the right plane's homography undoes it. Per pixel the
+   best plane of either family wins, refined by a parabola through its
+   neighbours; a pixel on a `dense_step_px` grid becomes a
    candidate when its NCC is at least `ncc_min` and another view's depth
    map agrees within `consistency` of the depth. Candidates, with the
    sparse points, are thinned to one per `voxel_m` cube.
@@ -74,6 +85,10 @@ NCC_WINDOW_PX = 7  # plane-sweep window
 PATCH_HALF_PX = 5  # refinement patch: 11 x 11
 LK_ITERATIONS = 8
 SWEEP_STEP_PX = 0.5  # largest image step between two swept planes
+HORIZONTAL_MAX_INCIDENCE_DEG = 75.0  # horizontal planes swept in views that see them within this
+HORIZONTAL_STEP_PX = 1.0  # their largest image step between two planes (median point)
+HORIZONTAL_MAX_PLANES = 300
+HORIZONTAL_MARGIN_PX = 40  # swept this far beyond the sparse points' hull
 
 
 @dataclass(frozen=True)
@@ -306,61 +321,171 @@ def _box_mean(img: np.ndarray, k: int) -> np.ndarray:
     return cv2.boxFilter(img, cv2.CV_32F, (k, k), normalize=True, borderType=cv2.BORDER_REPLICATE)
 
 
+def _unit_rays(T_world_camera: np.ndarray, centre_m: np.ndarray) -> np.ndarray:
+    """Unit vectors (V, 3) from `centre_m` to each camera."""
+    c = T_world_camera[:, :3, 3] - centre_m
+    return c / np.linalg.norm(c, axis=1, keepdims=True)
+
+
 def _neighbours(T: np.ndarray, centre_m: np.ndarray, r: int, n: int, lo_deg: float, hi_deg: float):
     """The up to n views nearest to view r by the angle at `centre_m`, within lo..hi degrees."""
-    c = T[:, :3, 3] - centre_m
-    c /= np.linalg.norm(c, axis=1, keepdims=True)
+    c = _unit_rays(T, centre_m)
     ang = np.degrees(np.arccos(np.clip(c @ c[r], -1.0, 1.0)))
     ok = [j for j in np.argsort(ang, kind="stable") if j != r and lo_deg <= ang[j] <= hi_deg]
     return ok[:n]
 
 
-def _depth_map(
-    views: _Views, r: int, sparse: _Sparse, ncc_min: float, min_texture: float
-) -> tuple[np.ndarray, np.ndarray] | None:
-    """(depth (H, W), NCC (H, W)) of view r by a plane sweep; NaN where nothing was found."""
+def _plane_neighbours(
+    T: np.ndarray, centre_m: np.ndarray, r: int, facing_world: np.ndarray
+) -> list[int]:
+    """The two views that see the planes of normal `facing_world` at `centre_m` most nearly head-on.
+
+    For a strongly slanted family (the horizontal planes of a box's top, seen
+    at 60-75 degrees) the nearest views by angle are often the ones that see
+    it edge-on; what matters is the plane's foreshortening. Candidates are
+    5-70 degrees from view r and see the plane within HORIZONTAL_MAX_INCIDENCE_DEG.
+    """
+    c = _unit_rays(T, centre_m)
+    ang = np.degrees(np.arccos(np.clip(c @ c[r], -1.0, 1.0)))
+    cos_inc = c @ facing_world
+    ok = (ang >= 5.0) & (ang <= 70.0)
+    ok &= cos_inc >= np.cos(np.radians(HORIZONTAL_MAX_INCIDENCE_DEG))
+    ok[r] = False
+    return [j for j in np.argsort(-cos_inc, kind="stable") if ok[j]][:2]
+
+
+@dataclass(frozen=True)
+class _PlaneFamily:
+    """Planes `normal_r . X = 1 / q` in the reference camera frame, swept over `q_per_m`.
+
+    Fronto-parallel planes have the normal (0, 0, 1) and q the inverse
+    depth; horizontal planes z = const in the world the normal
+    `R_world_camera^T (0, 0, -1)` and q the inverse of the camera's height
+    above them. `neighbours`: the views matched against the reference;
+    `margin_px`: how far beyond the sparse points' hull the family is swept.
+    """
+
+    name: str
+    normal_r: np.ndarray  # (3,) unit, reference camera frame
+    q_per_m: np.ndarray  # (n_planes,) evenly spaced
+    neighbours: list[int]
+    margin_px: int
+
+
+def _sweep_q(
+    views: _Views,
+    r: int,
+    normal_r: np.ndarray,
+    nb: list[int],
+    X_r_m: np.ndarray,
+    step_px: float,
+    max_planes: int,
+) -> np.ndarray | None:
+    """Evenly spaced q (1/m) of planes `normal_r . X = 1/q` through the sparse points X_r_m (N, 3).
+
+    The planes' distances span the points' 1st-99th percentiles with 10 %
+    to spare; consecutive planes move the median sparse point by at most
+    `step_px` in any neighbour, in at most `max_planes` planes. None when
+    fewer than eight points lie in front of the planes.
+    """
+    d_m = X_r_m @ normal_r
+    front = d_m > 0.05
+    if front.sum() < 8:
+        return None
+    q_lo = 1.0 / (0.9 * np.percentile(d_m[front], 1))
+    q_hi = 1.0 / (1.1 * np.percentile(d_m[front], 99))
+    rays = X_r_m[front] / X_r_m[front, 2:3]
+    n_dot = rays @ normal_r
+    K, T = views.K_px, views.T_world_camera
+    span = 0.0
+    for j in nb:
+        Tjr = T_inv(T[j]) @ T[r]
+        ends = []
+        for q in (q_lo, q_hi):
+            pj = (rays / (q * n_dot)[:, None] @ Tjr[:3, :3].T + Tjr[:3, 3]) @ K.T
+            ends.append(pj[:, :2] / pj[:, 2:3])
+        span = max(span, float(np.median(np.linalg.norm(ends[0] - ends[1], axis=1))))
+    n_planes = int(np.clip(np.ceil(span / step_px), 8, max_planes - 1)) + 1
+    return np.linspace(q_lo, q_hi, n_planes)
+
+
+def _plane_families(views: _Views, r: int, sparse: _Sparse) -> list[_PlaneFamily]:
+    """The plane families swept in view r: fronto-parallel, and horizontal when seen well enough.
+
+    A Manhattan-world prior (Gallup et al. 2007, Furukawa et al. 2009):
+    besides the planes facing the camera, the world's horizontal planes
+    (z up is the tracker's world frame, no truth), which is what the top of
+    a machine or the floor is, when view r sees them from above within
+    HORIZONTAL_MAX_INCIDENCE_DEG. A fronto-parallel window on such a surface
+    is foreshortened differently in each view and does not match. A top
+    seen at 60-75 degrees gives SIFT too little, so the horizontal family is
+    swept HORIZONTAL_MARGIN_PX beyond the sparse points' hull.
+    """
+    T = views.T_world_camera
+    seen = sparse.seen[:, r]
+    T_cw = T_inv(T[r])
+    X_r = sparse.p_world[seen] @ T_cw[:3, :3].T + T_cw[:3, 3]
+    centre = np.median(sparse.p_world[seen], axis=0)
+    out = []
+    front = np.array([0.0, 0.0, 1.0])
+    nb = _neighbours(T, centre, r, 2, 5.0, 45.0)
+    q = _sweep_q(views, r, front, nb, X_r, SWEEP_STEP_PX, 601) if nb else None
+    if q is not None:
+        out.append(_PlaneFamily("fronto-parallel", front, q, nb, PATCH_HALF_PX))
+    up_world = np.array([0.0, 0.0, 1.0])
+    cos_max = np.cos(np.radians(HORIZONTAL_MAX_INCIDENCE_DEG))
+    if _unit_rays(T[r : r + 1], centre)[0] @ up_world >= cos_max:
+        nb = _plane_neighbours(T, centre, r, up_world)
+        down_r = -T[r, :3, :3].T @ up_world
+        q = _sweep_q(views, r, down_r, nb, X_r, HORIZONTAL_STEP_PX, HORIZONTAL_MAX_PLANES)
+        if nb and q is not None:
+            out.append(_PlaneFamily("horizontal", down_r, q, nb, HORIZONTAL_MARGIN_PX))
+    return out
+
+
+def _sweep_roi(views: _Views, r: int, sparse: _Sparse, margin_px: int) -> np.ndarray:
+    """(H, W) uint8: where view r is swept, the sparse points' hull widened by `margin_px`."""
     import cv2
 
-    seen = sparse.seen[:, r]
-    if seen.sum() < 8:
-        return None
-    T = views.T_world_camera
-    uv_r, z_r = views.project(r, sparse.p_world[seen])
-    nb = _neighbours(T, np.median(sparse.p_world[seen], axis=0), r, 2, 5.0, 45.0)
-    if not nb:
-        return None
-    h, w = views.shape
-    roi = np.zeros((h, w), np.uint8)
-    hull = cv2.convexHull(np.round(uv_r).astype(np.int32))
-    cv2.fillConvexPoly(roi, hull, 1)
-    roi = cv2.dilate(roi, np.ones((2 * PATCH_HALF_PX + 1,) * 2, np.uint8))
-    x0, y0, cw, ch = cv2.boundingRect(roi)
-    z_lo, z_hi = 0.9 * np.percentile(z_r, 1), 1.1 * np.percentile(z_r, 99)
-    ref = np.nan_to_num(views.images[r][y0 : y0 + ch, x0 : x0 + cw])
+    uv_r, _ = views.project(r, sparse.p_world[sparse.seen[:, r]])
+    roi = np.zeros(views.shape, np.uint8)
+    cv2.fillConvexPoly(roi, cv2.convexHull(np.round(uv_r).astype(np.int32)), 1)
+    size = 2 * margin_px + 1
+    return cv2.dilate(roi, np.ones((size, size), np.uint8))
+
+
+def _sweep_family(
+    views: _Views, r: int, family: _PlaneFamily, crop: tuple[int, int, int, int]
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(best mean NCC, its q refined by a parabola, the reference's local std) in a crop (h, w).
+
+    Each plane carries the neighbours into the reference by its homography
+    `K (R + q t n^T) K^-1`; the zero-mean NCC of NCC_WINDOW_PX windows is
+    averaged over the neighbours.
+    """
+    import cv2
+
+    x0, y0, cw, ch = crop
     k = NCC_WINDOW_PX
+    window = np.ones((k, k), np.uint8)
+    ref = np.nan_to_num(views.images[r][y0 : y0 + ch, x0 : x0 + cw])
     m_r = _box_mean(ref, k)
     v_r = np.maximum(_box_mean(ref * ref, k) - m_r * m_r, 0.0)
+    T = views.T_world_camera
     K, Ki = views.K_px, np.linalg.inv(views.K_px)
     shift = np.array([[1.0, 0.0, x0], [0.0, 1.0, y0], [0.0, 0.0, 1.0]])
-    rel = [T_inv(T[j]) @ T[r] for j in nb]
-    # planes in inverse depth, steps of at most SWEEP_STEP_PX in every neighbour
-    centre_ray = Ki @ [x0 + cw / 2, y0 + ch / 2, 1.0]
-    span = 0.0
-    for Tjr in rel:
-        ends = [K @ (Tjr[:3, :3] @ (centre_ray * z) + Tjr[:3, 3]) for z in (z_lo, z_hi)]
-        span = max(span, float(np.linalg.norm(ends[0][:2] / ends[0][2] - ends[1][:2] / ends[1][2])))
-    n_planes = int(np.clip(np.ceil(span / SWEEP_STEP_PX), 8, 600)) + 1
-    inv_z = np.linspace(1.0 / z_lo, 1.0 / z_hi, n_planes)
+    rel = [T_inv(T[j]) @ T[r] for j in family.neighbours]
+    src = [views.images[j] for j in family.neighbours]
+    q_planes = family.q_per_m
     best = np.full((ch, cw), -np.inf, np.float32)
     best_i = np.zeros((ch, cw), np.int32)
     before = np.full((ch, cw), np.nan, np.float32)
     after = np.full((ch, cw), np.nan, np.float32)
     prev = np.full((ch, cw), np.nan, np.float32)
-    src = [views.images[j] for j in nb]
-    for i, iz in enumerate(inv_z):
+    for i, q in enumerate(q_planes):
         score = np.zeros((ch, cw), np.float32)
         for Tjr, img in zip(rel, src, strict=True):
-            H = K @ (Tjr[:3, :3] + np.outer(Tjr[:3, 3], [0.0, 0.0, iz])) @ Ki @ shift
+            H = K @ (Tjr[:3, :3] + q * np.outer(Tjr[:3, 3], family.normal_r)) @ Ki @ shift
             wrp = cv2.warpPerspective(
                 img,
                 H,
@@ -369,13 +494,16 @@ def _depth_map(
                 borderMode=cv2.BORDER_CONSTANT,
                 borderValue=float("nan"),
             )
+            outside = np.isnan(wrp)
+            wrp[outside] = 0.0  # the box filter's running sums would carry a NaN along the row
             m_n = _box_mean(wrp, k)
             v_n = _box_mean(wrp * wrp, k) - m_n * m_n
             cov = _box_mean(ref * wrp, k) - m_r * m_n
             with np.errstate(invalid="ignore", divide="ignore"):
                 ncc = cov / np.sqrt(v_r * v_n + 1e-6)
-            score += np.where(np.isfinite(ncc), ncc, -1.0)
-        score /= len(nb)
+            ncc[cv2.dilate(outside.view(np.uint8), window) > 0] = -1.0
+            score += ncc
+        score /= len(rel)
         just_after = best_i == i - 1
         after[just_after] = score[just_after]
         better = score > best
@@ -387,16 +515,42 @@ def _depth_map(
     den = before - 2 * best + after
     with np.errstate(invalid="ignore", divide="ignore"):
         off = np.clip(np.where(den < 0, 0.5 * (before - after) / den, np.nan), -0.5, 0.5)
-    step = inv_z[1] - inv_z[0]
-    with np.errstate(invalid="ignore", divide="ignore"):
-        z = 1.0 / (inv_z[best_i] + off * step)
-    ok = (best >= ncc_min) & np.isfinite(z) & (np.sqrt(v_r) >= min_texture)
-    ok &= roi[y0 : y0 + ch, x0 : x0 + cw] > 0
+    return best, q_planes[best_i] + off * (q_planes[1] - q_planes[0]), np.sqrt(v_r)
+
+
+def _depth_map(
+    views: _Views, r: int, sparse: _Sparse, ncc_min: float, min_texture: float
+) -> tuple[np.ndarray, np.ndarray] | None:
+    """(depth (H, W), NCC (H, W)) of view r by plane sweeps; NaN where nothing was found.
+
+    Every family of `_plane_families` is swept over its region; per pixel
+    the plane with the best mean NCC over its family's neighbours wins.
+    """
+    import cv2
+
+    if sparse.seen[:, r].sum() < 8:
+        return None
+    h, w = views.shape
+    best = np.full((h, w), -np.inf, np.float32)
     depth = np.full((h, w), np.nan, np.float32)
-    score_map = np.full((h, w), np.nan, np.float32)
-    depth[y0 : y0 + ch, x0 : x0 + cw] = np.where(ok, z, np.nan)
-    score_map[y0 : y0 + ch, x0 : x0 + cw] = np.where(ok, best, np.nan)
-    return depth, score_map
+    for fam in _plane_families(views, r, sparse):
+        roi = _sweep_roi(views, r, sparse, fam.margin_px)
+        x0, y0, cw, ch = cv2.boundingRect(roi)
+        score, q, std_r = _sweep_family(views, r, fam, (x0, y0, cw, ch))
+        vv, uu = np.mgrid[y0 : y0 + ch, x0 : x0 + cw]
+        xy = views.xy(np.stack([uu, vv], axis=-1).astype(float))
+        n_dot = xy @ fam.normal_r[:2] + fam.normal_r[2]  # normal . ray with the ray's z 1
+        with np.errstate(invalid="ignore", divide="ignore"):
+            z = 1.0 / (q * n_dot)
+        ok = (score >= ncc_min) & np.isfinite(z) & (z > 0) & (std_r >= min_texture)
+        ok &= roi[y0 : y0 + ch, x0 : x0 + cw] > 0
+        win = np.zeros((h, w), bool)
+        win[y0 : y0 + ch, x0 : x0 + cw] = ok & (score > best[y0 : y0 + ch, x0 : x0 + cw])
+        best[win] = score[win[y0 : y0 + ch, x0 : x0 + cw]]
+        depth[win] = z[win[y0 : y0 + ch, x0 : x0 + cw]]
+    if not np.isfinite(depth).any():
+        return None
+    return depth, np.where(np.isfinite(depth), best, np.nan).astype(np.float32)
 
 
 @dataclass(frozen=True)
