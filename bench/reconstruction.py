@@ -8,9 +8,11 @@ rendered with 2x2 supersampling and 1 grey level of noise; the camera poses
 as the tracker gives them (`tracked_fixture`: the laser's noise on the
 fixture's three PTs, averaged over a still second, through the true
 `T_fixture_camera`), with their covariance. Then `reconstruct` and, against
-the true box: the points' distance to its surface (RMS, median, 95th
-percentile, mm; every point counts, nothing is cropped), the coverage of
-its visible faces at 2 and 5 cm (`hybridd.camera.coverage`; 2 cm is the
+the true scene: each point's distance to the nearest true surface, the
+box's faces or the floor z = 0 that the chessboard lies on (RMS, median,
+95th percentile, mm; every point counts, nothing is cropped; "box mm" the
+RMS of the points nearer the box than the floor), the coverage of the
+box's visible faces at 2 and 5 cm (`hybridd.camera.coverage`; 2 cm is the
 figure "covered" means) and the time. Prints a row per seed, the medians,
 and a last line with the verdict against the issue's goals (2 mm RMS, 80 %
 coverage). `--true-poses` also reconstructs from the noise-free poses, to
@@ -32,7 +34,7 @@ from hybridd.camera.picture import write_picture
 from hybridd.camera.pinhole import Pinhole
 from hybridd.camera.reconstruct import Cloud, reconstruct
 from hybridd.camera.render import render
-from hybridd.camera.scene import Box, Scene, box_surface_distance_m
+from hybridd.camera.scene import Box, Scene, box_surface_distance_m, floor_distance_m
 from hybridd.camera.synthetic import default_T_fixture_camera, look_at, tracked_fixture
 from hybridd.geometry.se3 import T_inv, adjoint
 
@@ -73,13 +75,24 @@ def box_views(seed: int, n_views: int, camera: Pinhole, box: Box, around: bool =
     return images, T_true, T_world_fixture @ X, cov_camera
 
 
+def _rms(x: np.ndarray) -> float:
+    return float(np.sqrt(np.mean(x**2))) if len(x) else np.nan
+
+
 def figures(cloud: Cloud, box: Box, T_true: np.ndarray, camera: Pinhole) -> dict[str, float]:
-    """Distances to the true surface (mm) and the coverage fractions."""
-    d_mm = box_surface_distance_m(box, cloud.points_m)[0] * 1000
+    """Distances to the true scene's surfaces (mm) and the coverage fractions of the box.
+
+    A point of the floor or the chessboard is measured against the floor, not
+    against the box it does not belong to.
+    """
+    box_mm = box_surface_distance_m(box, cloud.points_m)[0] * 1000
+    floor_mm = floor_distance_m(cloud.points_m) * 1000
+    d_mm = np.minimum(box_mm, floor_mm)
     cov = coverage(box, cloud.points_m, T_true, camera)
     return {
         "points": len(d_mm),
-        "rms": float(np.sqrt(np.mean(d_mm**2))) if len(d_mm) else np.nan,
+        "rms": _rms(d_mm),
+        "rms_box": _rms(box_mm[box_mm <= floor_mm]),
         "median": float(np.median(d_mm)) if len(d_mm) else np.nan,
         "p95": float(np.percentile(d_mm, 95)) if len(d_mm) else np.nan,
         "cov2": cov.at(0.02),
@@ -101,7 +114,7 @@ def main() -> None:
     a = ap.parse_args()
     camera = Pinhole.default()
     box = Box.textured()
-    header = f"{'seed':>4} {'points':>6} {'RMS mm':>7} {'med mm':>7} {'p95 mm':>7}"
+    header = f"{'seed':>4} {'points':>6} {'RMS mm':>7} {'box mm':>7} {'med mm':>7} {'p95 mm':>7}"
     header += f" {'cov 2cm':>7} {'cov 5cm':>7} {'time s':>6}"
     if a.true_poses:
         header += f" {'RMS true poses':>14}"
@@ -114,10 +127,12 @@ def main() -> None:
         dt = time.perf_counter() - t0
         f = figures(cloud, box, T_true, camera)
         line = (
-            f"{seed:4d} {f['points']:6d} {f['rms']:7.2f} {f['median']:7.2f} {f['p95']:7.2f}"
+            f"{seed:4d} {f['points']:6d} {f['rms']:7.2f} {f['rms_box']:7.2f}"
+            f" {f['median']:7.2f} {f['p95']:7.2f}"
             f" {f['cov2'] * 100:6.1f}% {f['cov5'] * 100:6.1f}% {dt:6.1f}"
         )
         row = [f["rms"], f["median"], f["p95"], f["cov2"], f["cov5"], dt, f["cov2_any"]]
+        row.append(f["rms_box"])
         if a.true_poses:
             ideal = figures(reconstruct(images, T_true, camera), box, T_true, camera)
             line += f" {ideal['rms']:14.2f}"
@@ -129,9 +144,9 @@ def main() -> None:
         if seed == 0:
             write_picture(a.png, cloud, box)
     m = np.median(np.array(rows), axis=0)
-    line = f"{'med':>4} {'':>6} {m[0]:7.2f} {m[1]:7.2f} {m[2]:7.2f}"
+    line = f"{'med':>4} {'':>6} {m[0]:7.2f} {m[7]:7.2f} {m[1]:7.2f} {m[2]:7.2f}"
     line += f" {m[3] * 100:6.1f}% {m[4] * 100:6.1f}% {m[5]:6.1f}"
-    print(line + (f" {m[7]:14.2f}" if a.true_poses else ""))
+    print(line + (f" {m[8]:14.2f}" if a.true_poses else ""))
     print(
         f"(informative: counting every face turned towards two cameras, also those seen "
         f"edge-on at 75-90 degrees of incidence, coverage at 2 cm is {m[6] * 100:.0f} %)"
@@ -140,7 +155,8 @@ def main() -> None:
     ok = m[0] <= GOAL_RMS_MM and m[3] >= GOAL_COVERAGE
     worst = max(r[0] for r in rows)
     print(
-        f"reconstruction: RMS {m[0]:.2f} mm median over {a.seeds} seeds (worst {worst:.2f}; "
+        f"reconstruction: RMS {m[0]:.2f} mm to the true surfaces (box or floor), median over "
+        f"{a.seeds} seeds (worst {worst:.2f}; "
         f"goal {GOAL_RMS_MM:g}), coverage {m[3] * 100:.0f} % at "
         f"{COVERED_TOLERANCE_M * 100:.0f} cm (goal {GOAL_COVERAGE * 100:.0f}): "
         + ("PASS" if ok else "FAIL")

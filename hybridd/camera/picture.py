@@ -7,7 +7,8 @@ above, x-z and y-z from the side). With the true box they look along the
 box's own axes, so that its faces are seen head-on (top; the -y and +y
 faces; the -x and +x faces), its edges drawn in green, and a fourth panel
 shows the top view again with every point coloured by its distance to the
-true surface (green 0, yellow 2 mm, red 5 mm and more) and the RMS.
+nearest true surface, the box's or the floor's (green 0, yellow 2 mm, red
+5 mm and more), and the RMS.
 OpenCV draws.
 """
 
@@ -18,7 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from hybridd.camera.reconstruct import Cloud
-from hybridd.camera.scene import Box, box_surface_distance_m
+from hybridd.camera.scene import Box, box_surface_distance_m, floor_distance_m
 
 PANEL_PX = 360
 EDGE_BGR = (80, 220, 80)
@@ -70,8 +71,8 @@ def cloud_picture(cloud: Cloud, box: Box | None = None, margin_m: float = 0.2) -
         (1, 2, f"side y-z ({frame})"),
     ]
     if box is not None:
-        panels.append((0, 1, "distance to the box"))
-        d_m, _ = box_surface_distance_m(box, pts)
+        panels.append((0, 1, "distance to box or floor"))
+        d_m = np.minimum(box_surface_distance_m(box, pts)[0], floor_distance_m(pts))
     out = []
     for k, (a, b, name) in enumerate(panels):
         span = max(hi[a] - lo[a], hi[b] - lo[b])

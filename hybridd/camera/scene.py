@@ -126,3 +126,8 @@ def box_surface_distance_m(box: Box, p_world_m: np.ndarray) -> tuple[np.ndarray,
             dist[:, 2 * axis + side] = np.linalg.norm(off, axis=1)
     face = np.argmin(dist, axis=1)
     return dist[np.arange(len(q)), face], face
+
+
+def floor_distance_m(p_world_m: np.ndarray) -> np.ndarray:
+    """Unsigned distance (N,) of world points to the floor z = 0 (the chessboard lies on it)."""
+    return np.abs(np.asarray(p_world_m, float).reshape(-1, 3)[:, 2])
