@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -191,3 +192,51 @@ def test_config_for_the_emulated_site_names_the_hands(long_session):
     cfg = estimator_config_for_truth(long_session.header)
     assert cfg.components == {2: "left_hand", 3: "right_hand"}
     assert cfg.fixture.ids == (1, 2, 3)
+
+
+def _tx_rotation_errors_deg(session, sc, window_s, **overrides):
+    """The transmitter's world rotation error at each head pose inside `window_s`."""
+    h = session.header
+    tracker = make_tracker(h, estimator_config_for_truth(h, **overrides))
+    est = next(iter(tracker.estimators.values()))
+    t0 = session.capture.t0_ns
+    errs = []
+
+    def on_pose(p):
+        t = (est.filter.t_ns - t0) / 1e9
+        if p.component == "head" and window_s[0] <= t < window_s[1]:
+            R = sc.body(np.array([t]))["transmitter"][0, :3, :3]
+            errs.append(math.degrees(np.linalg.norm(log_so3(est.filter.tx.R @ R.T))))
+
+    replay(session, tracker, on_pose)
+    return np.array(errs), est
+
+
+def test_gait_prior_keeps_the_transmitter_upright_while_two_pts_are_seen():
+    # seed 1 hides PT 0 over [27.44, 27.90) s while the worker walks: the fixture and the
+    # transmitter could turn together about the PT-PT axis; the gait prior holds the
+    # transmitter's orientation to its walking heading
+    session = emulated_session(seconds=29.0, seed=1)
+    sc = Scenario(seconds=29.0, seed=1)
+    (p,) = [p for p in sc.partials if 27.0 < p.start_s < 28.0]
+    assert p.hidden == (0,)
+    window = (p.start_s, p.end_s)
+    without, _ = _tx_rotation_errors_deg(session, sc, window, gait_prior=False)
+    with_prior, est = _tx_rotation_errors_deg(session, sc, window)
+    assert len(with_prior) > 20
+    assert np.sqrt(np.mean(with_prior**2)) < 0.75 < np.sqrt(np.mean(without**2))  # 0.59, 1.07
+    assert with_prior.max() < 1.0
+    sway = np.degrees(np.sqrt(est._gait_var))
+    assert np.all(sway < 5.0)  # learnt while the fixture was in full sight
+
+
+def test_gait_prior_changes_nothing_while_the_fixture_is_fully_seen():
+    sc = Scenario(seconds=10.0, seed=2)
+    _, obs = _synthetic(sc, 1.0, 4.0)
+    a = ObjectEstimator("w", _config(sc))
+    b = ObjectEstimator("w", replace(_config(sc), gait_prior=False))
+    for o in obs:
+        a.observe(o)
+        b.observe(o)
+    assert a._gait_M is not None  # it did learn the offset
+    assert np.array_equal(a.filter.x, b.filter.x) and np.array_equal(a.filter.P, b.filter.P)

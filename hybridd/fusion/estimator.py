@@ -30,7 +30,7 @@ import numpy as np
 from hybridd.fusion import kernels
 from hybridd.fusion.component_filter import ComponentFilter
 from hybridd.fusion.noise import MagneticNoiseModel
-from hybridd.fusion.object_filter import FIX, ObjectFilter, ProcessNoise
+from hybridd.fusion.object_filter import FIX, T_TH, ObjectFilter, ProcessNoise
 from hybridd.fusion.observations import (
     LaserObservation,
     MagneticObservation,
@@ -38,6 +38,7 @@ from hybridd.fusion.observations import (
     PoseEstimate,
     Source,
 )
+from hybridd.fusion.so3 import exp_so3, log_so3
 from hybridd.geometry.fixture import FixtureGeometry, TooFewTranspondersError
 
 _DIAG3 = np.arange(3)
@@ -85,6 +86,15 @@ class EstimatorConfig:
     # while the laser sees the fixture fully, head poses come from the laser alone (a
     # reference reading, 2 mm of noise at the head's range, only blurs them)
     head_from_laser: bool = True
+    # the gait prior (`_gait`): while the worker walks, the transmitter keeps its orientation
+    # relative to the walking direction within its sway; learnt with the fixture in full
+    # sight, applied while the laser sees only part of it
+    gait_prior: bool = True
+    gait_min_speed_m_s: float = 0.5  # walking above this (the smoothed transmitter speed)
+    gait_tau_s: float = 3.0  # the mean offset's and the sway variance's averaging time
+    gait_v_tau_s: float = 0.5  # the walking direction: the transmitter velocity smoothed
+    gait_corr_s: float = 0.3  # the sway's correlation time (the prior's noise is inflated
+    # by it over the reading interval: one reading's worth of information per correlation time)
     head_process: ProcessNoise = field(
         default_factory=lambda: ProcessNoise(
             fixture_accel=0.003, fixture_angacc=0.05, fixture_jerk=50.0, fixture_angjerk=80.0
@@ -128,6 +138,13 @@ class ObjectEstimator:
         self.last_full_fix_ns: int | None = None  # the last rigid fix from three or more PTs
         self.last_head_ns = -1
         self.stats = EstimatorStats()
+        # the gait prior's state (not in the filter snapshot: a statistic of the walk,
+        # fed at reference readings as they are applied)
+        self._gait_M: np.ndarray | None = None  # mean R_heading^T R_tx
+        self._gait_var = np.zeros(3)  # sway variance per heading-frame axis, rad^2
+        self._gait_v: np.ndarray | None = None  # smoothed transmitter velocity
+        self._gait_t: int | None = None
+        self._gait_dt = 0.015  # the reference readings' interval, s (tracked)
         self._pt_index = {pid: i for i, pid in enumerate(config.fixture.ids)}
         pts = config.fixture.pts_fixture_m
         self._pt_dist = np.linalg.norm(pts[:, None, :] - pts[None, :, :], axis=2)
@@ -281,6 +298,8 @@ class ObjectEstimator:
             f.init_transmitter(obs.R_tx_rx, obs.p_tx_rx_m, sig_p, sig_r)
             return [self._head_estimate(obs.t_ns)] if publish else []
         f.predict(obs.t_ns)
+        if self.config.gait_prior:
+            self._gait(obs.t_ns)
         gate = f.refrx(obs.R_tx_rx, obs.p_tx_rx_m, sig_p, sig_r, robust=True)
         if publish:
             st = self.stats
@@ -292,6 +311,71 @@ class ObjectEstimator:
         if publish and obs.t_ns > self.last_head_ns:
             return [self._head_estimate(obs.t_ns)]
         return []
+
+    def _gait(self, t_ns: int) -> None:
+        """The transmitter's orientation relative to its walking direction, learnt and applied.
+
+        With one or two PTs in sight the fixture and the transmitter can turn
+        together about the visible PT (two: about the PT-PT axis) unseen: the
+        laser sees a point that does not move and the reference receiver only
+        ties the two bodies to each other; the transmitter's own motion model
+        lets that common rotation wander by degrees within a second (it
+        sways as it walks). What does not wander is its orientation relative
+        to the heading of its walk: a worker's lower back faces the way they
+        walk and stays upright, within a sway of a few degrees. While the laser
+        sees the whole fixture, the mean `R_heading^T R_tx` and the sway's
+        variance about it are averaged; while it sees part of it, each reference
+        reading first applies `R_tx ~ R_heading M` as a measurement of the
+        transmitter's rotation, its noise the sway's variance inflated to one
+        independent sample per correlation time. Not while standing (no
+        heading), never in an outage (the transmitter's bounded-drift model).
+        """
+        cfg = self.config
+        f = self.filter
+        assert f.tx is not None
+        if f.freeze_motion:  # an outage: start afresh once the laser is back
+            self._gait_t = None
+            self._gait_v = None
+            return
+        dt = 0.0 if self._gait_t is None else (t_ns - self._gait_t) * 1e-9
+        fresh = dt >= 0  # not a reading replayed after a late laser cycle
+        if fresh:
+            self._gait_t = t_ns
+            if 0 < dt < 0.1:  # the reading interval, for the prior's noise
+                self._gait_dt += 0.05 * (dt - self._gait_dt)
+            if self._gait_v is None:
+                self._gait_v = f.tx.v.copy()
+            else:
+                self._gait_v += min(1.0, dt / cfg.gait_v_tau_s) * (f.tx.v - self._gait_v)
+        v = self._gait_v
+        if v is None or (speed := math.hypot(v[0], v[1])) < cfg.gait_min_speed_m_s:
+            return
+        c, s = v[0] / speed, v[1] / speed
+        R_h = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+        full = (
+            self.last_full_fix_ns is not None and t_ns - self.last_full_fix_ns <= cfg.laser_fresh_ns
+        )
+        if full:
+            if not fresh:
+                return
+            offset = R_h.T @ f.tx.R
+            if self._gait_M is None:
+                self._gait_M = offset
+                self._gait_var[:] = np.radians(5.0) ** 2
+                return
+            k = min(1.0, dt / cfg.gait_tau_s)
+            r = log_so3(offset @ self._gait_M.T)
+            self._gait_M = exp_so3(k * r) @ self._gait_M
+            self._gait_var += k * (r * r - self._gait_var)
+            return
+        if self._gait_M is None or self.source_at(t_ns)[0] != "laser":
+            return
+        y = log_so3(R_h @ self._gait_M @ f.tx.R.T)
+        H = np.zeros((3, f.P.shape[0]))
+        H[:, T_TH] = np.eye(3)
+        interval = max(self._gait_dt, 1e-3)
+        Rm = R_h @ np.diag(self._gait_var) @ R_h.T * max(1.0, cfg.gait_corr_s / interval)
+        f._apply(H, y, Rm)
 
     # ------------------------------------------------------------ components
 
