@@ -79,6 +79,14 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
+def rss_slope(samples: list[tuple[float, float]]) -> float:
+    """MiB per minute, least squares over the samples of the run's second half (NaN if few)."""
+    if len(samples) < 4:
+        return float("nan")
+    t, m = np.array(samples[len(samples) // 2 :]).T
+    return float(np.polyfit(t, m, 1)[0] * 60) if len(t) >= 2 else float("nan")
+
+
 def rss_mib() -> float:
     with open("/proc/self/statm") as fh:
         return int(fh.read().split()[1]) * resource.getpagesize() / 2**20
@@ -170,11 +178,14 @@ async def run(args: argparse.Namespace) -> dict[str, float]:
 
     tracker.on_record = timed_on_record  # type: ignore[method-assign]
     cpu0, wall0, rss0 = time.process_time(), time.monotonic(), rss_mib()
+    rss_samples: list[tuple[float, float]] = [(0.0, rss0)]  # (s, MiB) every 10 s
     for t_cap_ns, port_id, data in merged:
         due = t_cap_ns - t0_cap
         if due > end_ns:
             break
         now = time.monotonic_ns() - loop_t0
+        if now - rss_samples[-1][0] * 1e9 >= 10e9:
+            rss_samples.append((now / 1e9, rss_mib()))
         if due > now + 500_000:
             await asyncio.sleep((due - now) / 1e9)
         else:
@@ -216,6 +227,8 @@ async def run(args: argparse.Namespace) -> dict[str, float]:
         "max_late_ms": max_late_ns / 1e6,
         "rss_start_mib": rss0,
         "rss_end_mib": rss1,
+        # growth over the second half of the run, after the start-up allocations
+        "rss_growth_mib_per_min": rss_slope(rss_samples),
     }
 
 
@@ -244,7 +257,8 @@ def main() -> int:
         f"the queue, {lost} not received, "
         + ("could NOT keep up (stopped 2 s behind), " if r["saturated"] else "")
         + f"replay late by up to {r['max_late_ms']:.1f} ms, RSS {r['rss_start_mib']:.0f} -> "
-        f"{r['rss_end_mib']:.0f} MiB (goal <= 70 %, no loss: {'met' if ok else 'NOT met'})"
+        f"{r['rss_end_mib']:.0f} MiB ({r['rss_growth_mib_per_min']:+.2f} MiB/min in the second "
+        f"half) (goal <= 70 %, no loss: {'met' if ok else 'NOT met'})"
     )
     return 0
 
