@@ -56,15 +56,15 @@ def test_points_lie_on_the_box_with_tracked_poses(views, tmp_path):
     images, T_tracked, camera, box, _, T_true, cov_camera = views
     cloud = reconstruct(images, T_tracked, camera, cov_camera=cov_camera)
     d, face = box_surface_distance_m(box, cloud.points_m)
-    # measured: 11034 points, 0.87 mm RMS, 0.31 median, 1.76 p95, 18 mm worst (the issue: 2 mm)
+    # measured: 11398 points, 0.82 mm RMS, 0.28 median, 1.40 p95, 21 mm worst (the issue: 2 mm)
     assert len(d) > 8000 and d.max() < 0.03
     assert np.sqrt(np.mean(d**2)) < 1.3e-3
     assert np.median(d) < 0.6e-3 and np.percentile(d, 95) < 2.5e-3
     counts = np.bincount(face, minlength=6)
-    assert counts[0] > 2500 and counts[2] > 5000  # both visible sides: -x (3829), -y (7190)
+    assert counts[0] > 2500 and counts[2] > 5000  # both visible sides: -x (4139), -y (7221)
     assert np.all(cloud.n_views >= 3) and np.all(cloud.sigma_m <= 4e-3)
     assert np.median(cloud.sigma_m) < 1.5e-3 and np.median(cloud.reproj_px) < 0.2
-    # measured 96.9 % of the visible faces within 2 cm, 99.4 % within 5 cm (the issue: 80 %)
+    # measured 97.2 % of the visible faces within 2 cm, 99.7 % within 5 cm (the issue: 80 %)
     cov = coverage(box, cloud.points_m, T_true, camera)
     assert cov.at(0.02) > 0.92 and cov.at(0.05) > 0.97
     assert np.all(cov.fraction_by_face[0, [0, 2]] > 0.9)
@@ -75,6 +75,41 @@ def test_points_lie_on_the_box_with_tracked_poses(views, tmp_path):
     text = (tmp_path / "box.ply").read_text().splitlines()
     assert text[0] == "ply" and f"element vertex {len(cloud.points_m)}" in text
     assert len(text) == 11 + len(cloud.points_m)
+
+
+def test_horizontal_sweep_recovers_a_top_seen_at_70_degrees(monkeypatch):
+    """A low textured slab from four raised views: its top, at 70 degrees of incidence.
+
+    Fronto-parallel windows do not match across views that foreshortened;
+    the horizontal planes z = const (world z up) do, within a millimetre.
+    """
+    from hybridd.camera import reconstruct as rec
+
+    rng = np.random.default_rng(3)
+    camera = Pinhole.default()
+    box = Box.textured(size_m=(1.2, 0.8, 0.4))
+    centre = box.T_world_box[:3, 3] + [0.0, 0.0, 0.4]  # the middle of the top
+    T_world_camera = []
+    for k in range(4):  # 45 degrees apart, 1.3 m above the top at 3.5 m
+        az = np.radians(200.0 + 45.0 * k)
+        eye = centre + [3.5 * np.cos(az), 3.5 * np.sin(az), 1.3]
+        T_world_camera.append(look_at(eye, centre, 0.0))
+    T_world_camera = np.stack(T_world_camera)
+    rays = camera.pixel_rays(2)
+    scene = Scene(box=box)
+    images = [
+        render(scene, camera, T, supersample=2, rng=rng, rays_camera=rays) for T in T_world_camera
+    ]
+    cloud = reconstruct(images, T_world_camera, camera)
+    d, face = box_surface_distance_m(box, cloud.points_m)
+    top = face == 5
+    # measured: 1561 of 3186 points on the top, 0.52 mm RMS, 57 % of it within 2 cm
+    assert top.sum() > 1000 and np.sqrt(np.mean(d[top] ** 2)) < 1.0e-3
+    assert coverage(box, cloud.points_m, T_world_camera, camera).fraction_by_face[0, 5] > 0.45
+    # fronto-parallel planes alone: not a point on the top
+    monkeypatch.setattr(rec, "HORIZONTAL_MAX_INCIDENCE_DEG", 0.0)
+    _, face = box_surface_distance_m(box, reconstruct(images, T_world_camera, camera).points_m)
+    assert (face == 5).sum() < 20
 
 
 def test_coverage_of_known_clouds():
