@@ -13,7 +13,9 @@ box's faces or the floor z = 0 that the chessboard lies on (RMS, median,
 95th percentile, mm; every point counts, nothing is cropped; "box mm" the
 RMS of the points nearer the box than the floor), the coverage of the
 box's visible faces at 2 and 5 cm (`hybridd.camera.coverage`; 2 cm is the
-figure "covered" means) and the time. Prints a row per seed, the medians,
+figure "covered" means), the top's alone at 2 cm ("-" where no two
+cameras see it within 75 degrees, as from the default views) and the
+time. Prints a row per seed, the medians,
 and a last line with the verdict against the issue's goals (2 mm RMS, 80 %
 coverage). `--true-poses` also reconstructs from the noise-free poses, to
 show the tracker's share. Writes the picture of the first seed's cloud
@@ -75,6 +77,11 @@ def box_views(seed: int, n_views: int, camera: Pinhole, box: Box, around: bool =
     return images, T_true, T_world_fixture @ X, cov_camera
 
 
+def _pct(x: float) -> str:
+    """A fraction as a 7-wide percentage, '-' for NaN."""
+    return f"{x * 100:6.1f}%" if np.isfinite(x) else f"{'-':>7}"
+
+
 def _rms(x: np.ndarray) -> float:
     return float(np.sqrt(np.mean(x**2))) if len(x) else np.nan
 
@@ -97,6 +104,8 @@ def figures(cloud: Cloud, box: Box, T_true: np.ndarray, camera: Pinhole) -> dict
         "p95": float(np.percentile(d_mm, 95)) if len(d_mm) else np.nan,
         "cov2": cov.at(0.02),
         "cov5": cov.at(0.05),
+        # the top alone (NaN when no two cameras see it within 75 degrees)
+        "cov2_top": float(cov.fraction_by_face[cov.tolerances_m.index(COVERED_TOLERANCE_M), 5]),
         # informative: every face turned towards two cameras counts, edge-on ones too
         "cov2_any": coverage(box, cloud.points_m, T_true, camera, max_incidence_deg=89.9).at(0.02),
     }
@@ -115,7 +124,7 @@ def main() -> None:
     camera = Pinhole.default()
     box = Box.textured()
     header = f"{'seed':>4} {'points':>6} {'RMS mm':>7} {'box mm':>7} {'med mm':>7} {'p95 mm':>7}"
-    header += f" {'cov 2cm':>7} {'cov 5cm':>7} {'time s':>6}"
+    header += f" {'cov 2cm':>7} {'cov 5cm':>7} {'top 2cm':>7} {'time s':>6}"
     if a.true_poses:
         header += f" {'RMS true poses':>14}"
     print(header)
@@ -129,10 +138,10 @@ def main() -> None:
         line = (
             f"{seed:4d} {f['points']:6d} {f['rms']:7.2f} {f['rms_box']:7.2f}"
             f" {f['median']:7.2f} {f['p95']:7.2f}"
-            f" {f['cov2'] * 100:6.1f}% {f['cov5'] * 100:6.1f}% {dt:6.1f}"
+            f" {_pct(f['cov2'])} {_pct(f['cov5'])} {_pct(f['cov2_top'])} {dt:6.1f}"
         )
         row = [f["rms"], f["median"], f["p95"], f["cov2"], f["cov5"], dt, f["cov2_any"]]
-        row.append(f["rms_box"])
+        row += [f["rms_box"], f["cov2_top"]]
         if a.true_poses:
             ideal = figures(reconstruct(images, T_true, camera), box, T_true, camera)
             line += f" {ideal['rms']:14.2f}"
@@ -145,8 +154,8 @@ def main() -> None:
             write_picture(a.png, cloud, box)
     m = np.median(np.array(rows), axis=0)
     line = f"{'med':>4} {'':>6} {m[0]:7.2f} {m[7]:7.2f} {m[1]:7.2f} {m[2]:7.2f}"
-    line += f" {m[3] * 100:6.1f}% {m[4] * 100:6.1f}% {m[5]:6.1f}"
-    print(line + (f" {m[8]:14.2f}" if a.true_poses else ""))
+    line += f" {_pct(m[3])} {_pct(m[4])} {_pct(m[8])} {m[5]:6.1f}"
+    print(line + (f" {m[9]:14.2f}" if a.true_poses else ""))
     print(
         f"(informative: counting every face turned towards two cameras, also those seen "
         f"edge-on at 75-90 degrees of incidence, coverage at 2 cm is {m[6] * 100:.0f} %)"
