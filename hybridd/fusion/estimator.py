@@ -93,7 +93,7 @@ class EstimatorConfig:
     gait_min_speed_m_s: float = 0.5  # walking above this (the smoothed transmitter speed)
     gait_tau_s: float = 3.0  # the mean offset's and the sway variance's averaging time
     gait_v_tau_s: float = 0.5  # the walking direction: the transmitter velocity smoothed
-    gait_corr_s: float = 0.3  # the sway's correlation time (the prior's noise is inflated
+    gait_corr_s: float = 0.1  # the sway's correlation time (the prior's noise is inflated
     # by it over the reading interval: one reading's worth of information per correlation time)
     head_process: ProcessNoise = field(
         default_factory=lambda: ProcessNoise(
