@@ -154,30 +154,7 @@ def test_surface_distance_of_known_points():
 
 def _camera_file(camera: Pinhole) -> calfile.CameraFile:
     """A calibration file with the true camera and mounting (what calibrate-camera recovers)."""
-    e = np.zeros(0)
-    return calfile.CameraFile(
-        camera=camera,
-        T_fixture_camera=default_T_fixture_camera(),
-        cov=np.eye(6) * 1e-8,
-        rot_deg_1sigma=0.01,
-        trans_mm_1sigma=0.1,
-        reprojection_rms_px=0.05,
-        method="robust",
-        date_utc="2026-01-01T00:00:00Z",
-        names=(),
-        t_ns=np.zeros(0, np.int64),
-        image_rms_px=e,
-        residual_rot_deg=e,
-        residual_trans_mm=e,
-        mahalanobis2=e,
-        outlier=np.zeros(0, bool),
-        used=np.zeros(0, bool),
-        no_target=(),
-        target_frame="world",
-        T_frame_target=np.eye(4),
-        pattern=(9, 6),
-        square_m=0.04,
-    )
+    return calfile.of_known_mounting(camera, default_T_fixture_camera())
 
 
 def test_reconstruct_command_writes_the_ply(views, tmp_path):
