@@ -30,7 +30,7 @@ import numpy as np
 from hybridd.fusion import kernels
 from hybridd.fusion.component_filter import ComponentFilter
 from hybridd.fusion.noise import MagneticNoiseModel
-from hybridd.fusion.object_filter import FIX, T_TH, ObjectFilter, ProcessNoise
+from hybridd.fusion.object_filter import FIX, ObjectFilter, ProcessNoise
 from hybridd.fusion.observations import (
     LaserObservation,
     MagneticObservation,
@@ -38,7 +38,6 @@ from hybridd.fusion.observations import (
     PoseEstimate,
     Source,
 )
-from hybridd.fusion.so3 import exp_so3, log_so3
 from hybridd.geometry.fixture import FixtureGeometry, TooFewTranspondersError
 
 _DIAG3 = np.arange(3)
@@ -351,31 +350,25 @@ class ObjectEstimator:
         if v is None or (speed := math.hypot(v[0], v[1])) < cfg.gait_min_speed_m_s:
             return
         c, s = v[0] / speed, v[1] / speed
-        R_h = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
         full = (
             self.last_full_fix_ns is not None and t_ns - self.last_full_fix_ns <= cfg.laser_fresh_ns
         )
         if full:
             if not fresh:
                 return
-            offset = R_h.T @ f.tx.R
             if self._gait_M is None:
-                self._gait_M = offset
+                R_h = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+                self._gait_M = R_h.T @ f.tx.R
                 self._gait_var[:] = np.radians(5.0) ** 2
                 return
             k = min(1.0, dt / cfg.gait_tau_s)
-            r = log_so3(offset @ self._gait_M.T)
-            self._gait_M = exp_so3(k * r) @ self._gait_M
-            self._gait_var += k * (r * r - self._gait_var)
+            kernels.gait_learn(self._gait_M, self._gait_var, f.x, c, s, k)
             return
         if self._gait_M is None or self.source_at(t_ns)[0] != "laser":
             return
-        y = log_so3(R_h @ self._gait_M @ f.tx.R.T)
-        H = np.zeros((3, f.P.shape[0]))
-        H[:, T_TH] = np.eye(3)
-        interval = max(self._gait_dt, 1e-3)
-        Rm = R_h @ np.diag(self._gait_var) @ R_h.T * max(1.0, cfg.gait_corr_s / interval)
-        f._apply(H, y, Rm)
+        inflation = max(1.0, cfg.gait_corr_s / max(self._gait_dt, 1e-3))
+        kernels.gait_apply(f.P, f.x, self._gait_M, self._gait_var, c, s, inflation)
+        f.version += 1
 
     # ------------------------------------------------------------ components
 

@@ -640,6 +640,37 @@ def component_world_c(P, x, dt_tx, qa, qw, c, Pc, dt_c, accel_psd, angacc_psd):
     )  # fmt: skip
 
 
+@_jit
+def _heading(c: float, s: float) -> np.ndarray:
+    """The rotation about world z by the walking direction (cos, sin)."""
+    R = np.zeros((3, 3))
+    R[0, 0], R[0, 1], R[1, 0], R[1, 1], R[2, 2] = c, -s, s, c, 1.0
+    return R
+
+
+@_jit
+def gait_learn(M, var, x, c, s, k) -> None:
+    """The gait prior's mean offset M (R_heading^T R_tx) and sway variance, one step k, in place."""
+    offset = mul3t(_heading(c, s), x[24:33].reshape((3, 3)))
+    r = log3(mul3(offset, M.T.copy()))
+    M[:, :] = mul3(exp3(k * r[0], k * r[1], k * r[2]), M)
+    for i in range(3):
+        var[i] += k * (r[i] * r[i] - var[i])
+
+
+@_jit
+def gait_apply(P, x, M, var, c, s, inflation) -> None:
+    """`R_tx ~ R_heading M` as a measurement of the transmitter's rotation (sway `var`)."""
+    R_h = _heading(c, s)
+    y = log3(mul3(mul3(R_h, M), x[24:33].reshape((3, 3)).T.copy()))
+    H = np.zeros((3, DIM))
+    for i in range(3):
+        H[i, TX0 + i] = 1.0
+    Rm = R_h @ np.diag(var) @ R_h.T * inflation
+    dx = kalman_update(P, H, y, Rm, False)
+    inject_x(dx, x, True)
+
+
 def process_params(noise) -> np.ndarray:
     """The ProcessNoise dataclass as the kernels' flat parameter vector."""
     q = np.empty(N_PARAMS)
@@ -685,6 +716,9 @@ def warm_up() -> float:
     Pc = np.ones(6)
     component_update_c(c, Pc, 0.005, eye, np.zeros(3), 1e-3, 1e-3, 1.0, 1.0)
     component_world_c(f.P, f.x, 0.001, 1.0, 1.0, c, Pc, 0.001, 1.0, 1.0)
+    M = np.eye(3)
+    gait_learn(M, np.ones(3), f.x, 1.0, 0.0, 0.1)
+    gait_apply(f.P, f.x, M, np.ones(3) * 1e-4, 1.0, 0.0, 2.0)
     log3(np.diag([1.0, -1.0, -1.0]))
     quat3(1.0, 0.0, 0.0, 0.0)
     return time.perf_counter() - t0
