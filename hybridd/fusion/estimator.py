@@ -96,7 +96,7 @@ class EstimatorConfig:
     # by it over the reading interval: one reading's worth of information per correlation time)
     head_process: ProcessNoise = field(
         default_factory=lambda: ProcessNoise(
-            fixture_accel=0.003, fixture_angacc=0.05, fixture_jerk=50.0, fixture_angjerk=80.0
+            fixture_accel=0.003, fixture_angacc=0.01, fixture_jerk=30.0, fixture_angjerk=80.0
         )
     )
 

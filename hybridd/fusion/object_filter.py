@@ -68,7 +68,7 @@ class ProcessNoise:
     # a stiff motion model would lag them
     fixture_accel_outage: float = 30.0
     fixture_angacc_outage: float = 300.0
-    tx_accel_moving: float = 0.2  # the lower back while walking
+    tx_accel_moving: float = 0.5  # the lower back while walking
     tx_angacc_moving: float = 0.2
     tx_accel_still: float = 2e-5  # the lower back of a worker standing or bent
     tx_angacc_still: float = 2e-3
