@@ -7,6 +7,7 @@ import json
 import signal
 import subprocess
 import sys
+from pathlib import Path
 
 import uvloop
 from e2e_helpers import free_tcp_port, start_simulator, until
@@ -102,3 +103,24 @@ def test_replay_names_a_calibration_file_that_has_gone(tmp_path):
     )
     assert out.returncode == 2, out.stderr
     assert "worker1.toml" in out.stderr and "Traceback" not in out.stderr
+
+
+def test_replay_uses_the_calibration_recorded_in_the_capture(tmp_path):
+    """A capture carries its calibration files: a replay works after the file has gone."""
+    calib = Path(__file__).parents[1] / "config" / "calibration" / "worker1.toml"
+    doc = emulated_config({"laser": "/dev/null", "magnetic": "/dev/null"})
+    doc["object"][0].pop("X_fixture_refrx", None)
+    doc["object"][0]["calibration"] = "calibration/worker1.toml"
+    capture = tmp_path / "session.jsonl"
+    files = {"calibration/worker1.toml": calib.read_text()}
+    CaptureWriter(capture, dumps(doc), tmp_path / "gone", files).close()
+    out = subprocess.run(
+        [sys.executable, "-m", "hybridd", "replay", str(capture), "--check"],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert out.returncode == 0, out.stderr
+    assert " 0 different" in out.stderr
+    header, _ = read_capture(capture)
+    assert header["files"] == files

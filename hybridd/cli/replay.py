@@ -13,6 +13,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+import tempfile
 from collections import deque
 from pathlib import Path
 
@@ -20,7 +21,13 @@ from hybridd.config.load import parse_config
 from hybridd.config.specs import plan
 from hybridd.fusion.modes import make_estimator
 from hybridd.fusion.tracker import Tracker
-from hybridd.recording.capture import pose_json, read_capture, record_from_json, same_pose
+from hybridd.recording.capture import (
+    materialise_files,
+    pose_json,
+    read_capture,
+    record_from_json,
+    same_pose,
+)
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
@@ -57,12 +64,16 @@ def run(args: argparse.Namespace) -> int:
         for p in problems:
             print(p.line(f"{args.capture} (configuration)"), file=sys.stderr)
         return 2
-    try:
-        specs = plan(cfg, Path(header.get("config_dir", ".")))
-    except (OSError, ValueError) as exc:
-        # a calibration file the recorded configuration names has moved or changed
-        print(f"hybridd replay: {args.capture}: {exc}", file=sys.stderr)
-        return 2
+    with tempfile.TemporaryDirectory(prefix="hybridd-replay-") as tmp:
+        # the calibration files as they were when recorded (older captures: those on disk)
+        base = materialise_files(
+            header.get("files", {}), Path(header.get("config_dir", ".")), Path(tmp)
+        )
+        try:
+            specs = plan(cfg, base)
+        except (OSError, ValueError) as exc:
+            print(f"hybridd replay: {args.capture}: {exc}", file=sys.stderr)
+            return 2
     mode = args.mode or cfg.estimator.mode
     mode = "hybridd" if mode == "hybrid" else mode
     tracker = Tracker(

@@ -71,9 +71,17 @@ async def _main(loaded: Loaded, record: Path | None = None) -> tuple[int, bool]:
         loop.add_signal_handler(sig, stop.set)
     daemon = Daemon(loaded)
     if record is not None:
-        from hybridd.recording.capture import CaptureWriter
+        from hybridd.recording.capture import CaptureWriter, referenced_files
 
-        daemon.pipeline.recorder = CaptureWriter(record, loaded.path.read_text(), loaded.base_dir)
+        cfg = loaded.config
+        names = [o.calibration for o in cfg.object if o.calibration is not None]
+        names += [c.calibration for o in cfg.object for c in o.camera]
+        daemon.pipeline.recorder = CaptureWriter(
+            record,
+            loaded.path.read_text(),
+            loaded.base_dir,
+            referenced_files(names, loaded.base_dir),
+        )
     try:
         rc = await daemon.run(stop)
     except BaseExceptionGroup as eg:

@@ -1,7 +1,9 @@
 """The capture file: every record the tracker was fed, and every pose it gave, in order.
 
-JSON lines, `hybridd-capture/1`: a `header` (the configuration file's text,
-so a replay needs nothing else), then in arrival order `laser` and
+JSON lines, `hybridd-capture/1`: a `header` (the configuration file's text
+and, under `files`, the text of every calibration file it names, as the
+path is written in it: a replay needs nothing else, and gives the live
+poses even after a file has been recalibrated or moved), then in arrival order `laser` and
 `magnetic` records exactly as decoded (with the port they came from and the
 decoder's "bytes were lost" flag), `reset` when a port's device was
 restarted (its clock mapping starts again), and `pose` for every pose the
@@ -100,10 +102,39 @@ def same_pose(p: PoseEstimate, d: dict) -> bool:
     )
 
 
+def referenced_files(config_paths: list[str], base_dir: Path) -> dict[str, str]:
+    """The text of each file the configuration names (path as written), for the header."""
+    out = {}
+    for p in config_paths:
+        f = Path(p) if Path(p).is_absolute() else base_dir / p
+        out[p] = f.read_text(encoding="utf-8")
+    return out
+
+
+def materialise_files(files: dict[str, str], config_dir: Path, into: Path) -> Path:
+    """A configuration directory for a replay: the recorded files at their relative paths
+    under `into`; returns `into`, or `config_dir` when the header has none or a path cannot
+    be placed there (absolute, or outside it), in which case the files on disk are used."""
+    if not files or any(Path(p).is_absolute() or ".." in Path(p).parts for p in files):
+        return config_dir
+    for p, text in files.items():
+        target = into / p
+        target.parent.mkdir(parents=True, exist_ok=True)
+        target.write_text(text, encoding="utf-8")
+    return into
+
+
 class CaptureWriter:
     """Appends a session to a capture file."""
 
-    def __init__(self, path: str | Path, config_text: str, config_dir: str | Path = ".") -> None:
+    def __init__(
+        self,
+        path: str | Path,
+        config_text: str,
+        config_dir: str | Path = ".",
+        files: dict[str, str] | None = None,
+    ) -> None:
+        """`files`: the calibration files the configuration names, path as written -> text."""
         self.path = Path(path)
         self._fh: IO[str] = open(self.path, "w", buffering=1 << 16)  # noqa: SIM115
         self._write(
@@ -112,6 +143,7 @@ class CaptureWriter:
                 "format": FORMAT,
                 "config": config_text,
                 "config_dir": str(Path(config_dir).resolve()),
+                "files": dict(files or {}),
             }
         )
         self.records = 0
