@@ -129,6 +129,10 @@ def test_late_laser_cycles_give_the_state_of_time_ordered_processing():
     np.testing.assert_allclose(a.filter.fixture.p, b.filter.fixture.p, atol=1e-9)
     np.testing.assert_allclose(a.filter.tx.p, b.filter.tx.p, atol=1e-9)
     np.testing.assert_allclose(a.filter.P, b.filter.P, atol=1e-12)
+    # the gait prior's statistics too: learnt from the same states in either order
+    assert a._gait_M is not None and b._gait_M is not None
+    np.testing.assert_allclose(a._gait_M, b._gait_M, atol=1e-9)
+    np.testing.assert_allclose(a._gait_var, b._gait_var, rtol=1e-6)
 
 
 def test_gating_rejects_a_stray_single_pt_but_accepts_a_rigid_fix():

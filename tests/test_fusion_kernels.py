@@ -112,9 +112,10 @@ def test_component_pose_is_the_transmitter_composed_with_the_receiver():
     np.testing.assert_allclose(w, t.w, atol=1e-14)
     # covariance: the transmitter's pose block grown over dt, moved to the lever arm
     Pt = f.P[TX0:, TX0:]
-    Fp = np.zeros((6, 12))
+    Fp = np.zeros((6, 12))  # [theta, p] <- [theta, p, v, w]: theta moves with w, p with v
     Fp[:, :6] = np.eye(6)
-    Fp[:, 6:] = np.eye(6) * dt
+    Fp[0:3, 9:12] = np.eye(3) * dt
+    Fp[3:6, 6:9] = np.eye(3) * dt
     Pp = Fp @ Pt @ Fp.T + np.diag([0.2] * 3 + [0.1] * 3) * dt**3 / 3
     J = np.eye(6)
     J[3:, :3] = -np.array(
@@ -122,6 +123,26 @@ def test_component_pose_is_the_transmitter_composed_with_the_receiver():
     )
     expected = J @ Pp @ J.T + np.diag([c.Pc[3]] * 3 + [c.Pc[0]] * 3)
     np.testing.assert_allclose(cov, expected, rtol=1e-9, atol=1e-18)
+
+
+def test_component_covariance_grows_as_the_filter_predicts_the_transmitter():
+    """With no lever arm and no receiver noise, a component's covariance at t + dt is the
+    transmitter's pose block after `predict(t + dt)` (its angular rate zero: no rotation step)."""
+    rng = np.random.default_rng(11)
+    f = ObjectFilter(np.eye(4), ProcessNoise())
+    f.init_fixture(0, np.eye(3), np.zeros(3), np.eye(6) * 1e-6)
+    f.init_transmitter(np.eye(3), np.array([0.2, -0.1, 0.3]), 1e-3, 1e-3)
+    A = rng.normal(size=(DIM, DIM)) * 1e-2
+    f.P = A @ A.T
+    f.tx.v[:] = [0.3, 0.0, 0.1]
+    c = np.zeros(18)
+    c[0:9] = np.eye(3).ravel()  # the receiver at the transmitter's origin
+    n, m = f.noise, f.tx_moving
+    qa = n.tx_accel_still + m * (n.tx_accel_moving - n.tx_accel_still)
+    qw = n.tx_angacc_still + m * (n.tx_angacc_moving - n.tx_angacc_still)
+    *_, cov = kernels.component_world_c(f.P, f.x, 0.01, qa, qw, c, np.zeros(6), 0.0, 1.0, 1.0)
+    f.predict(10_000_000)
+    np.testing.assert_allclose(cov, f.P[TX0 : TX0 + 6, TX0 : TX0 + 6], rtol=1e-9, atol=1e-15)
 
 
 def test_rigid_misfit_is_the_largest_distance_error():

@@ -978,7 +978,7 @@ def reconstruct(
 
 
 def write_ply(path: str | Path, cloud: Cloud) -> None:
-    """ASCII PLY: x y z (m), a grey colour as red = green = blue, views and 1-sigma (m)."""
+    """ASCII PLY: x y z (m, world frame) and a grey colour as red = green = blue."""
     lines = [
         "ply",
         "format ascii 1.0",

@@ -65,7 +65,7 @@ class ComponentFilter:
         dt = (t_ns - self.t_ns) * 1e-9
         b = self.body
         if dt <= 0:
-            return b, float(self.Pc[3]), float(self.Pc[0])
+            return b.copy(), float(self.Pc[3]), float(self.Pc[0])
         P = self.Pc
         var_rot = P[3] + 2 * dt * P[4] + dt * dt * P[5] + self.angacc_psd * dt**3 / 3
         var_pos = P[0] + 2 * dt * P[1] + dt * dt * P[2] + self.accel_psd * dt**3 / 3

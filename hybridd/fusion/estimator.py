@@ -137,8 +137,8 @@ class ObjectEstimator:
         self.last_full_fix_ns: int | None = None  # the last rigid fix from three or more PTs
         self.last_head_ns = -1
         self.stats = EstimatorStats()
-        # the gait prior's state (not in the filter snapshot: a statistic of the walk,
-        # fed at reference readings as they are applied)
+        # the gait prior's state (in the history's snapshots beside the filter's: a late
+        # laser cycle replays the readings after it from the state they had then)
         self._gait_M: np.ndarray | None = None  # mean R_heading^T R_tx
         self._gait_var = np.zeros(3)  # sway variance per heading-frame axis, rad^2
         self._gait_v: np.ndarray | None = None  # smoothed transmitter velocity
@@ -181,10 +181,25 @@ class ObjectEstimator:
 
     def _remember(self, obs: Observation) -> None:
         """Keep the state after `obs`, for a later-arriving, earlier observation to go before."""
-        self.history.append(_Entry(obs.t_ns, obs, self.filter.snapshot()))
+        self.history.append(_Entry(obs.t_ns, obs, self._snapshot()))
         horizon = self.filter.t_ns - self.config.history_ns
         while self.history and self.history[0].t_ns < horizon:
             self.history.popleft()
+
+    def _snapshot(self) -> tuple:
+        """The object filter's state and the gait prior's, as after the last observation."""
+        M = None if self._gait_M is None else self._gait_M.copy()
+        v = None if self._gait_v is None else self._gait_v.copy()
+        gait = (M, self._gait_var.copy(), v, self._gait_t, self._gait_dt)
+        return self.filter.snapshot(), gait
+
+    def _restore(self, snap: tuple) -> None:
+        filt, (M, var, v, t, dt) = snap
+        self.filter.restore(filt)
+        self._gait_M = None if M is None else M.copy()
+        self._gait_var = var.copy()
+        self._gait_v = None if v is None else v.copy()
+        self._gait_t, self._gait_dt = t, dt
 
     def _late(self, obs: Observation) -> list[PoseEstimate]:
         """An observation older than the filter: rewind, apply it, replay what came after."""
@@ -195,12 +210,12 @@ class ObjectEstimator:
                 self.stats.too_late += 1
                 return []
             k = len(entries)
-        self.filter.restore(entries[k - 1].snap)
+        self._restore(entries[k - 1].snap)
         self._apply(obs, publish=False)
-        rebuilt = [*entries[:k], _Entry(obs.t_ns, obs, self.filter.snapshot())]
+        rebuilt = [*entries[:k], _Entry(obs.t_ns, obs, self._snapshot())]
         for e in entries[k:]:
             self._apply(e.obs, publish=False)
-            rebuilt.append(_Entry(e.t_ns, e.obs, self.filter.snapshot()))
+            rebuilt.append(_Entry(e.t_ns, e.obs, self._snapshot()))
             self.stats.replayed += 1
         self.history = deque(rebuilt)
         out = []
@@ -337,15 +352,13 @@ class ObjectEstimator:
             self._gait_v = None
             return
         dt = 0.0 if self._gait_t is None else (t_ns - self._gait_t) * 1e-9
-        fresh = dt >= 0  # not a reading replayed after a late laser cycle
-        if fresh:
-            self._gait_t = t_ns
-            if 0 < dt < 0.1:  # the reading interval, for the prior's noise
-                self._gait_dt += 0.05 * (dt - self._gait_dt)
-            if self._gait_v is None:
-                self._gait_v = f.tx.v.copy()
-            else:
-                self._gait_v += min(1.0, dt / cfg.gait_v_tau_s) * (f.tx.v - self._gait_v)
+        self._gait_t = t_ns
+        if 0 < dt < 0.1:  # the reading interval, for the prior's noise
+            self._gait_dt += 0.05 * (dt - self._gait_dt)
+        if self._gait_v is None:
+            self._gait_v = f.tx.v.copy()
+        else:
+            self._gait_v += min(1.0, dt / cfg.gait_v_tau_s) * (f.tx.v - self._gait_v)
         v = self._gait_v
         if v is None or (speed := math.hypot(v[0], v[1])) < cfg.gait_min_speed_m_s:
             return
@@ -354,8 +367,6 @@ class ObjectEstimator:
             self.last_full_fix_ns is not None and t_ns - self.last_full_fix_ns <= cfg.laser_fresh_ns
         )
         if full:
-            if not fresh:
-                return
             if self._gait_M is None:
                 R_h = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
                 self._gait_M = R_h.T @ f.tx.R
@@ -410,7 +421,9 @@ class ObjectEstimator:
         )
         src = lo if (self.config.head_from_laser and full and lo.fixture is not None) else f
         body, cov = src.fixture_at(t_ns)
-        return self._estimate(self.config.head_name, t_ns, body.R, body.p, body.v, body.w, cov)
+        return self._estimate(
+            self.config.head_name, t_ns, body.R, body.p, body.v, body.w, cov, fresh=True
+        )
 
     def _estimate(
         self,

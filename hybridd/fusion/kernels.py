@@ -395,7 +395,7 @@ def fixture_at(P, fR, fp, fv, fw, facc, falpha, dt, q, freeze):
     R = mul3(exp3(r[0], r[1], r[2]), fR)
     p = fp + fv * dt + facc * half
     v = fv + facc * dt
-    w = fw + falpha * dt
+    w = fw * math.exp(-dt / q[Q_F_W_TAU]) + falpha * dt
     tau_a, qa, qw = _fixture_rates(q, freeze)
     F = np.eye(FIX_DIM)
     Q = np.zeros((FIX_DIM, FIX_DIM))
@@ -492,10 +492,13 @@ def component_world(P, tR, tp, tv, tw, dt_tx, qa, qw, R, p, v, w, Pc, dt_c, acce
         tR2 = mul3(exp3(tw[0] * dt_tx, tw[1] * dt_tx, tw[2] * dt_tx), tR)
         tp2 = tp + tv * dt_tx
         d3 = dt_tx**3 / 3.0
+        # the filter's transition: the rotation moves with the angular velocity, the
+        # position with the linear one (the body's error state is [theta, p, v, w])
+        rate = np.array([TX0 + 9, TX0 + 10, TX0 + 11, TX0 + 6, TX0 + 7, TX0 + 8])
         for i in range(6):
             for j in range(6):
-                Ppose[i, j] += dt_tx * (P[TX0 + i, TX0 + 6 + j] + P[TX0 + j, TX0 + 6 + i])
-                Ppose[i, j] += dt_tx * dt_tx * P[TX0 + 6 + i, TX0 + 6 + j]
+                Ppose[i, j] += dt_tx * (P[TX0 + i, rate[j]] + P[rate[i], TX0 + j])
+                Ppose[i, j] += dt_tx * dt_tx * P[rate[i], rate[j]]
         for i in range(3):
             Ppose[i, i] += qw * d3
             Ppose[3 + i, 3 + i] += qa * d3

@@ -44,7 +44,9 @@ class Body:
 
     def predicted(self, dt_s: float) -> Body:
         """The nominal state `dt_s` later under constant velocity."""
-        return Body(exp_so3(self.w * dt_s) @ self.R, self.p + self.v * dt_s, self.v, self.w)
+        return Body(
+            exp_so3(self.w * dt_s) @ self.R, self.p + self.v * dt_s, self.v.copy(), self.w.copy()
+        )
 
     def advance(self, dt_s: float, w_decay: float = 1.0, v_decay: float = 1.0) -> np.ndarray:
         """Move the nominal state on by `dt_s`; return the rotation step Exp(w dt).

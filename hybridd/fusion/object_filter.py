@@ -350,12 +350,13 @@ class ObjectFilter:
     # ------------------------------------------------------------ outputs
 
     def fixture_at(self, t_ns: int) -> tuple[Body, np.ndarray]:
-        """The fixture (and its pose covariance) predicted to `t_ns`, the filter untouched."""
+        """The fixture (and its pose covariance) predicted to `t_ns`, the filter untouched
+        (new arrays: the state's own change in place)."""
         assert self.fixture is not None
         f = self.fixture
         dt = (t_ns - self.t_ns) * 1e-9
         if dt <= 0:
-            return f, self.P[:6, :6].copy()
+            return f.copy(), self.P[:6, :6].copy()
         R, p, v, w, cov = kernels.fixture_at_x(self.P, self.x, dt, self._q, self.freeze_motion)
         return Body(R, p, v, w), cov
 
