@@ -23,10 +23,10 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
-import json
 import logging
 import time
 
+import orjson
 import zenoh
 
 from hybridd.config.load import Loaded
@@ -51,6 +51,11 @@ from hybridd.transport.serial_port import SerialPort
 log = logging.getLogger("hybridd.daemon")
 
 CLOSE_TIMEOUT_S = 0.5
+
+
+def _json(doc: dict) -> bytes:
+    """A status or state document: valid JSON (a non-finite number is null, as in poses)."""
+    return orjson.dumps(doc, option=orjson.OPT_SERIALIZE_NUMPY)
 
 
 class _StopRequestedError(Exception):
@@ -149,7 +154,7 @@ class Daemon:
                 await asyncio.wait_for(self._kick.wait(), period_s)
             self._kick.clear()
             doc = self.status(sample_cpu=True)
-            self.output.put_status(json.dumps(doc, separators=(",", ":")).encode())
+            self.output.put_status(_json(doc))
             if self.ready:
                 self.notifier.status(summary(doc))
 
@@ -191,7 +196,7 @@ class Daemon:
             "config_file": str(self.config_path),
             "config": self.cfg.model_dump(mode="json"),
         }
-        return json.dumps(doc, separators=(",", ":")).encode()
+        return _json(doc)
 
     def _latest_poses(self, query_key: str) -> list[tuple[str, bytes]]:
         ke = zenoh.KeyExpr(query_key)
