@@ -23,8 +23,14 @@ Modules, one job each:
 - `calfile`: the camera calibration file (TOML).
 - `triangulate`: midpoint and DLT triangulation with tracked poses, reprojection
   and epipolar (Sampson) errors.
-- `reconstruct`: features, matches, tracks, triangulated points, PLY (first cut).
+- `reconstruct`: sparse tracks and dense plane sweeps (fronto-parallel and
+  horizontal), patch refinement, per-point covariance; PLY output.
+- `coverage`: how much of the box's visible surface a cloud covers (the
+  reconstruction benchmark's figure).
 - `picture`: top and side views of a point cloud, with the true box if known.
+
+The live side (a camera as a tracked component of the daemon) is
+`hybridd.fusion.rigid_mount` and `hybridd.daemon.pose_at`.
 
 OpenCV (a test extra, `opencv-python-headless<5`) is imported inside the
 functions that use it, so importing these modules, and the `hybridd`
