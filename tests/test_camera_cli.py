@@ -79,3 +79,18 @@ def test_bad_poses_line_exits_2_naming_file_and_line(session, tmp_path):
     r = hybridd("calibrate-camera", str(images[0]), "--poses", str(poses), "--out", "x")
     assert r.returncode == 2
     assert "p.jsonl:1: image 'cam_000.png' has no time stamp 't_ns'" in r.stderr
+
+
+@pytest.mark.parametrize("command", ["calibrate-camera", "reconstruct"])
+def test_without_opencv_the_camera_commands_say_how_to_get_it(command, tmp_path):
+    code = (
+        "import sys; sys.modules['cv2'] = None\n"  # import cv2 raises ImportError
+        "from hybridd.cli import main\n"
+        f"sys.exit(main([{command!r}, 'a.png', '--poses', 'p.jsonl', '--camera', 'c.toml',"
+        " '--out', 'o']))"
+    )
+    if command == "calibrate-camera":
+        code = code.replace(", '--camera', 'c.toml'", "")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=tmp_path)
+    assert r.returncode == 2, r.stderr
+    assert "pip install 'hybridd[camera]'" in r.stderr

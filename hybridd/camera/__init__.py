@@ -32,7 +32,9 @@ Modules, one job each:
 The live side (a camera as a tracked component of the daemon) is
 `hybridd.fusion.rigid_mount` and `hybridd.daemon.pose_at`.
 
-OpenCV (a test extra, `opencv-python-headless<5`) is imported inside the
-functions that use it, so importing these modules, and the `hybridd`
-command, works without it.
+OpenCV (the `camera` extra, `opencv-python-headless<5`; the test extra has
+it too) is imported inside the functions that use it, so importing these
+modules, and the `hybridd` command, works without it.
 """
+
+OPENCV_MISSING = "needs OpenCV: pip install 'hybridd[camera]' (opencv-python-headless<5)"

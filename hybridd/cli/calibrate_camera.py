@@ -119,6 +119,12 @@ def report(cf) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
+    try:
+        import cv2  # noqa: F401  (the images and the target need it: say so first)
+    except ImportError:
+        from hybridd.camera import OPENCV_MISSING
+
+        return _fail(OPENCV_MISSING, 2)
     from hybridd.calibration.errors import CalibrationError
     from hybridd.calibration.noise import SensorNoise
     from hybridd.camera import calfile

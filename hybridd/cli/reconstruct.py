@@ -55,7 +55,12 @@ def _fail(msg: str, code: int) -> int:
 
 
 def run(args: argparse.Namespace) -> int:
-    import cv2
+    try:
+        import cv2
+    except ImportError:
+        from hybridd.camera import OPENCV_MISSING
+
+        return _fail(OPENCV_MISSING, 2)
 
     from hybridd.camera import calfile
     from hybridd.camera.errors import PosesFileError
