@@ -14,7 +14,7 @@ from hybridd.emulator.scenario import Scenario
 from hybridd.evaluation.replay import emulated_session, estimator_config_for_truth, replay
 from hybridd.evaluation.replay import tracker_for_truth as make_tracker
 from hybridd.fusion.estimator import EstimatorConfig, ObjectEstimator
-from hybridd.fusion.motion import Body, noise_block
+from hybridd.fusion.motion import Body
 from hybridd.fusion.object_filter import DIM, ObjectFilter
 from hybridd.fusion.observations import LaserObservation, MagneticObservation
 from hybridd.fusion.so3 import exp_so3, log_so3, quat_to_matrix
@@ -32,14 +32,25 @@ def test_so3_helpers_agree_with_scipy():
 
 
 def test_process_noise_is_filterpys_continuous_white_noise():
-    dt, qa, qw = 0.013, 3.0, 40.0
-    Q = noise_block(dt, qa, qw)
-    ref_a = Q_continuous_white_noise(dim=2, dt=dt, spectral_density=qa)
-    ref_w = Q_continuous_white_noise(dim=2, dt=dt, spectral_density=qw)
-    for axis in range(3):
-        p, v, th, w = 3 + axis, 6 + axis, axis, 9 + axis
-        np.testing.assert_allclose(Q[np.ix_([p, v], [p, v])], ref_a)
-        np.testing.assert_allclose(Q[np.ix_([th, w], [th, w])], ref_w)
+    """The noise a prediction adds (P = 0 before it) is filterpy's, block by block."""
+    dt = 0.013
+    f = ObjectFilter(np.eye(4))
+    f.init_fixture(0, np.eye(3), np.zeros(3), np.eye(6))
+    f.init_transmitter(np.eye(3), np.array([0.3, 0.0, 0.0]), 1e-3, 1e-3)
+    f.P = np.zeros((DIM, DIM))
+    f.fixture.v[:] = 0.0  # the transmitter at rest: its still noise
+    f.predict(round(dt * 1e9))
+    Q, n = f.P, f.noise
+    for off, qa, qw in (
+        (0, n.fixture_accel, n.fixture_angacc),
+        (18, n.tx_accel_still, n.tx_angacc_still),
+    ):
+        ref_a = Q_continuous_white_noise(dim=2, dt=dt, spectral_density=qa)
+        ref_w = Q_continuous_white_noise(dim=2, dt=dt, spectral_density=qw)
+        for axis in range(3):
+            p, v, th, w = (off + k + axis for k in (3, 6, 0, 9))
+            np.testing.assert_allclose(Q[np.ix_([p, v], [p, v])], ref_a)
+            np.testing.assert_allclose(Q[np.ix_([th, w], [th, w])], ref_w)
 
 
 def _random_filter(seed: int) -> tuple[ObjectFilter, np.ndarray]:

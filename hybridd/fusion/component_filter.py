@@ -59,18 +59,6 @@ class ComponentFilter:
     def Pr(self) -> tuple[float, float, float]:
         return tuple(self.Pc[3:].tolist())  # type: ignore[return-value]
 
-    def predicted(self, t_ns: int) -> tuple[Body, float, float]:
-        """State at `t_ns`, with the per-axis variance of its rotation and of its position."""
-        assert self.body is not None
-        dt = (t_ns - self.t_ns) * 1e-9
-        b = self.body
-        if dt <= 0:
-            return b.copy(), float(self.Pc[3]), float(self.Pc[0])
-        P = self.Pc
-        var_rot = P[3] + 2 * dt * P[4] + dt * dt * P[5] + self.angacc_psd * dt**3 / 3
-        var_pos = P[0] + 2 * dt * P[1] + dt * dt * P[2] + self.accel_psd * dt**3 / 3
-        return b.predicted(dt), float(var_rot), float(var_pos)
-
     def update(
         self, t_ns: int, R_tx_rx: np.ndarray, p_tx_rx: np.ndarray, sig_p: float, sig_r: float
     ) -> bool:
