@@ -27,6 +27,7 @@ Modules, one job each:
   horizontal), patch refinement, per-point covariance; PLY output.
 - `coverage`: how much of the box's visible surface a cloud covers (the
   reconstruction benchmark's figure).
+- `images`: reading the commands' image files; the message when OpenCV is missing.
 - `picture`: top and side views of a point cloud, with the true box if known.
 
 The live side (a camera as a tracked component of the daemon) is
@@ -36,5 +37,3 @@ OpenCV (the `camera` extra, `opencv-python-headless<5`; the test extra has
 it too) is imported inside the functions that use it, so importing these
 modules, and the `hybridd` command, works without it.
 """
-
-OPENCV_MISSING = "needs OpenCV: pip install 'hybridd[camera]' (opencv-python-headless<5)"

@@ -78,21 +78,6 @@ def _fail(msg: str, code: int) -> int:
     return code
 
 
-def _read_images(paths: list[Path]) -> list[tuple[str, np.ndarray]] | str:
-    import cv2
-
-    out, bad = [], []
-    for p in paths:
-        img = cv2.imread(str(p), cv2.IMREAD_GRAYSCALE) if p.is_file() else None
-        if img is None:
-            bad.append(str(p))
-        else:
-            out.append((p.name, img))
-    if bad:
-        return f"cannot read {len(bad)} image(s): " + ", ".join(bad)
-    return out
-
-
 def report(cf) -> str:
     """The human-readable summary of a `CameraFile`."""
     K = cf.camera.K_px
@@ -119,12 +104,10 @@ def report(cf) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
-    try:
-        import cv2  # noqa: F401  (the images and the target need it: say so first)
-    except ImportError:
-        from hybridd.camera import OPENCV_MISSING
+    from hybridd.camera.images import opencv_missing, read_gray
 
-        return _fail(OPENCV_MISSING, 2)
+    if (missing := opencv_missing()) is not None:  # the images and the target need it
+        return _fail(missing, 2)
     from hybridd.calibration.errors import CalibrationError
     from hybridd.calibration.noise import SensorNoise
     from hybridd.camera import calfile
@@ -137,9 +120,10 @@ def run(args: argparse.Namespace) -> int:
         poses = poses_for(list(args.images), read_poses(args.poses), args.poses)
     except PosesFileError as e:
         return _fail(str(e), 2)
-    images = _read_images(list(args.images))
-    if isinstance(images, str):
-        return _fail(images, 2)
+    grey = read_gray(list(args.images))
+    if isinstance(grey, str):
+        return _fail(grey, 2)
+    images = [(p.name, img) for p, img in zip(args.images, grey, strict=True)]
     if args.fixture_noise is not None:
         noise = SensorNoise(*args.fixture_noise)
     elif all(p.cov_fixture is not None for p in poses):

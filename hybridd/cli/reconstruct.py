@@ -55,13 +55,10 @@ def _fail(msg: str, code: int) -> int:
 
 
 def run(args: argparse.Namespace) -> int:
-    try:
-        import cv2
-    except ImportError:
-        from hybridd.camera import OPENCV_MISSING
+    from hybridd.camera.images import opencv_missing, read_gray
 
-        return _fail(OPENCV_MISSING, 2)
-
+    if (missing := opencv_missing()) is not None:
+        return _fail(missing, 2)
     from hybridd.camera import calfile
     from hybridd.camera.errors import PosesFileError
     from hybridd.camera.poses import poses_for, read_poses
@@ -76,12 +73,9 @@ def run(args: argparse.Namespace) -> int:
         cal = calfile.read(args.camera)
     except (OSError, ValueError) as e:
         return _fail(f"{args.camera}: {e}", 2)
-    images, bad = [], []
-    for p in args.images:
-        img = cv2.imread(str(p), cv2.IMREAD_GRAYSCALE) if p.is_file() else None
-        (bad.append(str(p)) if img is None else images.append(img))
-    if bad:
-        return _fail(f"cannot read {len(bad)} image(s): " + ", ".join(bad), 2)
+    images = read_gray(list(args.images))
+    if isinstance(images, str):
+        return _fail(images, 2)
     size = (cal.camera.height_px, cal.camera.width_px)
     odd = [str(p) for p, img in zip(args.images, images, strict=True) if img.shape != size]
     if odd:
