@@ -1,6 +1,7 @@
 """TOML text for the files hybridd writes (calibration files, generated configurations).
 
-Reading is the standard library's `tomllib`; writing would take `tomli_w`, a
+Reading is the standard library's `tomllib` (`load_file` only turns its
+failures into one error that names the file); writing would take `tomli_w`, a
 dependency for one small job, so this writes the shapes those files have:
 tables of strings, numbers, booleans and (nested) arrays, numpy included,
 with 2-D arrays a row per line. Floats use `repr`, which reads back exactly.
@@ -10,8 +11,23 @@ from __future__ import annotations
 
 import json
 import math
+import tomllib
+from pathlib import Path
 
 import numpy as np
+
+
+def load_file(path: str | Path, what: str, error: type[Exception]) -> dict:
+    """The parsed file; raises `error` naming it (as `what`): missing, unreadable, not TOML."""
+    p = Path(path)
+    try:
+        return tomllib.loads(p.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise error(f"{what} {p} does not exist") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise error(f"cannot read {what} {p}: {exc}") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise error(f"{what} {p} is not TOML: {exc}") from None
 
 
 def value(v: object) -> str:

@@ -20,13 +20,13 @@ calibration tools. Errors name the key inside the calibration file.
 from __future__ import annotations
 
 import math
-import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 from hybridd.geometry.se3 import T_from_pose
+from hybridd.tomltext import load_file
 
 
 class CalibrationFileError(ValueError):
@@ -61,14 +61,7 @@ def _vector(doc: dict, key: str, n: int) -> list[float]:
 def load_calibration(path: str | Path) -> Calibration:
     """X and its covariance (if given) from a calibration TOML."""
     p = Path(path)
-    try:
-        doc = tomllib.loads(p.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise CalibrationFileError(f"calibration file {p} does not exist") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise CalibrationFileError(f"cannot read calibration file {p}: {exc}") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise CalibrationFileError(f"calibration file {p} is not TOML: {exc}") from None
+    doc = load_file(p, "calibration file", CalibrationFileError)
     cal = doc.get("calibration")
     if not isinstance(cal, dict):
         raise CalibrationFileError(f"{p}: missing table [calibration]")

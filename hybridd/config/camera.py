@@ -23,13 +23,13 @@ file and the key inside it.
 from __future__ import annotations
 
 import math
-import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 from hybridd.geometry.se3 import T_from_pose
+from hybridd.tomltext import load_file
 
 
 class CameraFileError(ValueError):
@@ -93,14 +93,7 @@ def load_camera_mount(path: str | Path) -> CameraMount:
     unreadable, not TOML or not a camera calibration.
     """
     p = Path(path)
-    try:
-        doc = tomllib.loads(p.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise CameraFileError(f"camera calibration file {p} does not exist") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise CameraFileError(f"cannot read camera calibration file {p}: {exc}") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise CameraFileError(f"camera calibration file {p} is not TOML: {exc}") from None
+    doc = load_file(p, "camera calibration file", CameraFileError)
     try:
         return mount_from_doc(doc)
     except CameraFileError as exc:
