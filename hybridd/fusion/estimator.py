@@ -171,6 +171,11 @@ class ObjectEstimator:
             return "magnetic-only", age_ns / 1e6
         return "bridged", age_ns / 1e6
 
+    def _fully_seen(self, t_ns: int) -> bool:
+        """Has a rigid fix of three or more PTs come within `laser_fresh_ns` before `t_ns`?"""
+        last = self.last_full_fix_ns
+        return last is not None and t_ns - last <= self.config.laser_fresh_ns
+
     # ------------------------------------------------------------ object filter
 
     def _apply(self, obs: Observation, publish: bool) -> list[PoseEstimate]:
@@ -363,13 +368,9 @@ class ObjectEstimator:
         if v is None or (speed := math.hypot(v[0], v[1])) < cfg.gait_min_speed_m_s:
             return
         c, s = v[0] / speed, v[1] / speed
-        full = (
-            self.last_full_fix_ns is not None and t_ns - self.last_full_fix_ns <= cfg.laser_fresh_ns
-        )
-        if full:
+        if self._fully_seen(t_ns):
             if self._gait_M is None:
-                R_h = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-                self._gait_M = R_h.T @ f.tx.R
+                self._gait_M = kernels.heading(c, s).T @ f.tx.R
                 self._gait_var[:] = np.radians(5.0) ** 2
                 return
             k = min(1.0, dt / cfg.gait_tau_s)
@@ -415,10 +416,7 @@ class ObjectEstimator:
         self.last_head_ns = max(self.last_head_ns, t_ns)
         f = self.filter
         lo = self.laser_only
-        full = (
-            self.last_full_fix_ns is not None
-            and t_ns - self.last_full_fix_ns <= self.config.laser_fresh_ns
-        )
+        full = self._fully_seen(t_ns)
         src = lo if (self.config.head_from_laser and full and lo.fixture is not None) else f
         body, cov = src.fixture_at(t_ns)
         return self._estimate(

@@ -644,7 +644,7 @@ def component_world_c(P, x, dt_tx, qa, qw, c, Pc, dt_c, accel_psd, angacc_psd):
 
 
 @_jit
-def _heading(c: float, s: float) -> np.ndarray:
+def heading(c: float, s: float) -> np.ndarray:
     """The rotation about world z by the walking direction (cos, sin)."""
     R = np.zeros((3, 3))
     R[0, 0], R[0, 1], R[1, 0], R[1, 1], R[2, 2] = c, -s, s, c, 1.0
@@ -654,7 +654,7 @@ def _heading(c: float, s: float) -> np.ndarray:
 @_jit
 def gait_learn(M, var, x, c, s, k) -> None:
     """The gait prior's mean offset M (R_heading^T R_tx) and sway variance, one step k, in place."""
-    offset = mul3t(_heading(c, s), x[24:33].reshape((3, 3)))
+    offset = mul3t(heading(c, s), x[24:33].reshape((3, 3)))
     r = log3(mul3(offset, M.T.copy()))
     M[:, :] = mul3(exp3(k * r[0], k * r[1], k * r[2]), M)
     for i in range(3):
@@ -664,7 +664,7 @@ def gait_learn(M, var, x, c, s, k) -> None:
 @_jit
 def gait_apply(P, x, M, var, c, s, inflation) -> None:
     """`R_tx ~ R_heading M` as a measurement of the transmitter's rotation (sway `var`)."""
-    R_h = _heading(c, s)
+    R_h = heading(c, s)
     y = log3(mul3(mul3(R_h, M), x[24:33].reshape((3, 3)).T.copy()))
     H = np.zeros((3, DIM))
     for i in range(3):
