@@ -38,6 +38,11 @@ N_PARAMS = 16
 
 _jit = njit(cache=True, nogil=True)
 
+# the state index of each transmitter pose row's rate in the filter's transition: the
+# rotation moves with the angular velocity, the position with the linear one (a body's
+# error state is [theta, p, v, w])
+_TX_POSE_RATE = np.array([TX0 + 9, TX0 + 10, TX0 + 11, TX0 + 6, TX0 + 7, TX0 + 8])
+
 
 # ------------------------------------------------------------------ SO(3)
 
@@ -492,9 +497,7 @@ def component_world(P, tR, tp, tv, tw, dt_tx, qa, qw, R, p, v, w, Pc, dt_c, acce
         tR2 = mul3(exp3(tw[0] * dt_tx, tw[1] * dt_tx, tw[2] * dt_tx), tR)
         tp2 = tp + tv * dt_tx
         d3 = dt_tx**3 / 3.0
-        # the filter's transition: the rotation moves with the angular velocity, the
-        # position with the linear one (the body's error state is [theta, p, v, w])
-        rate = np.array([TX0 + 9, TX0 + 10, TX0 + 11, TX0 + 6, TX0 + 7, TX0 + 8])
+        rate = _TX_POSE_RATE
         for i in range(6):
             for j in range(6):
                 Ppose[i, j] += dt_tx * (P[TX0 + i, rate[j]] + P[rate[i], TX0 + j])
