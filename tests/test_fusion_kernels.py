@@ -79,7 +79,7 @@ def test_prediction_matches_the_block_model():
     np.testing.assert_allclose(Q, Q.T, atol=1e-12)
     assert abs(Q[3, 3] - n.fixture_accel * dt**3 / 3) < 1e-15
     assert abs(Q[12, 12] - n.fixture_jerk * dt) < 1e-12
-    assert np.all(Q[0:18, 18:30] == 0.0)
+    np.testing.assert_allclose(Q[0:18, 18:30], 0.0, atol=1e-12)  # (P is O(30): rounding)
     np.testing.assert_allclose(f.fixture.R, step @ R0, atol=1e-15)
     np.testing.assert_allclose(f.fixture.p, p0 + np.array([0.5, 0.0, 0.1]) * dt, atol=1e-15)
 

@@ -139,14 +139,36 @@ class ObjectEstimator:
         self.stats = EstimatorStats()
         # the gait prior's state (in the history's snapshots beside the filter's: a late
         # laser cycle replays the readings after it from the state they had then)
-        self._gait_M: np.ndarray | None = None  # mean R_heading^T R_tx
-        self._gait_var = np.zeros(3)  # sway variance per heading-frame axis, rad^2
-        self._gait_v: np.ndarray | None = None  # smoothed transmitter velocity
+        # the mean R_heading^T R_tx (9, row-major) and the sway variance per heading-frame
+        # axis (3, rad^2), one array so that a snapshot is one copy; learnt once
+        # `_gait_learnt`
+        self._gait_prior = np.zeros(12)
+        self._gait_learnt = False
+        self._gait_v: tuple[float, float] | None = None  # smoothed transmitter velocity, xy
         self._gait_t: int | None = None
         self._gait_dt = 0.015  # the reference readings' interval, s (tracked)
         self._pt_index = {pid: i for i, pid in enumerate(config.fixture.ids)}
         pts = config.fixture.pts_fixture_m
         self._pt_dist = np.linalg.norm(pts[:, None, :] - pts[None, :, :], axis=2)
+        # per set of seen PT ids: (rows of the observation that are this fixture's PTs, their
+        # fixture indices, their fixture coordinates); a handful of sets recur
+        self._pt_sets: dict[tuple[int, ...], tuple[list[int] | None, np.ndarray, np.ndarray]] = {}
+        # per component: its accuracy limit as (pos m^2, rot rad^2) variance sums
+        self._limit_var = {
+            n: (lim.pos_m**2, lim.rot_rad**2)
+            for n in (config.head_name, *config.components.values())
+            for lim in (config.limits.get(n, _DEFAULT_LIMIT),)
+        }
+
+    @property
+    def _gait_M(self) -> np.ndarray | None:
+        """The gait prior's mean R_heading^T R_tx (a view), None before it is learnt."""
+        return self._gait_prior[:9].reshape(3, 3) if self._gait_learnt else None
+
+    @property
+    def _gait_var(self) -> np.ndarray:
+        """The gait prior's sway variance per heading-frame axis, rad^2 (a view)."""
+        return self._gait_prior[9:12]
 
     # ------------------------------------------------------------ public
 
@@ -193,18 +215,14 @@ class ObjectEstimator:
 
     def _snapshot(self) -> tuple:
         """The object filter's state and the gait prior's, as after the last observation."""
-        M = None if self._gait_M is None else self._gait_M.copy()
-        v = None if self._gait_v is None else self._gait_v.copy()
-        gait = (M, self._gait_var.copy(), v, self._gait_t, self._gait_dt)
-        return self.filter.snapshot(), gait
+        gait = (self._gait_prior.copy(), self._gait_learnt, self._gait_v, self._gait_t)
+        return self.filter.snapshot(), (*gait, self._gait_dt)
 
     def _restore(self, snap: tuple) -> None:
-        filt, (M, var, v, t, dt) = snap
+        filt, (prior, learnt, v, t, dt) = snap
         self.filter.restore(filt)
-        self._gait_M = None if M is None else M.copy()
-        self._gait_var = var.copy()
-        self._gait_v = None if v is None else v.copy()
-        self._gait_t, self._gait_dt = t, dt
+        self._gait_prior[:] = prior
+        self._gait_learnt, self._gait_v, self._gait_t, self._gait_dt = learnt, v, t, dt
 
     def _late(self, obs: Observation) -> list[PoseEstimate]:
         """An observation older than the filter: rewind, apply it, replay what came after."""
@@ -232,12 +250,12 @@ class ObjectEstimator:
     def _laser(self, obs: LaserObservation, publish: bool) -> list[PoseEstimate]:
         cfg = self.config
         self.stats.laser_cycles += publish
-        idx = [self._pt_index[i] for i in obs.pt_ids if i in self._pt_index]
-        pts = np.asarray(obs.pts_world_m, float)
-        pts = pts[[k for k, i in enumerate(obs.pt_ids) if i in self._pt_index]]
-        if not idx:
+        rows, idx, s = self._pt_set(obs.pt_ids)
+        if not len(idx):
             return []
-        s = cfg.fixture.pts_fixture_m[idx]
+        pts = np.asarray(obs.pts_world_m, float)
+        if rows is not None:
+            pts = pts[rows]
         f = self.filter
         rigid = len(idx) >= 3 and self._rigid(idx, pts)
         if f.fixture is None:
@@ -255,15 +273,16 @@ class ObjectEstimator:
                 self.last_laser_ns is None or obs.t_ns - self.last_laser_ns > cfg.reacquire_after_ns
             )
             self.stats.reacquisitions += publish and absent
-            accepted = f.laser_points(s, pts, cfg.laser_sigma_m, gate=False)
+            f.laser_points(s, pts, cfg.laser_sigma_m, gate=False)
             self.last_full_fix_ns = obs.t_ns
             self._laser_only(obs.t_ns, s, pts)
+            n_accepted = len(idx)
         elif len(idx) >= 3:
             return []  # three PTs that do not fit the fixture: a reflection or a moved PT
         else:
-            accepted = f.laser_points(s, pts, cfg.laser_sigma_m, gate=True)
-            self.stats.laser_pts_rejected += int((~accepted).sum())
-        if accepted.any():
+            n_accepted = int(f.laser_points(s, pts, cfg.laser_sigma_m, gate=True).sum())
+            self.stats.laser_pts_rejected += len(idx) - n_accepted
+        if n_accepted:
             self.last_laser_ns = obs.t_ns
             f.end_outage()
         if publish and obs.t_ns > self.last_head_ns and f.fixture is not None:
@@ -288,9 +307,20 @@ class ObjectEstimator:
         lo.predict(t_ns)
         lo.laser_points(s, pts, self.config.laser_sigma_m, gate=False)
 
-    def _rigid(self, idx: list[int], pts_world: np.ndarray) -> bool:
+    def _pt_set(self, pt_ids: tuple[int, ...]) -> tuple[list[int] | None, np.ndarray, np.ndarray]:
+        """(observation rows to keep or None for all, fixture indices, fixture coordinates)."""
+        hit = self._pt_sets.get(pt_ids)
+        if hit is None:
+            keep = [k for k, i in enumerate(pt_ids) if i in self._pt_index]
+            idx = np.array([self._pt_index[pt_ids[k]] for k in keep], dtype=np.int64)
+            s = self.config.fixture.pts_fixture_m[idx]
+            hit = (None if len(keep) == len(pt_ids) else keep, idx, s)
+            self._pt_sets[pt_ids] = hit
+        return hit
+
+    def _rigid(self, idx: np.ndarray, pts_world: np.ndarray) -> bool:
         """Do the seen PTs keep the fixture's distances (no reflection, no moved PT)?"""
-        misfit = kernels.rigid_misfit(pts_world, np.array(idx), self._pt_dist)
+        misfit = kernels.rigid_misfit(pts_world, idx, self._pt_dist)
         # a distance between two PTs with per-axis noise sigma has sigma*sqrt(2) of noise
         return bool(misfit <= 6.0 * math.sqrt(2) * self.config.laser_sigma_m)
 
@@ -360,26 +390,30 @@ class ObjectEstimator:
         self._gait_t = t_ns
         if 0 < dt < 0.1:  # the reading interval, for the prior's noise
             self._gait_dt += 0.05 * (dt - self._gait_dt)
+        tvx, tvy = float(f.x[36]), float(f.x[37])  # the transmitter's velocity, world xy
         if self._gait_v is None:
-            self._gait_v = f.tx.v.copy()
+            vx, vy = tvx, tvy
         else:
-            self._gait_v += min(1.0, dt / cfg.gait_v_tau_s) * (f.tx.v - self._gait_v)
-        v = self._gait_v
-        if v is None or (speed := math.hypot(v[0], v[1])) < cfg.gait_min_speed_m_s:
+            k = min(1.0, dt / cfg.gait_v_tau_s)
+            vx, vy = self._gait_v
+            vx, vy = vx + k * (tvx - vx), vy + k * (tvy - vy)
+        self._gait_v = (vx, vy)
+        if (speed := math.hypot(vx, vy)) < cfg.gait_min_speed_m_s:
             return
-        c, s = v[0] / speed, v[1] / speed
+        c, s = vx / speed, vy / speed
+        g = self._gait_prior
         if self._fully_seen(t_ns):
-            if self._gait_M is None:
-                self._gait_M = kernels.heading(c, s).T @ f.tx.R
-                self._gait_var[:] = np.radians(5.0) ** 2
+            if not self._gait_learnt:
+                g[:9] = (kernels.heading(c, s).T @ f.tx.R).ravel()
+                g[9:12] = np.radians(5.0) ** 2
+                self._gait_learnt = True
                 return
-            k = min(1.0, dt / cfg.gait_tau_s)
-            kernels.gait_learn(self._gait_M, self._gait_var, f.x, c, s, k)
+            kernels.gait_learn(g, f.x, c, s, min(1.0, dt / cfg.gait_tau_s))
             return
-        if self._gait_M is None or self.source_at(t_ns)[0] != "laser":
+        if not self._gait_learnt or self.source_at(t_ns)[0] != "laser":
             return
         inflation = max(1.0, cfg.gait_corr_s / max(self._gait_dt, 1e-3))
-        kernels.gait_apply(f.P, f.x, self._gait_M, self._gait_var, c, s, inflation)
+        kernels.gait_apply(f.P, f.x, g, c, s, inflation)
         f.version += 1
 
     # ------------------------------------------------------------ components
@@ -423,6 +457,11 @@ class ObjectEstimator:
             self.config.head_name, t_ns, body.R, body.p, body.v, body.w, cov, fresh=True
         )
 
+    def _limit_of(self, name: str) -> tuple[float, float]:
+        lim = self.config.limits.get(name, _DEFAULT_LIMIT)
+        self._limit_var[name] = (lim.pos_m**2, lim.rot_rad**2)
+        return self._limit_var[name]
+
     def _estimate(
         self,
         name: str,
@@ -436,12 +475,13 @@ class ObjectEstimator:
     ) -> PoseEstimate:
         """The published pose; `fresh`: R, p, v, w are new arrays (no copy needed)."""
         source, bridged_ms = self.source_at(t_ns)
-        drift = self.filter.drift_cov(p) if source != "laser" else None
-        if drift is not None:
-            cov = cov + drift
-        limit = self.config.limits.get(name, _DEFAULT_LIMIT)
+        if source != "laser":
+            drift = self.filter.drift_cov(p)
+            if drift is not None:
+                cov = cov + drift
+        pos_var, rot_var = self._limit_var.get(name) or self._limit_of(name)
         d = cov.diagonal().tolist()
-        ok = d[3] + d[4] + d[5] <= limit.pos_m**2 and d[0] + d[1] + d[2] <= limit.rot_rad**2
+        ok = d[3] + d[4] + d[5] <= pos_var and d[0] + d[1] + d[2] <= rot_var
         return PoseEstimate(
             object=self.name,
             component=name,

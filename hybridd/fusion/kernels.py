@@ -5,7 +5,10 @@ at most, mostly 3x3 blocks), where numpy spends about a microsecond of call
 overhead per operation and the arithmetic is nearly free; one reference
 reading took some 200 numpy calls (about 200 µs), against the issue's
 50 µs per measurement and a shop floor of 50 objects at 12k readings per
-second on one core. These kernels do the same arithmetic in one call each.
+second on one core. These kernels do the same arithmetic in one call each,
+and use the models' sparsity where it pays: a transition has a few
+non-zeros per row, a reading's Jacobian touches 6 or 12 of the 30 states,
+and an innovation covariance is inverted through its Cholesky factor.
 They are the equations of `object_filter`, `component_filter` and `motion`
 (whose docstrings give the model), written out on arrays: bodies as
 `R (3x3), p, v, w`, mutated in place; the process noise as the flat
@@ -207,9 +210,41 @@ def _fixture_rates(q: np.ndarray, freeze: bool) -> tuple[float, float, float]:
 
 
 @_jit
-def _sandwich(F: np.ndarray, P: np.ndarray, Q: np.ndarray) -> np.ndarray:
-    """F @ P @ F.T + Q, symmetric."""
-    return F @ P @ F.T + Q
+def _sandwich(F: np.ndarray, P: np.ndarray, Q: np.ndarray, k: int) -> np.ndarray:
+    """The top-left k x k block of F @ P @ F.T + Q, symmetric.
+
+    A transition has a few non-zeros per row (a 3x3 rotation block, dt
+    couplings, decays): multiplying only those costs a tenth of the dense
+    products at the filter's 30 states.
+    """
+    n = F.shape[0]
+    cols = np.empty((n, n), dtype=np.int64)
+    count = np.zeros(n, dtype=np.int64)
+    for i in range(n):
+        for j in range(n):
+            if F[i, j] != 0.0:
+                cols[i, count[i]] = j
+                count[i] += 1
+    FP = np.zeros((n, k))  # (F P)^T's first k columns: P F^T, P being symmetric
+    for i in range(k):
+        for c in range(count[i]):
+            j = cols[i, c]
+            f = F[i, j]
+            for m in range(n):
+                FP[m, i] += f * P[j, m]
+    out = Q[:k, :k].copy()
+    for j in range(k):
+        for c in range(count[j]):
+            m = cols[j, c]
+            f = F[j, m]
+            for i in range(k):
+                out[j, i] += f * FP[m, i]
+    for i in range(k):
+        for j in range(i + 1, k):
+            s = 0.5 * (out[i, j] + out[j, i])
+            out[i, j] = s
+            out[j, i] = s
+    return out
 
 
 @_jit
@@ -255,7 +290,7 @@ def object_predict(
         qa_t = q[Q_T_ACC_STILL] + m * (q[Q_T_ACC_MOV] - q[Q_T_ACC_STILL])
         qw_t = q[Q_T_ANG_STILL] + m * (q[Q_T_ANG_MOV] - q[Q_T_ANG_STILL])
         _fill_body(F, Q, TX0, step_t, dt, decay_t, v_decay, qa_t, qw_t)
-    P[:, :] = _sandwich(F, P, Q)
+    P[:, :] = _sandwich(F, P, Q, DIM)
     return tx_moving
 
 
@@ -280,22 +315,102 @@ def object_inject(dx, fR, fp, fv, fw, facc, falpha, has_tx, tR, tp, tv, tw) -> N
 
 
 @_jit
+def _columns(H: np.ndarray) -> np.ndarray:
+    """The states a measurement model touches (H's non-zero columns)."""
+    used = np.zeros(H.shape[1], dtype=np.bool_)
+    for r in range(H.shape[0]):
+        for j in range(H.shape[1]):
+            if H[r, j] != 0.0:
+                used[j] = True
+    return np.flatnonzero(used)
+
+
+@_jit
+def _projections(P: np.ndarray, H: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(H P, H P H^T) over H's non-zero columns only (a reading touches 6 or 12 of 30)."""
+    J = _columns(H)
+    n, m = P.shape[0], H.shape[0]
+    HP = np.zeros((m, n))
+    for r in range(m):
+        for j in J:
+            h = H[r, j]
+            if h != 0.0:
+                for i in range(n):
+                    HP[r, i] += h * P[j, i]
+    HPH = np.zeros((m, m))
+    for r in range(m):
+        for s in range(m):
+            acc = 0.0
+            for j in J:
+                acc += HP[r, j] * H[s, j]
+            HPH[r, s] = acc
+    return HP, HPH
+
+
+@_jit
+def _gain_update(P: np.ndarray, HP: np.ndarray, S: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """P -= P H^T S^-1 H P (kept exactly symmetric), in place; return dx = P H^T S^-1 y.
+
+    Through S's lower Cholesky factor L: with W = L^-1 H P the correction
+    is W^T W and dx = W^T L^-1 y (no explicit inverse; row operations only).
+    """
+    m, n = HP.shape
+    L = np.zeros((m, m))
+    for j in range(m):
+        d = S[j, j]
+        for k in range(j):
+            d -= L[j, k] * L[j, k]
+        L[j, j] = math.sqrt(d)
+        for i in range(j + 1, m):
+            a = S[i, j]
+            for k in range(j):
+                a -= L[i, k] * L[j, k]
+            L[i, j] = a / L[j, j]
+    W = HP.copy()
+    u = y.copy()
+    for i in range(m):
+        for k in range(i):
+            lik = L[i, k]
+            u[i] -= lik * u[k]
+            for c in range(n):
+                W[i, c] -= lik * W[k, c]
+        inv = 1.0 / L[i, i]
+        u[i] *= inv
+        for c in range(n):
+            W[i, c] *= inv
+    dx = np.zeros(n)
+    for r in range(m):
+        ur = u[r]
+        for c in range(n):
+            dx[c] += ur * W[r, c]
+    for i in range(n):
+        for r in range(m):
+            wi = W[r, i]
+            for j in range(i, n):
+                P[i, j] -= wi * W[r, j]
+    for i in range(n):
+        for j in range(i):
+            P[i, j] = P[j, i]
+    return dx
+
+
+@_jit
 def kalman_update(P: np.ndarray, H: np.ndarray, y: np.ndarray, Rm: np.ndarray, consider: bool):
     """Update P in place; return the error-state estimate dx.
 
-    Short form `P - K H P`, symmetrised. `consider`: Schmidt update, the
+    Short form `P - K H P`, symmetric. `consider`: Schmidt update, the
     fixture's rows of the gain are zeroed (the reading corrects the
     transmitter only) and the Joseph form keeps P right for that gain.
     """
+    if not consider:
+        HP, HPH = _projections(P, H)
+        return _gain_update(P, HP, HPH + Rm, y)
     PHt = P @ H.T
     S = H @ PHt + Rm
     K = PHt @ np.linalg.inv(S)
-    if consider:
-        K[:FIX_DIM, :] = 0.0
-        IKH = np.eye(DIM) - K @ H
-        Pn = IKH @ P @ IKH.T + K @ Rm @ K.T
-    else:
-        Pn = P - K @ PHt.T
+    K[:FIX_DIM, :] = 0.0
+    IKH = np.eye(DIM) - K @ H
+    Pn = IKH @ P @ IKH.T + K @ Rm @ K.T
     P[:, :] = 0.5 * (Pn + Pn.T)
     return K @ y
 
@@ -326,13 +441,12 @@ def laser_model(fR, fp, s_fixture, z_world):
 
 
 @_jit
-def laser_gate(P: np.ndarray, H: np.ndarray, y: np.ndarray, var: float) -> np.ndarray:
-    """Per PT: is its innovation inside the 3-D 99.9 % gate?"""
-    n = H.shape[0] // 3
-    S = H @ (P @ H.T)
+def laser_gate(HPH: np.ndarray, y: np.ndarray, var: float) -> np.ndarray:
+    """Per PT: is its innovation inside the 3-D 99.9 % gate? (HPH: H P H^T of all PTs)"""
+    n = HPH.shape[0] // 3
     ok = np.empty(n, dtype=np.bool_)
     for k in range(n):
-        ok[k] = _quad3(S, 3 * k, y, 3 * k, var) <= CHI2_3_999
+        ok[k] = _quad3(HPH, 3 * k, y, 3 * k, var) <= CHI2_3_999
     return ok
 
 
@@ -366,14 +480,13 @@ def refrx_model(fR, fp, tR, tp, R_X, p_X, R_meas, p_meas):
 
 
 @_jit
-def refrx_gate(P, H, y, var_r, var_p, robust):
-    """(accepted, d2_rot, d2_pos, inflation) of a reference reading.
+def refrx_gate(HPH, y, var_r, var_p, robust):
+    """(accepted, d2_rot, d2_pos, inflation) of a reference reading (HPH: H P H^T).
 
     Rotation and position are gated apart at the 3-D 99.9 % quantile; with
     `robust`, a reading outside is not dropped but its noise inflated until
     its innovation sits on the gate.
     """
-    HPH = H @ P @ H.T
     d2_rot = _quad3(HPH, 0, y, 0, var_r)
     d2_pos = _quad3(HPH, 3, y, 3, var_p)
     worst = max(d2_rot, d2_pos)
@@ -406,8 +519,7 @@ def fixture_at(P, fR, fp, fv, fw, facc, falpha, dt, q, freeze):
     Q = np.zeros((FIX_DIM, FIX_DIM))
     _fill_body(F, Q, 0, np.eye(3), dt, math.exp(-dt / q[Q_F_W_TAU]), 1.0, qa, qw)
     _fill_accelerations(F, Q, dt, math.exp(-dt / tau_a), q[Q_F_JERK], q[Q_F_ANGJERK])
-    F6 = F[:6, :].copy()
-    cov = F6 @ P[:FIX_DIM, :FIX_DIM].copy() @ F6.T + Q[:6, :6]
+    cov = _sandwich(F, P[:FIX_DIM, :FIX_DIM], Q, 6)
     return R, p, v, w, cov
 
 
@@ -582,8 +694,9 @@ def laser_update(P, x, has_tx, s_fixture, z_world, var, gate):
     """PTs seen in the world: gate each (if `gate`), update with those inside; which passed."""
     fR, fp = x[0:9].reshape((3, 3)), x[9:12]
     y, H = laser_model(fR, fp, s_fixture, z_world)
+    HP, HPH = _projections(P, H)
     n = s_fixture.shape[0]
-    ok = laser_gate(P, H, y, var) if gate else np.ones(n, dtype=np.bool_)
+    ok = laser_gate(HPH, y, var) if gate else np.ones(n, dtype=np.bool_)
     m = 0
     for k in range(n):
         m += ok[k]
@@ -597,9 +710,12 @@ def laser_update(P, x, has_tx, s_fixture, z_world, var, gate):
                 for i in range(3):
                     rows[j] = 3 * k + i
                     j += 1
-        H = H[rows]
+        HP = HP[rows].copy()
+        HPH = HPH[rows][:, rows].copy()
         y = y[rows]
-    dx = kalman_update(P, H, y, np.eye(3 * m) * var, False)
+    for i in range(3 * m):
+        HPH[i, i] += var
+    dx = _gain_update(P, HP, HPH, y)
     inject_x(dx, x, has_tx)
     return ok
 
@@ -609,13 +725,15 @@ def refrx_update(P, x, R_X, p_X, R_meas, p_meas, var_r, var_p, robust, consider)
     """A reference reading: model, gate, update; (accepted, d2_rot, d2_pos, inflation)."""
     fR, fp, _, _, _, _, tR, tp, _, _ = _object_views(x)
     y, H = refrx_model(fR, fp, tR, tp, R_X, p_X, R_meas, p_meas)
-    accepted, d2_rot, d2_pos, inflation = refrx_gate(P, H, y, var_r, var_p, robust)
+    HP, HPH = _projections(P, H)
+    accepted, d2_rot, d2_pos, inflation = refrx_gate(HPH, y, var_r, var_p, robust)
     if accepted:
         Rm = np.zeros((6, 6))
         for i in range(3):
             Rm[i, i] = var_r * inflation
             Rm[3 + i, 3 + i] = var_p * inflation
-        dx = kalman_update(P, H, y, Rm, consider)
+        # a consider update needs the whole Joseph form; the usual one, the sparse gain
+        dx = kalman_update(P, H, y, Rm, True) if consider else _gain_update(P, HP, HPH + Rm, y)
         inject_x(dx, x, True)
     return accepted, d2_rot, d2_pos, inflation
 
@@ -655,8 +773,10 @@ def heading(c: float, s: float) -> np.ndarray:
 
 
 @_jit
-def gait_learn(M, var, x, c, s, k) -> None:
-    """The gait prior's mean offset M (R_heading^T R_tx) and sway variance, one step k, in place."""
+def gait_learn(g, x, c, s, k) -> None:
+    """The gait prior (g: its mean offset M = R_heading^T R_tx, 9 row-major, then the sway
+    variance, 3) one averaging step k further, in place."""
+    M, var = g[:9].reshape((3, 3)), g[9:12]
     offset = mul3t(heading(c, s), x[24:33].reshape((3, 3)))
     r = log3(mul3(offset, M.T.copy()))
     M[:, :] = mul3(exp3(k * r[0], k * r[1], k * r[2]), M)
@@ -665,8 +785,10 @@ def gait_learn(M, var, x, c, s, k) -> None:
 
 
 @_jit
-def gait_apply(P, x, M, var, c, s, inflation) -> None:
-    """`R_tx ~ R_heading M` as a measurement of the transmitter's rotation (sway `var`)."""
+def gait_apply(P, x, g, c, s, inflation) -> None:
+    """`R_tx ~ R_heading M` as a measurement of the transmitter's rotation (sway `var`;
+    g as `gait_learn` has it)."""
+    M, var = g[:9].reshape((3, 3)), g[9:12]
     R_h = heading(c, s)
     y = log3(mul3(mul3(R_h, M), x[24:33].reshape((3, 3)).T.copy()))
     H = np.zeros((3, DIM))
@@ -722,9 +844,9 @@ def warm_up() -> float:
     Pc = np.ones(6)
     component_update_c(c, Pc, 0.005, eye, np.zeros(3), 1e-3, 1e-3, 1.0, 1.0)
     component_world_c(f.P, f.x, 0.001, 1.0, 1.0, c, Pc, 0.001, 1.0, 1.0)
-    M = np.eye(3)
-    gait_learn(M, np.ones(3), f.x, 1.0, 0.0, 0.1)
-    gait_apply(f.P, f.x, M, np.ones(3) * 1e-4, 1.0, 0.0, 2.0)
+    g = np.concatenate((np.eye(3).ravel(), np.ones(3) * 1e-4))
+    gait_learn(g, f.x, 1.0, 0.0, 0.1)
+    gait_apply(f.P, f.x, g, 1.0, 0.0, 2.0)
     log3(np.diag([1.0, -1.0, -1.0]))
     quat3(1.0, 0.0, 0.0, 0.0)
     return time.perf_counter() - t0

@@ -234,14 +234,14 @@ class ObjectFilter:
     def predict(self, t_ns: int) -> None:
         """Carry the state forward to `t_ns` (no-op for earlier times)."""
         dt = (t_ns - self.t_ns) * 1e-9
-        if dt <= 0 or self.fixture is None:
+        if dt <= 0 or not self._has_fixture:
             self.t_ns = max(self.t_ns, t_ns)
             return
         self.tx_moving = kernels.predict_x(
             self.P, self.x, self._has_tx, dt, self._q, self.freeze_motion, self.tx_moving
         )
         self.version += 1
-        if self.tx is not None and self.freeze_motion:
+        if self._has_tx and self.freeze_motion:
             self._bounded_drift(dt)
         self.t_ns = t_ns
 
