@@ -93,3 +93,100 @@ def test_envelope_ignores_late_arrivals():
     assert fit.host_ns(600 * 22000) == pytest.approx(
         5_000_000 + 600 * 22000 * 1000 * (1 - 20e-6), abs=200e3
     )
+
+
+class _ReferenceEnvelopeFit:
+    """The envelope fit as first written (argsort, array_split, np.percentile at every
+    refit): the fast paths of `EnvelopeFit` must give its line bit for bit."""
+
+    def __init__(self, nominal_ns_per_unit: float, window: int = 256) -> None:
+        self.nominal = float(nominal_ns_per_unit)
+        self._dev = np.zeros(window)
+        self._host = np.zeros(window)
+        self._n = self._i = self._since_fit = 0
+        self._window = window
+        self._origin_dev, self._origin_host = 0.0, 0
+        self.slope, self.offset_ns = self.nominal, 0.0
+        self._refit_every = max(16, window // 16)
+
+    def reset(self) -> None:
+        self._n = self._i = self._since_fit = 0
+        self.slope = self.nominal
+
+    def add(self, device_t: float, host_ns: int) -> None:
+        if self._n == 0:
+            self._origin_dev, self._origin_host = float(device_t), int(host_ns)
+            self.offset_ns = 0.0
+        self._dev[self._i] = device_t - self._origin_dev
+        self._host[self._i] = host_ns - self._origin_host
+        self._i = (self._i + 1) % self._window
+        self._n = min(self._n + 1, self._window)
+        self._since_fit += 1
+        if self._n <= 8 or self._since_fit >= self._refit_every:
+            self._fit()
+        else:
+            resid = (host_ns - self._origin_host) - self.slope * (device_t - self._origin_dev)
+            self.offset_ns = min(self.offset_ns, resid)
+
+    def _fit(self) -> None:
+        self._since_fit = 0
+        d, h = self._dev[: self._n], self._host[: self._n]
+        span = d.max() - d.min() if self._n > 1 else 0.0
+        if self._n >= 32 and span > 0:
+            order = np.argsort(d)
+            resid = h - self.nominal * d
+            low = np.array([b[np.argmin(resid[b])] for b in np.array_split(order, 8)])
+            dl, hl = d[low], h[low]
+            dm, hm = dl.mean(), hl.mean()
+            denom = np.dot(dl - dm, dl - dm)
+            if denom > 0:
+                slope = float(np.dot(dl - dm, hl - hm) / denom)
+                if abs(slope / self.nominal - 1.0) < 1e-3:
+                    self.slope = slope
+        resid = h - self.slope * d
+        self.offset_ns = float(np.percentile(resid, 0.5)) if self._n >= 32 else float(resid.min())
+
+
+def _device_times(kind: str, n: int, rng: np.random.Generator) -> list[int]:
+    if kind == "rising":  # a cycle counter or slot number, with a lost stretch
+        steps = rng.choice([1, 1, 1, 2, 7], n)
+    else:  # repeats and steps back now and then: the fit's sorting path
+        steps = rng.choice([1, 1, 1, 1, 0, -3], n)
+    return np.cumsum(steps).tolist()
+
+
+@pytest.mark.parametrize("window", [256, 1024, 100])
+@pytest.mark.parametrize("kind", ["rising", "disordered"])
+@pytest.mark.parametrize("delays", ["pty", "ftdi"])
+def test_envelope_fit_is_bit_for_bit_the_sorting_fit(window, kind, delays):
+    rng = np.random.default_rng(window)
+    n = 4 * window + 300
+    unit_ns = 5_000_000.0
+    dev = _device_times(kind, n, rng)
+    late = _delays(n, delays, rng)
+    fit, ref = EnvelopeFit(unit_ns, window=window), _ReferenceEnvelopeFit(unit_ns, window=window)
+    sorting = 0  # arrivals after which the window was not in rising order
+    for j, (t, d) in enumerate(zip(dev, late, strict=True)):
+        if j == n // 2:  # a restart: the fit starts again from a new origin
+            fit.reset()
+            ref.reset()
+        host_ns = 10**15 + int(t * unit_ns * (1 + 30e-6) + d)
+        fit.add(t, host_ns)
+        ref.add(t, host_ns)
+        assert (fit.slope, fit.offset_ns) == (ref.slope, ref.offset_ns), j
+        sorting += fit._rising < fit._n
+    assert fit.host_ns(dev[-1] + 3) == ref._origin_host + round(
+        ref.offset_ns + ref.slope * (dev[-1] + 3 - ref._origin_dev)
+    )
+    assert (sorting > 0) == (kind == "disordered")  # both ways of fitting were taken
+
+
+def test_low_percentile_is_numpys():
+    from hybridd.timebase.envelope import _low_percentile
+
+    rng = np.random.default_rng(5)
+    for n in [32, 33, 100, 255, 256, 1000, 1024]:
+        for _ in range(20):
+            values = rng.normal(0.0, 1e6, n).round(rng.integers(0, 3))  # ties too
+            for q in (0.5, 1.0, 37.0, 99.9):
+                assert _low_percentile(values, q) == float(np.percentile(values, q))
