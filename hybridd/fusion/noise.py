@@ -26,7 +26,9 @@ class MagneticNoiseModel:
 
     def sigmas(self, p_tx_rx_m: np.ndarray) -> tuple[float, float]:
         """(position sigma m, rotation sigma rad), per axis, for a reading at this position."""
-        ratio = math.sqrt(float(p_tx_rx_m @ p_tx_rx_m)) / self.ref_range_m
+        # `.dot` is the `@` of two vectors (the same BLAS dot) without the matmul dispatch,
+        # which costs more than the product of three elements
+        ratio = math.sqrt(p_tx_rx_m.dot(p_tx_rx_m)) / self.ref_range_m
         sig_p = math.hypot(self.pos_sigma_m * ratio**self.pos_exponent, self.pos_floor_m)
         sig_r = math.hypot(self.rot_sigma_rad * ratio**self.rot_exponent, self.rot_floor_rad)
         return sig_p, sig_r
