@@ -4,6 +4,10 @@ A laser controller serves every object whose PTs it sees: its feed maps each
 cycle's epoch to host time once and hands each object the PTs that belong to
 it, in the world frame. A magnetic tracker belongs to one object: its feed
 gives each reading its measurement instant and a rotation matrix.
+
+Both run once per record, for hundreds of records a second, on a handful of
+values: one pass over a cycle's fixes, and numpy only for the one product
+that maps the PTs into the world frame.
 """
 
 from __future__ import annotations
@@ -26,6 +30,7 @@ class LaserFeed:
     ) -> None:
         self.R_wb = T_world_beacon[:3, :3].copy()
         self.p_wb = T_world_beacon[:3, 3].copy()
+        self._R_wb_T = self.R_wb.T  # rows of beacon-frame points times this: world-frame rows
         self.clock = clock
         self.objects = {name: frozenset(ids) for name, ids in objects.items()}
 
@@ -33,12 +38,19 @@ class LaserFeed:
         t_ns = self.clock.epoch_ns(cycle)
         out = {}
         for name, ids in self.objects.items():
-            mine = [f for f in cycle.fixes if f.pt_id in ids]
-            valid = [f for f in mine if f.status == "V" and f.pos_m is not None]
-            seen = sum(f.status != "N" for f in mine)
-            pts = np.array([f.pos_m for f in valid], float).reshape(-1, 3)
-            pts_world = pts @ self.R_wb.T + self.p_wb
-            out[name] = LaserObservation(t_ns, tuple(f.pt_id for f in valid), pts_world, seen)
+            valid = []  # seen by both beacons, with a position
+            seen = 0  # reported at all (V, A or B)
+            for f in cycle.fixes:
+                if f.pt_id in ids and f.status != "N":
+                    seen += 1
+                    if f.status == "V" and f.pos_m is not None:
+                        valid.append(f)
+            if valid:
+                pts_world = np.array([f.pos_m for f in valid], float) @ self._R_wb_T
+                pts_world += self.p_wb
+            else:
+                pts_world = np.empty((0, 3))
+            out[name] = LaserObservation(t_ns, tuple([f.pt_id for f in valid]), pts_world, seen)
         return out
 
 
@@ -50,11 +62,9 @@ class MagneticFeed:
         self.addresses = frozenset(addresses)
 
     def observation(self, record: MagneticRecord, maybe_lost: bool = False) -> MagneticObservation:
-        t_ns = self.clock.measured_ns(record, maybe_lost)
-        q = record.quat_wxyz
         return MagneticObservation(
-            t_ns,
+            self.clock.measured_ns(record, maybe_lost),
             record.address,
-            quat3(q[0], q[1], q[2], q[3]),
+            quat3(*record.quat_wxyz),
             np.array(record.pos_m, float),
         )
