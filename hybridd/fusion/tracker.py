@@ -88,27 +88,33 @@ class Tracker:
 
     def on_record(self, port: str, record: object, maybe_lost: bool = False) -> list[PoseEstimate]:
         """One decoded record from `port`; the poses it produced."""
-        self.stats.records += 1
-        out: list[PoseEstimate] = []
-        if isinstance(record, LaserCycle):
-            feed = self.laser_feeds.get(port)
-            if feed is None:
-                self.stats.unknown_port += 1
-                return out
-            for name, obs in feed.observations(record).items():
-                out.extend(self.estimators[name].observe(obs))
-        elif isinstance(record, MagneticRecord):
+        stats = self.stats
+        stats.records += 1
+        out: list[PoseEstimate]
+        if isinstance(record, MagneticRecord):  # first: several readings come per laser cycle
             entry = self.magnetic_feeds.get(port)
             if entry is None:
-                self.stats.unknown_port += 1
-                return out
+                stats.unknown_port += 1
+                return []
             name, mfeed = entry
-            out.extend(self.estimators[name].observe(mfeed.observation(record, maybe_lost)))
-        if self.mounts and out:
+            out = list(self.estimators[name].observe(mfeed.observation(record, maybe_lost)))
+        elif isinstance(record, LaserCycle):
+            feed = self.laser_feeds.get(port)
+            if feed is None:
+                stats.unknown_port += 1
+                return []
+            out = []
+            for name, obs in feed.observations(record).items():
+                out.extend(self.estimators[name].observe(obs))
+        else:
+            return []
+        if not out:
+            return out
+        if self.mounts:
             out = self._with_mounts(out)
-        self.stats.poses += len(out)
+        stats.poses += len(out)
         for p in out:
-            self.stats.per_object[p.object] += 1
+            stats.per_object[p.object] += 1
         return out
 
     def _with_mounts(self, poses: list[PoseEstimate]) -> list[PoseEstimate]:
