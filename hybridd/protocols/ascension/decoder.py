@@ -327,6 +327,9 @@ class AscensionDecoder:
             size = self._size
             n = len(data)
             if n % size == 0 and (m := self._run.match(data)) is not None and m.end() == n:
+                if n == size:  # one record: the chunk's time is its time
+                    self._decode(data, (t_rx_ns,))
+                    return
                 count = n // size
                 step = size * self.byte_ns
                 first = t_rx_ns - (count - 1) * step
