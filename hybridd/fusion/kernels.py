@@ -225,25 +225,24 @@ def _sandwich(F: np.ndarray, P: np.ndarray, Q: np.ndarray, k: int) -> np.ndarray
             if F[i, j] != 0.0:
                 cols[i, count[i]] = j
                 count[i] += 1
-    FP = np.zeros((n, k))  # (F P)^T's first k columns: P F^T, P being symmetric
+    FP = np.zeros((k, n))  # the first k rows of F P
     for i in range(k):
         for c in range(count[i]):
             j = cols[i, c]
             f = F[i, j]
             for m in range(n):
-                FP[m, i] += f * P[j, m]
+                FP[i, m] += f * P[j, m]
+    PFt = np.ascontiguousarray(FP.T)  # P F^T (P is symmetric), rows contiguous
     out = Q[:k, :k].copy()
-    for j in range(k):
+    for j in range(k):  # the upper triangle, row j: F[j] (P F^T)[:, j:]
         for c in range(count[j]):
             m = cols[j, c]
             f = F[j, m]
-            for i in range(k):
-                out[j, i] += f * FP[m, i]
+            for i in range(j, k):
+                out[j, i] += f * PFt[m, i]
     for i in range(k):
         for j in range(i + 1, k):
-            s = 0.5 * (out[i, j] + out[j, i])
-            out[i, j] = s
-            out[j, i] = s
+            out[j, i] = out[i, j]
     return out
 
 
@@ -417,12 +416,15 @@ def kalman_update(P: np.ndarray, H: np.ndarray, y: np.ndarray, Rm: np.ndarray, c
 
 @_jit
 def _quad3(S: np.ndarray, r0: int, y: np.ndarray, y0: int, extra: float) -> float:
-    """y[y0:y0+3] @ inv(S[r0:r0+3, r0:r0+3] + extra I) @ y[y0:y0+3]."""
-    A = S[r0 : r0 + 3, r0 : r0 + 3].copy()
-    for i in range(3):
-        A[i, i] += extra
-    b = y[y0 : y0 + 3].copy()
-    return float(b @ np.linalg.solve(A, b))
+    """y[y0:y0+3] @ inv(S[r0:r0+3, r0:r0+3] + extra I) @ y[y0:y0+3] (symmetric S, by cofactors)."""
+    a, b, c = S[r0, r0] + extra, S[r0, r0 + 1], S[r0, r0 + 2]
+    d, e = S[r0 + 1, r0 + 1] + extra, S[r0 + 1, r0 + 2]
+    f = S[r0 + 2, r0 + 2] + extra
+    A, B, C = d * f - e * e, c * e - b * f, b * e - c * d
+    D, E, F = a * f - c * c, b * c - a * e, a * d - b * b
+    det = a * A + b * B + c * C
+    u, v, w = y[y0], y[y0 + 1], y[y0 + 2]
+    return (A * u * u + D * v * v + F * w * w + 2.0 * (B * u * v + C * u * w + E * v * w)) / det
 
 
 @_jit
