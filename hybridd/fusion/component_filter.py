@@ -85,6 +85,34 @@ class ComponentFilter:
             self.downweighted += 1
         return bool(ok)
 
+    def update_in_world(
+        self,
+        t_ns: int,
+        R_tx_rx: np.ndarray,
+        p_tx_rx: np.ndarray,
+        sig_p: float,
+        sig_r: float,
+        P_object: np.ndarray,
+        x_object: np.ndarray,
+        dt_tx_s: float,
+        tx_accel_psd: float,
+        tx_angacc_psd: float,
+    ) -> tuple[bool, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """`update` (once started), then the world pose at the reading through the object's
+        transmitter (its state `x_object`, covariance `P_object`, `dt_tx_s` behind the
+        reading, its noise PSDs), in one compiled call: (in gate, R, p, v, w, cov)."""
+        assert self._started
+        dt = (t_ns - self.t_ns) * 1e-9
+        ok, R, p, v, w, cov = kernels.component_reading_c(
+            self.c, self.Pc, dt, R_tx_rx, p_tx_rx, sig_p, sig_r, self.accel_psd,
+            self.angacc_psd, P_object, x_object, dt_tx_s, tx_accel_psd, tx_angacc_psd,
+        )  # fmt: skip
+        if dt > 0:
+            self.t_ns = t_ns
+        if not ok:
+            self.downweighted += 1
+        return bool(ok), R, p, v, w, cov
+
     @property
     def pos_sigma_m(self) -> float:
         return math.sqrt(max(float(self.Pc[0]), 0.0))

@@ -424,22 +424,39 @@ class ObjectEstimator:
             return []
         self.stats.component_readings += 1
         sig_p, sig_r = self.config.magnetic.sigmas(obs.p_tx_rx_m)
-        if not comp.update(obs.t_ns, obs.R_tx_rx, obs.p_tx_rx_m, sig_p, sig_r):
-            self.stats.component_downweighted += 1
         f = self.filter
-        if not f.initialised or comp.body is None:
-            return []
-        return [self._component_estimate(self.config.components[obs.address], comp, obs.t_ns)]
+        name = self.config.components[obs.address]
+        if comp.body is None or not f.initialised:
+            if not comp.update(obs.t_ns, obs.R_tx_rx, obs.p_tx_rx_m, sig_p, sig_r):
+                self.stats.component_downweighted += 1
+            if not f.initialised or comp.body is None:
+                return []
+            return [self._component_estimate(name, comp, obs.t_ns)]
+        # the usual reading: the update and the world pose in one compiled step
+        qa, qw = self._tx_psds()
+        ok, R, p, v, w, cov = comp.update_in_world(
+            obs.t_ns, obs.R_tx_rx, obs.p_tx_rx_m, sig_p, sig_r, f.P, f.x,
+            (obs.t_ns - f.t_ns) * 1e-9, qa, qw,
+        )  # fmt: skip
+        if not ok:
+            self.stats.component_downweighted += 1
+        return [self._estimate(name, obs.t_ns, R, p, v, w, cov, fresh=True)]
+
+    def _tx_psds(self) -> tuple[float, float]:
+        """The transmitter's (acceleration, angular acceleration) PSDs at its motion class now."""
+        n, m = self.filter.noise, self.filter.tx_moving
+        return (
+            n.tx_accel_still + m * (n.tx_accel_moving - n.tx_accel_still),
+            n.tx_angacc_still + m * (n.tx_angacc_moving - n.tx_angacc_still),
+        )
 
     def _component_estimate(self, name: str, comp: ComponentFilter, t_ns: int) -> PoseEstimate:
         """The component's world pose: the transmitter at `t_ns` composed with its body."""
         f = self.filter
         assert f.initialised and comp.body is not None
-        n, m = f.noise, f.tx_moving
+        qa, qw = self._tx_psds()
         R, p, v, w, cov = kernels.component_world_c(
-            f.P, f.x, (t_ns - f.t_ns) * 1e-9,
-            n.tx_accel_still + m * (n.tx_accel_moving - n.tx_accel_still),
-            n.tx_angacc_still + m * (n.tx_angacc_moving - n.tx_angacc_still),
+            f.P, f.x, (t_ns - f.t_ns) * 1e-9, qa, qw,
             comp.c, comp.Pc, (t_ns - comp.t_ns) * 1e-9, comp.accel_psd, comp.angacc_psd,
         )  # fmt: skip
         return self._estimate(name, t_ns, R, p, v, w, cov, fresh=True)

@@ -767,6 +767,17 @@ def component_world_c(P, x, dt_tx, qa, qw, c, Pc, dt_c, accel_psd, angacc_psd):
 
 
 @_jit
+def component_reading_c(c, Pc, dt, R_meas, p_meas, sig_p, sig_r, accel_psd, angacc_psd, P, x, dt_tx,
+                        qa, qw):  # fmt: skip
+    """`component_update_c`, then `component_world_c` at the reading's instant, in one call:
+    (in gate, R, p, v, w, cov). The body is at the reading after the update (or ahead of
+    it, for a reading older than the body), so it is not carried any further."""
+    ok = component_update_c(c, Pc, dt, R_meas, p_meas, sig_p, sig_r, accel_psd, angacc_psd)
+    R, p, v, w, cov = component_world_c(P, x, dt_tx, qa, qw, c, Pc, 0.0, accel_psd, angacc_psd)
+    return ok, R, p, v, w, cov
+
+
+@_jit
 def heading(c: float, s: float) -> np.ndarray:
     """The rotation about world z by the walking direction (cos, sin)."""
     R = np.zeros((3, 3))
@@ -846,6 +857,8 @@ def warm_up() -> float:
     Pc = np.ones(6)
     component_update_c(c, Pc, 0.005, eye, np.zeros(3), 1e-3, 1e-3, 1.0, 1.0)
     component_world_c(f.P, f.x, 0.001, 1.0, 1.0, c, Pc, 0.001, 1.0, 1.0)
+    component_reading_c(c, Pc, 0.005, eye, np.zeros(3), 1e-3, 1e-3, 1.0, 1.0, f.P, f.x, 0.001,
+                        1.0, 1.0)  # fmt: skip
     g = np.concatenate((np.eye(3).ravel(), np.ones(3) * 1e-4))
     gait_learn(g, f.x, 1.0, 0.0, 0.1)
     gait_apply(f.P, f.x, g, 1.0, 0.0, 2.0)
