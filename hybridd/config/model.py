@@ -270,6 +270,17 @@ class Output(Strict):
     ros2: Ros2 = Field(default_factory=Ros2, description="[output.ros2]")
 
 
+class Service(Strict):
+    ready_timeout_s: float = Field(
+        default=20.0,
+        gt=0,
+        le=3600,
+        description="READY=1 at the latest this long after the ports were opened, with "
+        "whatever streams by then (the rest named in STATUS= and the log, and retried); "
+        "keep it below the unit's TimeoutStartSec",
+    )
+
+
 class HybriddConfig(Strict):
     """The whole file."""
 
@@ -279,3 +290,4 @@ class HybriddConfig(Strict):
     estimator: Estimator = Field(default_factory=Estimator)
     zenoh: Zenoh = Field(default_factory=Zenoh)
     output: Output = Field(default_factory=Output)
+    service: Service = Field(default_factory=Service, description="[service]")

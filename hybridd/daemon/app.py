@@ -5,6 +5,7 @@
     publisher task: queue --> payload --> Zenoh put (one declared publisher per key)
     status task: status document at status_hz and on every port state change
     ready task: sd_notify READY=1 once every port streams and every object has a pose out
+        (or, degraded, after [service] ready_timeout_s)
     watchdog task: sd_notify WATCHDOG=1 every WatchdogSec/2, from the loop itself
     queries (state, latest poses, cameras' pose_at): answered on the loop
 
@@ -159,16 +160,38 @@ class Daemon:
                 self.notifier.status(summary(doc))
 
     async def _ready(self) -> None:
-        objects = {o.name for o in self.cfg.object}
+        """READY=1 once every port streams and every object has a pose out, or at the latest
+        after `[service] ready_timeout_s` with what runs by then: a tracker left unplugged
+        over a restart must not keep every other worker untracked (systemd would kill a
+        service that never gets ready, over and over); its port keeps being retried."""
+        objects = [o.name for o in self.cfg.object]
+        deadline_s = time.monotonic() + self.cfg.service.ready_timeout_s
         while True:
-            streaming = all(p.stats.state == "streaming" for p in self.ports.values())
+            idle = [n for n, p in self.ports.items() if p.stats.state != "streaming"]
             with_pose = {o for (o, _), cs in self.components.items() if cs.seq > 0}
-            if streaming and with_pose >= objects:
+            dark = [o for o in objects if o not in with_pose]
+            if not idle and not dark:
+                break
+            if time.monotonic() >= deadline_s:
                 break
             await asyncio.sleep(0.05)
         self.ready = True
-        log.info("ready: every port streams, every object has a pose out")
-        self.notifier.ready(summary(self.status()))
+        line = summary(self.status())
+        if idle or dark:
+            missing = "; ".join(
+                part
+                for part in (
+                    f"ports not streaming: {', '.join(idle)}" if idle else "",
+                    f"objects without a pose: {', '.join(dark)}" if dark else "",
+                )
+                if part
+            )
+            log.warning("ready after %.0f s without everything: %s (retrying)",
+                        self.cfg.service.ready_timeout_s, missing)  # fmt: skip
+            line = f"degraded ({missing}); {line}"
+        else:
+            log.info("ready: every port streams, every object has a pose out")
+        self.notifier.ready(line)
         self._kick.set()
 
     async def _watchdog(self) -> None:

@@ -1,0 +1,84 @@
+"""A tracker unplugged when the service starts: READY=1 anyway, degraded, and it joins later.
+
+All real: `hybridd simulate` on pseudo-terminals with its magnetic tracker
+unplugged before the daemon starts, `hybridd run` as a child process with a
+real NOTIFY_SOCKET. The daemon must not wait for the missing tracker for
+ever (under systemd it would be killed after TimeoutStartSec and restarted,
+over and over, taking every other object down with it): after
+`[service] ready_timeout_s` it says READY=1 with the missing port named in
+STATUS=, keeps retrying the port, and reports it streaming once it is back.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import os
+import signal
+import sys
+
+import pytest
+import uvloop
+from e2e_helpers import free_tcp_port, start_simulator, until
+from test_daemon_e2e import drain, notify_socket
+
+from hybridd.config.emulated import emulated_config
+from hybridd.config.toml_out import dumps
+
+pytestmark = pytest.mark.e2e
+
+READY_TIMEOUT_S = 2.0
+
+
+def test_ready_without_an_unplugged_tracker_then_it_joins(tmp_path):
+    endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
+
+    async def main() -> dict:
+        sim = await start_simulator(tmp_path / "sim", "--seconds", "40", "--seed", "2")
+        await sim.command("unplug magnetic")
+        cfg = emulated_config(sim.ports, listen=[endpoint])
+        cfg["service"] = {"ready_timeout_s": READY_TIMEOUT_S}
+        cfg_path = tmp_path / "hybridd.toml"
+        cfg_path.write_text(dumps(cfg))
+        notify = notify_socket(tmp_path / "notify")
+        messages: list[str] = []
+        asyncio.get_running_loop().add_reader(notify.fileno(), drain, notify, messages)
+        env = {**os.environ, "NOTIFY_SOCKET": str(tmp_path / "notify")}
+        log = open(tmp_path / "daemon.log", "wb")  # noqa: SIM115
+        daemon = await asyncio.create_subprocess_exec(
+            sys.executable, "-m", "hybridd", "run", "--config", str(cfg_path),
+            env=env, stdout=log, stderr=log,
+        )  # fmt: skip
+        out: dict = {}
+        try:
+            await until(lambda: "READY=1" in messages, 30, "READY=1")
+            i = messages.index("READY=1")
+            out["ready_status"] = messages[i + 1] if i + 1 < len(messages) else ""
+            await sim.command("replug magnetic")
+            n_before = len(messages)
+            await until(
+                lambda: any(
+                    m.startswith("STATUS=ports streaming 2/2") for m in messages[n_before:]
+                ),
+                15,
+                "the replugged tracker streaming",
+            )
+            daemon.send_signal(signal.SIGTERM)
+            out["rc"] = await asyncio.wait_for(daemon.wait(), 10)
+        finally:
+            if daemon.returncode is None:
+                daemon.kill()
+                await daemon.wait()
+            asyncio.get_running_loop().remove_reader(notify.fileno())
+            notify.close()
+            log.close()
+            await sim.stop()
+        return out
+
+    out = uvloop.run(main())
+    daemon_log = (tmp_path / "daemon.log").read_text()
+    assert "Traceback" not in daemon_log, daemon_log
+    status = out["ready_status"]
+    assert status.startswith("STATUS=degraded (ports not streaming: worker1/magnetic"), status
+    assert "ports streaming 1/2" in status, status
+    assert "without everything" in daemon_log and "worker1/magnetic" in daemon_log
+    assert out["rc"] == 0
