@@ -7,12 +7,14 @@ declared advanced publisher per component; a subscriber in a child process
 counts what arrives. The records come from an emulated session captured in
 virtual time (`hybridd.emulator.offline`, R receivers, every byte on the
 real wire format), replayed for each object with its own phase and paced in
-real time on the event loop. What does not run: the pseudo-terminals and the
-serial transport (one per port in the daemon; bench/latency.py measures
-that path), the status task.
+real time on the event loop. The estimator's kernels are loaded (or
+compiled) first, as the daemon does. What does not run: the pseudo-terminals
+and the serial transport (one per port in the daemon; bench/latency.py
+measures that path), the status task.
 
 Figures: records/s fed, poses/s published, the process's CPU (percent of
-one core: the loop thread and Zenoh's threads), how late the replay fell
+one core: the loop thread and Zenoh's threads, and apart, the loop thread's
+own and the estimator's share of it), how late the replay fell
 behind its schedule, queue drops, samples received by the subscriber, and
 resident memory at start and end (run --seconds 600 for the 10-minute
 flatness check). Goal (issue 5): 50 objects x 6 receivers (~12k records/s)
@@ -45,6 +47,7 @@ from hybridd.daemon.publisher import PosePublisher
 from hybridd.drivers import DriverOptions, make_driver
 from hybridd.emulator.offline import capture
 from hybridd.emulator.shopfloor import ShopFloorOptions
+from hybridd.fusion.kernels import warm_up
 from hybridd.fusion.tracker import Tracker
 from hybridd.output.keys import Keys
 from hybridd.output.publisher import ZenohOutput
@@ -109,6 +112,9 @@ def site_config(n_objects: int, receivers: int, endpoint: str) -> HybriddConfig:
 
 
 async def run(args: argparse.Namespace) -> dict[str, float]:
+    # as the daemon does before it opens its ports: without it, a run after the kernel
+    # cache was invalidated spends its first 20 s compiling and stops as saturated
+    print(f"estimator kernels ready in {warm_up():.1f} s")
     t_cap = time.monotonic()
     addresses = tuple(range(1, args.receivers + 1))
     options = {
@@ -178,6 +184,7 @@ async def run(args: argparse.Namespace) -> dict[str, float]:
 
     tracker.on_record = timed_on_record  # type: ignore[method-assign]
     cpu0, wall0, rss0 = time.process_time(), time.monotonic(), rss_mib()
+    loop_cpu0 = time.thread_time()
     rss_samples: list[tuple[float, float]] = [(0.0, rss0)]  # (s, MiB) every 10 s
     for t_cap_ns, port_id, data in merged:
         due = t_cap_ns - t0_cap
@@ -203,6 +210,7 @@ async def run(args: argparse.Namespace) -> dict[str, float]:
     await asyncio.sleep(1.0)  # the last poses leave and arrive
     wall = time.monotonic() - wall0 - 1.0
     cpu = time.process_time() - cpu0
+    loop_cpu = time.thread_time() - loop_cpu0
     rss1 = rss_mib()
     pub_task.cancel()
     sub.stdin.write("\n")
@@ -222,6 +230,8 @@ async def run(args: argparse.Namespace) -> dict[str, float]:
         "put_errors": output.stats.put_errors,
         "tracker_errors": pipeline.tracker_errors,
         "cpu_pct": 100 * cpu / wall,
+        # the event loop's thread; the rest of cpu_pct is Zenoh's threads
+        "loop_thread_pct": 100 * loop_cpu / wall,
         "tracker_pct": 100 * tracker_ns[0] / 1e9 / wall,
         "saturated": saturated,
         "max_late_ms": max_late_ns / 1e6,
@@ -253,7 +263,8 @@ def main() -> int:
     print(
         f"summary: {r['objects']} objects x {r['receivers']} receivers: "
         f"{r['records_s']:.0f} records/s -> {r['poses_s']:.0f} poses/s at {r['cpu_pct']:.0f} % "
-        f"of one core ({r['tracker_pct']:.0f} % in the estimator), {r['dropped']} dropped in "
+        f"of one core ({r['loop_thread_pct']:.0f} % on the loop thread, {r['tracker_pct']:.0f} % "
+        f"in the estimator), {r['dropped']} dropped in "
         f"the queue, {lost} not received, "
         + ("could NOT keep up (stopped 2 s behind), " if r["saturated"] else "")
         + f"replay late by up to {r['max_late_ms']:.1f} ms, RSS {r['rss_start_mib']:.0f} -> "
