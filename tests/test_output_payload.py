@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -10,6 +11,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
 
+from hybridd.daemon.pipeline import ComponentState
 from hybridd.fusion.observations import PoseEstimate
 from hybridd.output.keys import Keys, split_pose_key
 from hybridd.output.payload import (
@@ -17,6 +19,7 @@ from hybridd.output.payload import (
     PayloadError,
     decode,
     encode,
+    encode_pose,
     message_of,
     quat_wxyz_from_matrix,
 )
@@ -72,6 +75,39 @@ def test_never_seen_by_the_laser_is_null(encoding):
     assert m.bridged_ms is None
     back = decode(encode(m, encoding), KEY)
     assert back.bridged_ms is None and back.source == "magnetic-only"
+
+
+def _odd_estimates() -> list[PoseEstimate]:
+    """Every source, the laser never seen, numbers not finite, each quaternion branch."""
+    rng = np.random.default_rng(8)
+    out = [estimate(rng, s, b) for s in ("laser", "bridged", "magnetic-only", "stale")
+           for b in (0.0, 812.5, math.inf)]  # fmt: skip
+    for R in (np.diag([1.0, -1.0, -1.0]), np.diag([-1.0, 1.0, -1.0]), np.diag([-1.0, -1.0, 1.0])):
+        out.append(dataclasses.replace(out[0], R_world=R, accuracy_ok=True))
+    cov = out[1].cov.copy()
+    cov[2, 3], cov[4, 4] = math.nan, math.inf
+    out.append(dataclasses.replace(out[1], cov=cov, p_world_m=np.array([math.nan, 1e-300, -0.0])))
+    out.append(dataclasses.replace(out[2], v_world_m_s=np.array([0.0, -math.inf, 1.0])))
+    return out
+
+
+@pytest.mark.parametrize("encoding", ["json", "binary"])
+def test_the_publishers_encoding_is_the_messages_byte_for_byte(encoding):
+    for k, p in enumerate(_odd_estimates()):
+        seq, off = k * 2**33 + 7, 1_700_000_000_123_456_789
+        want = encode(message_of(p, "shopfloor", seq, off), encoding)
+        assert encode_pose(p, "shopfloor", seq, off, encoding) == want
+
+
+def test_the_latest_pose_becomes_a_message_when_asked_for():
+    cs = ComponentState()
+    assert cs.last is None
+    p, q = _odd_estimates()[:2]
+    cs.published(p, "shopfloor", 5, b"one")
+    cs.published(q, "shopfloor", 5, b"two")
+    assert (cs.seq, cs.last_payload) == (2, b"two")
+    assert cs.last == message_of(q, "shopfloor", 1, 5)
+    assert cs.last is cs.last  # built once
 
 
 @pytest.mark.parametrize(

@@ -21,6 +21,7 @@ from dataclasses import dataclass, field
 from hybridd.fusion.observations import PoseEstimate
 from hybridd.fusion.pose_history import PoseHistory
 from hybridd.fusion.tracker import Tracker
+from hybridd.output.payload import PoseMessage, message_of
 from hybridd.recording.capture import CaptureWriter
 from hybridd.transport.stats import SourceTiming
 
@@ -46,12 +47,33 @@ class QueueStats:
 
 @dataclass(slots=True)
 class ComponentState:
-    """What has been published for one (object, component)."""
+    """What has been published for one (object, component).
+
+    The latest pose is kept as its estimate and becomes a PoseMessage only when
+    asked for (`last`: the status, the state query, the demo's table, a few
+    times a second), not for each of the thousands of poses a second.
+    """
 
     seq: int = 0  # the next sequence number
     timing: SourceTiming = field(default_factory=SourceTiming)
-    last: PoseEstimate | None = None
     last_payload: bytes = b""
+    # (estimate, site, its seq, utc offset ns): message_of's arguments for `last`
+    _last_pose: tuple[PoseEstimate, str, int, int] | None = field(default=None, repr=False)
+    _last_message: PoseMessage | None = field(default=None, repr=False)
+
+    def published(self, p: PoseEstimate, site: str, utc_offset_ns: int, payload: bytes) -> None:
+        """`p` went out as `payload` with sequence number `seq`, which moves on by one."""
+        self._last_pose = (p, site, self.seq, utc_offset_ns)
+        self._last_message = None
+        self.last_payload = payload
+        self.seq += 1
+
+    @property
+    def last(self) -> PoseMessage | None:
+        """The latest published pose as a message (None before the first)."""
+        if self._last_message is None and self._last_pose is not None:
+            self._last_message = message_of(*self._last_pose)
+        return self._last_message
 
 
 class PosePipeline:

@@ -2,18 +2,20 @@
 
 Runs on the event loop (a put with congestion control DROP never waits for
 the network, see hybridd.output.publisher). Keeps, per component, the next
-sequence number, the latest message and payload (for the state and pose
-queryables) and the publication rate. With the ROS 2 output on (the
-output's `ros2` table), each pose is also put as a PoseStamped: stamped
-with the measurement instant in UTC, in `frame_id`, its ROS sequence
-number the pose's `seq` + 1 (rmw_zenoh counts from 1).
+sequence number, the latest pose and payload (for the state and pose
+queryables) and the publication rate. The payload is encoded from the
+estimate straight (`encode_pose`); the message form of the latest pose is
+built only when the status or a query asks for it. With the ROS 2 output
+on (the output's `ros2` table), each pose is also put as a PoseStamped:
+stamped with the measurement instant in UTC, in `frame_id`, its ROS
+sequence number the pose's `seq` + 1 (rmw_zenoh counts from 1).
 """
 
 from __future__ import annotations
 
 from hybridd.daemon.pipeline import ComponentState, PosePipeline
 from hybridd.fusion.observations import PoseEstimate
-from hybridd.output.payload import Encoding, encode, message_of
+from hybridd.output.payload import Encoding, encode_pose
 from hybridd.output.publisher import ZenohOutput
 from hybridd.output.ros2 import pose_stamped_cdr, stamp_of
 
@@ -42,14 +44,13 @@ class PosePublisher:
         if cs is None:
             self.unknown += 1
             return
-        msg = message_of(p, self.site, cs.seq, self.utc_offset_ns)
-        cs.seq += 1
-        payload = encode(msg, self.encoding)
-        cs.last = msg
-        cs.last_payload = payload
+        payload = encode_pose(p, self.site, cs.seq, self.utc_offset_ns, self.encoding)
+        cs.published(p, self.site, self.utc_offset_ns, payload)
         cs.timing.add(p.t_ns)
         self.output.put_pose(p.object, p.component, payload)
         if self.ros2_frame_id is not None:
+            msg = cs.last
+            assert msg is not None
             w, x, y, z = msg.quat_wxyz
             sec, nanosec = stamp_of(msg.t_utc_ns)
             cdr = pose_stamped_cdr(sec, nanosec, self.ros2_frame_id, msg.pos_m, (x, y, z, w))

@@ -111,11 +111,11 @@ def quat_wxyz_from_matrix(R: np.ndarray) -> list[float]:
     """Unit quaternion (w >= 0) of a rotation matrix (Shepperd's method).
 
     Hand-written rather than scipy's Rotation because it runs once per
-    published pose, where building a Rotation costs more than the rest.
+    published pose, where building a Rotation costs more than the rest; the
+    nine elements come out in one `tolist()` (0.6 against 1.1 µs for nine
+    `float(R[i, j])`, the same doubles).
     """
-    m00, m01, m02 = float(R[0, 0]), float(R[0, 1]), float(R[0, 2])
-    m10, m11, m12 = float(R[1, 0]), float(R[1, 1]), float(R[1, 2])
-    m20, m21, m22 = float(R[2, 0]), float(R[2, 1]), float(R[2, 2])
+    (m00, m01, m02), (m10, m11, m12), (m20, m21, m22) = R.tolist()
     tr = m00 + m11 + m22
     if tr > 0:
         s = 2.0 * math.sqrt(tr + 1.0)
@@ -182,6 +182,50 @@ def encode_binary(m: PoseMessage) -> bytes:
 
 def encode(m: PoseMessage, encoding: Encoding) -> bytes:
     return encode_json(m) if encoding == "json" else encode_binary(m)
+
+
+def encode_pose(
+    p: PoseEstimate, site: str, seq: int, utc_offset_ns: int, encoding: Encoding
+) -> bytes:
+    """`encode(message_of(p, site, seq, utc_offset_ns), encoding)`, byte for byte, from the
+    estimate straight: the publisher's path, once per pose, where building the message
+    and then its dict cost a third of the encoding (8.0 against 5.9 µs for JSON)."""
+    t_mono_ns = int(p.t_ns)
+    bridged_ms = p.bridged_ms
+    if encoding == "json":
+        return orjson.dumps(
+            {  # the keys in PoseMessage.to_dict()'s order
+                "v": VERSION,
+                "site": site,
+                "object": p.object,
+                "component": p.component,
+                "seq": seq,
+                "t_mono_ns": t_mono_ns,
+                "t_utc_ns": t_mono_ns + utc_offset_ns,
+                "pos_m": p.p_world_m.tolist(),
+                "quat_wxyz": quat_wxyz_from_matrix(p.R_world),
+                "vel_m_s": p.v_world_m_s.tolist(),
+                "angvel_rad_s": p.w_world_rad_s.tolist(),
+                "cov": p.cov.ravel().tolist(),
+                "source": p.source,
+                "bridged_ms": None if math.isinf(bridged_ms) else float(bridged_ms),
+                "accuracy_ok": bool(p.accuracy_ok),
+            }
+        )
+    return BINARY.pack(
+        VERSION,
+        _SOURCE_CODE[p.source],
+        1 if p.accuracy_ok else 0,
+        seq,
+        t_mono_ns,
+        t_mono_ns + utc_offset_ns,
+        *p.p_world_m.tolist(),
+        *quat_wxyz_from_matrix(p.R_world),
+        *p.v_world_m_s.tolist(),
+        *p.w_world_rad_s.tolist(),
+        math.nan if math.isinf(bridged_ms) else float(bridged_ms),
+        *p.cov[_TRIU].tolist(),
+    )
 
 
 def decode(payload: bytes, key: str = "") -> PoseMessage:
