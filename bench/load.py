@@ -95,7 +95,9 @@ def rss_mib() -> float:
         return int(fh.read().split()[1]) * resource.getpagesize() / 2**20
 
 
-def site_config(n_objects: int, receivers: int, endpoint: str) -> HybriddConfig:
+def site_config(
+    n_objects: int, receivers: int, endpoint: str, tx_queue_size: int = 16
+) -> HybriddConfig:
     """N copies of the emulated worker, each with its own laser (its own PTs)."""
     one = emulated_config({"laser": "bench", "magnetic": "bench"}, receivers=receivers,
                           listen=[endpoint], site="load")  # fmt: skip
@@ -108,7 +110,8 @@ def site_config(n_objects: int, receivers: int, endpoint: str) -> HybriddConfig:
         obj["magnetic"]["port"] = f"bench://magnetic{k}"
         lasers.append(laser)
         objects.append(obj)
-    return HybriddConfig.model_validate({**one, "laser": lasers, "object": objects})
+    zenoh = {**one["zenoh"], "tx_queue_size": tx_queue_size}
+    return HybriddConfig.model_validate({**one, "zenoh": zenoh, "laser": lasers, "object": objects})
 
 
 async def run(args: argparse.Namespace) -> dict[str, float]:
@@ -131,7 +134,7 @@ async def run(args: argparse.Namespace) -> dict[str, float]:
     print(f"captured {args.seconds + 2:g} s of one worker in {time.monotonic() - t_cap:.1f} s")
 
     endpoint = f"tcp/127.0.0.1:{free_port()}"
-    cfg = site_config(args.objects, args.receivers, endpoint)
+    cfg = site_config(args.objects, args.receivers, endpoint, args.tx_queue_size)
     p = plan(cfg, Path("."))
     tracker = Tracker(p.lasers, p.objects)
     pipeline = PosePipeline(tracker, cfg.output.queue_size)
@@ -253,6 +256,12 @@ def main() -> int:
         action=argparse.BooleanOptionalAction,
         default=True,
         help="[output] express: each put sent at once (default), or batched by Zenoh",
+    )
+    ap.add_argument(
+        "--tx-queue-size",
+        type=int,
+        default=16,
+        help="[zenoh] tx_queue_size: batches in Zenoh's transmission queue (2: Zenoh's default)",
     )
     args = ap.parse_args()
     r = uvloop.run(run(args))
