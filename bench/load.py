@@ -96,7 +96,7 @@ def rss_mib() -> float:
 
 
 def site_config(
-    n_objects: int, receivers: int, endpoint: str, tx_queue_size: int = 16
+    n_objects: int, receivers: int, endpoint: str, tx_queue_size: int | None = None
 ) -> HybriddConfig:
     """N copies of the emulated worker, each with its own laser (its own PTs)."""
     one = emulated_config({"laser": "bench", "magnetic": "bench"}, receivers=receivers,
@@ -110,7 +110,7 @@ def site_config(
         obj["magnetic"]["port"] = f"bench://magnetic{k}"
         lasers.append(laser)
         objects.append(obj)
-    zenoh = {**one["zenoh"], "tx_queue_size": tx_queue_size}
+    zenoh = dict(one["zenoh"], **({"tx_queue_size": tx_queue_size} if tx_queue_size else {}))
     return HybriddConfig.model_validate({**one, "zenoh": zenoh, "laser": lasers, "object": objects})
 
 
@@ -260,8 +260,8 @@ def main() -> int:
     ap.add_argument(
         "--tx-queue-size",
         type=int,
-        default=16,
-        help="[zenoh] tx_queue_size: batches in Zenoh's transmission queue (2: Zenoh's default)",
+        default=None,
+        help="[zenoh] tx_queue_size: batches in Zenoh's transmission queue (unset: Zenoh's, 2)",
     )
     args = ap.parse_args()
     r = uvloop.run(run(args))

@@ -224,13 +224,13 @@ class Zenoh(Strict):
     config_file: str | None = Field(
         default=None, description="a Zenoh JSON5 config applied first (the keys here override it)"
     )
-    tx_queue_size: int = Field(
-        default=16,
+    tx_queue_size: int | None = Field(
+        default=None,
         ge=1,
         le=16,  # Zenoh's maximum: a larger value panics in its transport
-        description="batches in Zenoh's transmission queue of the poses' priority (data) "
-        "per link; an express put takes one batch, so Zenoh's default 2 makes puts wait "
-        "and drop in bursts",
+        description="batches in Zenoh's transmission queue of the poses' priority (data) per "
+        "link; unset: Zenoh's (2) or config_file's. 16 keeps express puts from waiting and "
+        "dropping in bursts, but costs the batching of non-express puts",
     )
     tls: Tls = Field(default_factory=Tls)
 

@@ -6,12 +6,15 @@ first. Timestamping is always on: the advanced publishers (the late-joiner
 cache) need it, and every sample then carries a Zenoh (HLC) timestamp of
 its publication.
 
-`tx_queue_size` sets the transmission queue of the data priority, the
-poses' and the status's: an express put is sent in a batch of its own, so
-at thousands of poses a second Zenoh's default of 2 batches is full
-whenever its transmission thread is a little late, and a put then waits
-(up to `wait_before_drop`, 1 ms) and is dropped. With 16 (Zenoh's maximum;
-batches are allocated when first needed, 64 KiB each) a put does not wait.
+`tx_queue_size`, if set, sizes the transmission queue of the data priority,
+the poses' and the status's. An express put is sent in a batch of its own,
+so at thousands of poses a second Zenoh's default of 2 batches is full
+whenever its transmission thread is a little late; a put then waits (up to
+`wait_before_drop`, 1 ms) and may be dropped. 16 (Zenoh's maximum; batches
+are allocated when first needed, 64 KiB each) keeps express puts from
+waiting, but non-express puts then meet less back-pressure, which is what
+makes Zenoh batch them: at 30 objects in bench/load.py `--no-express` it
+fell behind the replay where 2 kept up. So it is left to the site.
 """
 
 from __future__ import annotations
@@ -39,7 +42,8 @@ def zenoh_config(z: Zenoh, base_dir: Path) -> zenoh.Config:
     conf.insert_json5("scouting/multicast/enabled", json.dumps(z.scouting))
     conf.insert_json5("scouting/gossip/enabled", json.dumps(z.scouting))
     conf.insert_json5("timestamping/enabled", "true")
-    conf.insert_json5("transport/link/tx/queue/size/data", json.dumps(z.tx_queue_size))
+    if z.tx_queue_size is not None:
+        conf.insert_json5("transport/link/tx/queue/size/data", json.dumps(z.tx_queue_size))
     tls = z.tls.model_dump()
     for key, value in tls.items():
         if isinstance(value, str):
