@@ -209,3 +209,26 @@ def test_nominal_prediction_agrees_with_its_transition_matrix():
     np.testing.assert_allclose(
         nominal.fixture.p, f.p + f.v * 0.02 + base.f_acc * 0.02**2 / 2, atol=1e-12
     )
+
+
+def test_an_outage_holds_a_still_transmitter_and_reopens_its_velocity_after():
+    """In an outage a still transmitter stops at once and gains no process noise in P (only
+    the bounded drift, kept outside P, widens the poses); once the laser is back its
+    velocity is open again, so the filter can follow the worker walking off."""
+    f = ObjectFilter(np.eye(4), ProcessNoise())
+    f.init_fixture(0, np.eye(3), np.zeros(3), np.eye(6) * 1e-6)
+    f.init_transmitter(np.eye(3), np.array([0.3, 0.1, 0.0]), 1e-3, 1e-3)
+    f.predict(5_000_000)  # not in an outage: moving, velocity kept, process noise added
+    f.tx.v[:] = [0.02, -0.01, 0.0]  # the few cm/s left over from slowing down
+    f.tx_moving = 0.0
+    f.P[TX0:, TX0:] = 0.0
+    f.freeze_motion = True
+    f.predict(105_000_000)
+    np.testing.assert_array_equal(f.tx.v, 0.0)
+    np.testing.assert_array_equal(f.P[TX0:, TX0:], 0.0)
+    assert f.drift_rot_var > 0.0 and f.drift_cov(f.fixture.p) is not None
+    f.freeze_motion = False
+    f.end_outage()
+    v = f.noise.tx_v_reacquire_m_s
+    np.testing.assert_allclose(f.P[TX0 + 6 : TX0 + 9, TX0 + 6 : TX0 + 9], np.eye(3) * v * v)
+    assert f.drift_rot_var == 0.0 and f.drift_cov(f.fixture.p) is None

@@ -1,11 +1,14 @@
 """Does the "uncertainty above limit" flag go up when the true error does?
 
-For each full outage and component: `t_cross`, the first pose in the
-outage whose true error exceeds the component's accuracy limit (position
-error above `pos_m`, or orientation error above `rot_rad`, the two limits
-the estimator's flag tests its predicted RMS errors against), and `t_flag`,
-the first pose in [outage start, outage end + tolerance] published with
-`accuracy_ok == False`. Outcomes:
+For each full outage and component: `t_cross`, the first pose in
+[outage start, outage end + tolerance] whose true error exceeds the
+component's accuracy limit (position error above `pos_m`, or orientation
+error above `rot_rad`, the two limits the estimator's flag tests its
+predicted RMS errors against), and `t_flag`, the first pose in the same
+window published with `accuracy_ok == False`. One window for both: an error
+that crosses while the laser is being reacquired is the outage's doing, and
+a flag raised for it is no false alarm (nor is a missing one excused).
+Outcomes:
 
 - `hit`: the error crossed and the flag was up no later than `tolerance_s`
   after it (a flag ahead of the crossing is a hit: conservative, not wrong);
@@ -76,10 +79,10 @@ def flag_cases(
     t = series.t_s
     cases = []
     for o in outages:
-        inside = (t >= o.start_s) & (t < o.end_s)
-        crossed = np.flatnonzero(inside & over)
+        window = (t >= o.start_s) & (t <= o.end_s + tolerance_s)
+        crossed = np.flatnonzero(window & over)
         t_cross = float(t[crossed[0]]) if crossed.size else None
-        flagged = np.flatnonzero((t >= o.start_s) & (t <= o.end_s + tolerance_s) & raised)
+        flagged = np.flatnonzero(window & raised)
         t_flag = float(t[flagged[0]]) if flagged.size else None
         if t_cross is None:
             outcome = "quiet" if t_flag is None else "false-alarm"

@@ -279,7 +279,10 @@ def object_predict(
             tx_moving = min(1.0, speed2 / q[Q_T_SPEED] ** 2)
         m = tx_moving
         decay_t = math.exp(-dt / q[Q_T_W_TAU])
-        v_decay = math.exp(-dt / q[Q_T_V_TAU_OUT]) if freeze else 1.0
+        v_decay = 1.0
+        if freeze:  # coming to rest, at once if it was already still
+            tau_v = q[Q_T_V_TAU_OUT] * m
+            v_decay = math.exp(-dt / tau_v) if tau_v > 0.0 else 0.0
         step_t = exp3(tw[0] * dt, tw[1] * dt, tw[2] * dt)
         tR[:, :] = mul3(step_t, tR)
         for i in range(3):
@@ -288,6 +291,11 @@ def object_predict(
             tv[i] *= v_decay
         qa_t = q[Q_T_ACC_STILL] + m * (q[Q_T_ACC_MOV] - q[Q_T_ACC_STILL])
         qw_t = q[Q_T_ANG_STILL] + m * (q[Q_T_ANG_MOV] - q[Q_T_ANG_STILL])
+        if freeze:
+            # in an outage nothing tells the transmitter's motion from the head's bending: in
+            # P it would soak the bend up; the bounded drift (outside P) widens the poses
+            qa_t = 0.0
+            qw_t = 0.0
         _fill_body(F, Q, TX0, step_t, dt, decay_t, v_decay, qa_t, qw_t)
     P[:, :] = _sandwich(F, P, Q, DIM)
     return tx_moving

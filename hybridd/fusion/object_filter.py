@@ -76,17 +76,24 @@ class ProcessNoise:
     fixture_w_tau_s: float = 0.2  # angular velocity relaxation time constants
     tx_w_tau_s: float = 0.1
     # in an outage the transmitter is taken to come to rest (the seed paper's assumption):
-    # its velocity, estimated from noisy readings, must not be extrapolated for seconds
+    # its velocity, estimated from noisy readings, must not be extrapolated for seconds;
+    # the time constant is scaled by the motion class (a transmitter already still stops at
+    # once: the few cm/s left over from slowing down would carry it mm away)
     tx_v_tau_outage_s: float = 0.3
+    # ... and once the laser is back its velocity is open again (the worker may walk off:
+    # a velocity the outage has pinned to zero would keep it from following), per axis
+    tx_v_reacquire_m_s: float = 0.1
     fixture_jerk: float = 400.0  # (m/s^3)^2 / Hz, drives the fixture's acceleration
     fixture_angjerk: float = 4000.0  # (rad/s^3)^2 / Hz
     fixture_acc_tau_s: float = 0.3  # acceleration correlation time, laser in sight
     fixture_acc_tau_outage_s: float = 0.03
     # ... and to drift, in an outage, within bounds (a bending worker's lower back moves
-    # up to ~15 mm and 3 degrees): the uncertainty grows quickly, then saturates
-    tx_drift_pos_m: float = 0.003  # per axis
-    tx_drift_rot_rad: float = math.radians(0.6)  # per axis
-    tx_drift_tau_s: float = 0.4
+    # up to ~15 mm and 3 degrees, over the bend): the uncertainty grows over a second or
+    # so, then saturates; in an outage this is the transmitter's only uncertainty growth
+    # (its process noise is not applied there, see `_bounded_drift`)
+    tx_drift_pos_m: float = 0.005  # per axis
+    tx_drift_rot_rad: float = math.radians(1.0)  # per axis
+    tx_drift_tau_s: float = 1.0
 
 
 @dataclass(slots=True)
@@ -251,7 +258,9 @@ class ObjectFilter:
         Kept apart from P: nothing in an outage can tell this drift from the
         head's own motion, so it must not steer the estimate (in P it would
         let the transmitter soak up the head's bending); it only widens the
-        covariance every published pose carries (`drift_cov`).
+        covariance every published pose carries (`drift_cov`). For the same
+        reason the transmitter's process noise is off in an outage: this is
+        its only uncertainty growth there.
         """
         n = self.noise
         k = min(1.0, 2.0 * dt / n.tx_drift_tau_s)
@@ -260,6 +269,11 @@ class ObjectFilter:
 
     def end_outage(self) -> None:
         """The laser sees the fixture again: the drift is measured, not guessed, from now on."""
+        if self.drift_rot_var > 0.0 and self._has_tx:  # the end of an outage
+            self.P[T_V, :] = 0.0
+            self.P[:, T_V] = 0.0
+            self.P[T_V, T_V] = np.eye(3) * self.noise.tx_v_reacquire_m_s**2
+            self.version += 1
         self.drift_rot_var = 0.0
         self.drift_pos_var = 0.0
 
