@@ -21,11 +21,16 @@ from typing import Literal
 Vec3 = tuple[float, float, float]
 QuatWXYZ = tuple[float, float, float, float]
 
+# HOT_PATH_NOTE: the records made for every reading (MagneticRecord, LaserCycle and its
+# TransponderFix) are values that nothing changes after the decoder made them, but they
+# are not declared frozen: a frozen dataclass's __init__ sets each field through
+# object.__setattr__, 0.6 us a record against 0.15, some 3 % of a replay's time.
+
 
 # ---------------------------------------------------------------- magnetic
 
 
-@dataclass(frozen=True, slots=True)
+@dataclass(slots=True)  # values, not frozen: see HOT_PATH_NOTE
 class MagneticRecord:
     """One receiver's reading from an Ascension-style magnetic tracker.
 
@@ -62,7 +67,7 @@ class ExamineReply:
 TransponderStatus = Literal["V", "A", "B", "N"]
 
 
-@dataclass(frozen=True, slots=True)
+@dataclass(slots=True)  # values, not frozen: see HOT_PATH_NOTE
 class TransponderFix:
     """One position transponder in one laser cycle.
 
@@ -76,7 +81,7 @@ class TransponderFix:
     pos_m: Vec3 | None
 
 
-@dataclass(frozen=True, slots=True)
+@dataclass(slots=True)  # values, not frozen: see HOT_PATH_NOTE
 class LaserCycle:
     """One LBT-1 measurement cycle (`$LBPOS`).
 

@@ -303,7 +303,8 @@ def test_standalone_records_carry_the_configured_address():
 @pytest.mark.parametrize("button", [False, True], ids=["nobutton", "button"])
 @pytest.mark.parametrize("scale", [36, 72, 144])
 def test_encode_decode_round_trip(fmt, group, button, scale):
-    rng = np.random.default_rng(hash((fmt, group, button, scale)) % 2**32)
+    # a seed per case that is the same in every run (hash() of a str or enum is salted)
+    rng = np.random.default_rng([int(fmt), group, button, scale])
     layout = Layout(fmt, group, button, (1, 7, 30, 126) if group else (4,), scale)
     full_m = scale * INCH_M
     n = 300

@@ -21,7 +21,7 @@ Source = Literal["laser", "bridged", "magnetic-only", "stale"]
 COV_LAYOUT = "rot_world_rad(3),pos_world_m(3)"
 
 
-@dataclass(frozen=True, slots=True)
+@dataclass(slots=True)  # a value; not frozen for speed, as hybridd.records explains
 class LaserObservation:
     """One laser cycle: the PTs seen by both beacons, in the world frame."""
 
@@ -31,7 +31,7 @@ class LaserObservation:
     seen: int = 0  # how many of the object's PTs the controller reported at all (V, A, B)
 
 
-@dataclass(frozen=True, slots=True)
+@dataclass(slots=True)  # a value; not frozen for speed, as hybridd.records explains
 class MagneticObservation:
     """One receiver reading: `T_transmitter_rx` as rotation matrix and position."""
 
