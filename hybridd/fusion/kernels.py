@@ -647,9 +647,18 @@ def component_world(P, tR, tp, tv, tw, dt_tx, qa, qw, R, p, v, w, Pc, dt_c, acce
     v_wc[1] = tv[1] + tw[2] * lever[0] - tw[0] * lever[2] + bv[1]
     v_wc[2] = tv[2] + tw[0] * lever[1] - tw[1] * lever[0] + bv[2]
     w_wc = tw + bw
-    J = np.eye(6)
-    _skew_into(J, 3, 0, lever, -1.0)
-    cov = J @ Ppose @ J.T
+    # cov = J Ppose J^T, J = [[I, 0], [A, I]] with A = -[lever]x: rows 3-5 gain A times
+    # rows 0-2, then columns 3-5 gain columns 0-2 times A^T (no 6x6 products)
+    A = np.zeros((3, 3))
+    _skew_into(A, 0, 0, lever, -1.0)
+    cov = Ppose.copy()
+    for i in range(3):
+        for j in range(6):
+            cov[3 + i, j] += A[i, 0] * Ppose[0, j] + A[i, 1] * Ppose[1, j] + A[i, 2] * Ppose[2, j]
+    for i in range(6):
+        c0, c1, c2 = cov[i, 0], cov[i, 1], cov[i, 2]
+        for j in range(3):
+            cov[i, 3 + j] += c0 * A[j, 0] + c1 * A[j, 1] + c2 * A[j, 2]
     for i in range(3):
         cov[i, i] += var_rot
         cov[3 + i, 3 + i] += var_pos
