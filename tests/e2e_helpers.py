@@ -12,7 +12,7 @@ import json
 import socket
 import sys
 import time
-from collections.abc import Callable
+from collections.abc import AsyncIterator, Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -48,6 +48,40 @@ async def until(predicate: Callable[[], bool], timeout_s: float, what: str) -> f
             raise AssertionError(f"timed out after {timeout_s} s waiting for {what}")
         await asyncio.sleep(0.01)
     return time.monotonic() - t0
+
+
+@contextlib.asynccontextmanager
+async def hybridd_run(
+    log_path: Path, *args: str, env: dict[str, str] | None = None
+) -> AsyncIterator[asyncio.subprocess.Process]:
+    """`hybridd run ARGS` as a child process, its output in `log_path`; killed on the way
+    out if the test has not stopped it (a failure half way)."""
+    with open(log_path, "wb") as log:
+        daemon = await asyncio.create_subprocess_exec(
+            sys.executable, "-m", "hybridd", "run", *args, env=env, stdout=log, stderr=log
+        )
+        try:
+            yield daemon
+        finally:
+            if daemon.returncode is None:
+                daemon.kill()
+                await daemon.wait()
+
+
+def notify_socket(path: Path) -> socket.socket:
+    """A datagram socket bound at `path`, as systemd binds NOTIFY_SOCKET."""
+    s = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
+    s.bind(str(path))
+    s.setblocking(False)
+    return s
+
+
+def drain(sock: socket.socket, into: list[str]) -> list[str]:
+    """Every sd_notify line waiting on `sock`, appended to `into`."""
+    with contextlib.suppress(BlockingIOError):
+        while True:
+            into.extend(sock.recv(4096).decode().split("\n"))
+    return into
 
 
 @dataclass

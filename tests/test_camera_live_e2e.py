@@ -16,6 +16,7 @@ session replays bit for bit, camera included.
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import itertools
 import json
 import signal
@@ -27,7 +28,7 @@ import numpy as np
 import pytest
 import uvloop
 import zenoh
-from e2e_helpers import free_tcp_port, loopback_session, start_simulator, until
+from e2e_helpers import free_tcp_port, hybridd_run, loopback_session, start_simulator, until
 from scipy.spatial.transform import Rotation
 from test_camera_live import write_camera_file
 
@@ -110,11 +111,12 @@ def test_a_camera_on_the_fixture_is_published_and_answers_pose_at(tmp_path):
         doc = emulated_config(sim.ports, listen=[endpoint], camera_calibration="camera.toml")
         cfg_path.write_text(dumps(doc))
         probe = Probe(endpoint)
-        log = open(tmp_path / "daemon.log", "wb")  # noqa: SIM115
-        daemon = await asyncio.create_subprocess_exec(
-            sys.executable, "-m", "hybridd", "run", "--config", str(cfg_path),
-            "--record", str(capture), stdout=log, stderr=log,
-        )  # fmt: skip
+        running = contextlib.AsyncExitStack()
+        daemon = await running.enter_async_context(
+            hybridd_run(
+                tmp_path / "daemon.log", "--config", str(cfg_path), "--record", str(capture)
+            )
+        )
         out: dict = {}
         try:
             await until(
@@ -151,11 +153,8 @@ def test_a_camera_on_the_fixture_is_published_and_answers_pose_at(tmp_path):
             daemon.send_signal(signal.SIGTERM)
             out["rc"] = await asyncio.wait_for(daemon.wait(), 10)
         finally:
-            if daemon.returncode is None:
-                daemon.kill()
-                await daemon.wait()
+            await running.aclose()  # the daemon killed if the test failed before stopping it
             probe.session.close()
-            log.close()
             await sim.stop()
         return out
 

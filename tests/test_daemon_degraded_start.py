@@ -12,14 +12,13 @@ STATUS=, keeps retrying the port, and reports it streaming once it is back.
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import os
 import signal
-import sys
 
 import pytest
 import uvloop
-from e2e_helpers import free_tcp_port, start_simulator, until
-from test_daemon_e2e import drain, notify_socket
+from e2e_helpers import drain, free_tcp_port, hybridd_run, notify_socket, start_simulator, until
 
 from hybridd.config.emulated import emulated_config
 from hybridd.config.toml_out import dumps
@@ -43,11 +42,10 @@ def test_ready_without_an_unplugged_tracker_then_it_joins(tmp_path):
         messages: list[str] = []
         asyncio.get_running_loop().add_reader(notify.fileno(), drain, notify, messages)
         env = {**os.environ, "NOTIFY_SOCKET": str(tmp_path / "notify")}
-        log = open(tmp_path / "daemon.log", "wb")  # noqa: SIM115
-        daemon = await asyncio.create_subprocess_exec(
-            sys.executable, "-m", "hybridd", "run", "--config", str(cfg_path),
-            env=env, stdout=log, stderr=log,
-        )  # fmt: skip
+        running = contextlib.AsyncExitStack()
+        daemon = await running.enter_async_context(
+            hybridd_run(tmp_path / "daemon.log", "--config", str(cfg_path), env=env)
+        )
         out: dict = {}
         try:
             await until(lambda: "READY=1" in messages, 30, "READY=1")
@@ -65,12 +63,9 @@ def test_ready_without_an_unplugged_tracker_then_it_joins(tmp_path):
             daemon.send_signal(signal.SIGTERM)
             out["rc"] = await asyncio.wait_for(daemon.wait(), 10)
         finally:
-            if daemon.returncode is None:
-                daemon.kill()
-                await daemon.wait()
+            await running.aclose()  # the daemon killed if the test failed before stopping it
             asyncio.get_running_loop().remove_reader(notify.fileno())
             notify.close()
-            log.close()
             await sim.stop()
         return out
 

@@ -19,7 +19,6 @@ import itertools
 import json
 import os
 import signal
-import socket
 import sys
 import threading
 import time
@@ -29,7 +28,15 @@ import numpy as np
 import pytest
 import uvloop
 import zenoh
-from e2e_helpers import free_tcp_port, loopback_session, start_simulator, until
+from e2e_helpers import (
+    drain,
+    free_tcp_port,
+    hybridd_run,
+    loopback_session,
+    notify_socket,
+    start_simulator,
+    until,
+)
 
 from hybridd.config.emulated import emulated_config
 from hybridd.config.toml_out import dumps
@@ -98,20 +105,6 @@ class Probe:
         self.session.close()
 
 
-def notify_socket(path: Path) -> socket.socket:
-    s = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
-    s.bind(str(path))
-    s.setblocking(False)
-    return s
-
-
-def drain(sock: socket.socket, into: list[str]) -> list[str]:
-    with contextlib.suppress(BlockingIOError):
-        while True:
-            into.extend(sock.recv(4096).decode().split("\n"))
-    return into
-
-
 def t0_ns_of(truth_path: Path) -> int:
     with open(truth_path) as fh:
         return int(json.loads(fh.readline())["t0_ns"])
@@ -137,12 +130,11 @@ def test_daemon_end_to_end(tmp_path):
         messages: list[str] = []  # read as they come: a datagram queue holds only ~10
         asyncio.get_running_loop().add_reader(notify.fileno(), drain, notify, messages)
         env = {**os.environ, "NOTIFY_SOCKET": str(tmp_path / "notify"), "WATCHDOG_USEC": "600000"}
-        log = open(tmp_path / "daemon.log", "wb")  # noqa: SIM115
         probe = Probe(endpoint)
-        daemon = await asyncio.create_subprocess_exec(
-            sys.executable, "-m", "hybridd", "run", "--config", str(cfg_path),
-            env=env, stdout=log, stderr=log,
-        )  # fmt: skip
+        running = contextlib.AsyncExitStack()
+        daemon = await running.enter_async_context(
+            hybridd_run(tmp_path / "daemon.log", "--config", str(cfg_path), env=env)
+        )
         out: dict = {}
         try:
             await until(lambda: "READY=1" in messages, 30, "READY=1")
@@ -217,13 +209,10 @@ def test_daemon_end_to_end(tmp_path):
             out["notify"] = messages
             out["t0_ns"] = t0_ns_of(sim.truth_path)
         finally:
-            if daemon.returncode is None:
-                daemon.kill()
-                await daemon.wait()
+            await running.aclose()  # the daemon killed if the test failed before stopping it
             probe.close()
             asyncio.get_running_loop().remove_reader(notify.fileno())
             notify.close()
-            log.close()
             await sim.stop()
         return out
 
