@@ -24,7 +24,7 @@ QuatWXYZ = tuple[float, float, float, float]
 # HOT_PATH_NOTE: the records made for every reading (MagneticRecord, LaserCycle and its
 # TransponderFix) are values that nothing changes after the decoder made them, but they
 # are not declared frozen: a frozen dataclass's __init__ sets each field through
-# object.__setattr__, 0.6 us a record against 0.15, some 3 % of a replay's time.
+# object.__setattr__, 0.6 us a record against 0.15, 4-5 % of a replay's time.
 
 
 # ---------------------------------------------------------------- magnetic

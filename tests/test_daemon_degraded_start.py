@@ -51,6 +51,10 @@ def test_ready_without_an_unplugged_tracker_then_it_joins(tmp_path):
             await until(lambda: "READY=1" in messages, 30, "READY=1")
             i = messages.index("READY=1")
             out["ready_status"] = messages[i + 1] if i + 1 < len(messages) else ""
+            # the periodic STATUS= keeps saying so while the tracker is away
+            await until(lambda: any(m.startswith("STATUS=") for m in messages[i + 2 :]), 5,
+                        "a STATUS= after READY=1")  # fmt: skip
+            out["later_status"] = next(m for m in messages[i + 2 :] if m.startswith("STATUS="))
             await sim.command("replug magnetic")
             n_before = len(messages)
             await until(
@@ -75,5 +79,6 @@ def test_ready_without_an_unplugged_tracker_then_it_joins(tmp_path):
     status = out["ready_status"]
     assert status.startswith("STATUS=degraded (ports not streaming: worker1/magnetic"), status
     assert "ports streaming 1/2" in status, status
+    assert out["later_status"].startswith("STATUS=degraded (ports not streaming"), out
     assert "without everything" in daemon_log and "worker1/magnetic" in daemon_log
     assert out["rc"] == 0

@@ -232,3 +232,15 @@ def test_an_outage_holds_a_still_transmitter_and_reopens_its_velocity_after():
     v = f.noise.tx_v_reacquire_m_s
     np.testing.assert_allclose(f.P[TX0 + 6 : TX0 + 9, TX0 + 6 : TX0 + 9], np.eye(3) * v * v)
     assert f.drift_rot_var == 0.0 and f.drift_cov(f.fixture.p) is None
+
+
+def test_an_innovation_covariance_that_is_not_one_skips_the_update_instead_of_nan():
+    """A P spoilt by rounding (here: negative definite) must not poison the state."""
+    P = -np.eye(DIM)
+    H = np.zeros((3, DIM))
+    H[:, 3:6] = np.eye(3)
+    before = P.copy()
+    dx = kernels.kalman_update(P, H, np.ones(3), np.eye(3) * 1e-6, False)
+    np.testing.assert_array_equal(dx, 0.0)
+    np.testing.assert_array_equal(P, before)
+    assert kernels._quad3(P, 3, np.ones(3), 0, 1e-6) == math.inf  # outside every gate

@@ -157,42 +157,40 @@ class Daemon:
             doc = self.status(sample_cpu=True)
             self.output.put_status(_json(doc))
             if self.ready:
-                self.notifier.status(summary(doc))
+                self.notifier.status(self._status_line(doc))
 
     async def _ready(self) -> None:
         """READY=1 once every port streams and every object has a pose out, or at the latest
         after `[service] ready_timeout_s` with what runs by then: a tracker left unplugged
         over a restart must not keep every other worker untracked (systemd would kill a
         service that never gets ready, over and over); its port keeps being retried."""
-        objects = [o.name for o in self.cfg.object]
         deadline_s = time.monotonic() + self.cfg.service.ready_timeout_s
-        while True:
-            idle = [n for n, p in self.ports.items() if p.stats.state != "streaming"]
-            with_pose = {o for (o, _), cs in self.components.items() if cs.seq > 0}
-            dark = [o for o in objects if o not in with_pose]
-            if not idle and not dark:
-                break
-            if time.monotonic() >= deadline_s:
-                break
+        while (missing := self._missing()) and time.monotonic() < deadline_s:
             await asyncio.sleep(0.05)
         self.ready = True
-        line = summary(self.status())
-        if idle or dark:
-            missing = "; ".join(
-                part
-                for part in (
-                    f"ports not streaming: {', '.join(idle)}" if idle else "",
-                    f"objects without a pose: {', '.join(dark)}" if dark else "",
-                )
-                if part
-            )
+        if missing:
             log.warning("ready after %.0f s without everything: %s (retrying)",
                         self.cfg.service.ready_timeout_s, missing)  # fmt: skip
-            line = f"degraded ({missing}); {line}"
         else:
             log.info("ready: every port streams, every object has a pose out")
-        self.notifier.ready(line)
+        self.notifier.ready(self._status_line(self.status()))
         self._kick.set()
+
+    def _missing(self) -> str:
+        """What keeps the site from running whole: ports not streaming, objects without a
+        pose out ("" when nothing)."""
+        idle = [n for n, p in self.ports.items() if p.stats.state != "streaming"]
+        with_pose = {o for (o, _), cs in self.components.items() if cs.seq > 0}
+        dark = [o.name for o in self.cfg.object if o.name not in with_pose]
+        parts = [f"ports not streaming: {', '.join(idle)}"] if idle else []
+        parts += [f"objects without a pose: {', '.join(dark)}"] if dark else []
+        return "; ".join(parts)
+
+    def _status_line(self, doc: dict[str, object]) -> str:
+        """STATUS= for `systemctl status`: the summary, marked degraded while anything is
+        missing."""
+        missing = self._missing()
+        return f"degraded ({missing}); {summary(doc)}" if missing else summary(doc)
 
     async def _watchdog(self) -> None:
         interval_s = watchdog_interval_s()

@@ -443,7 +443,10 @@ class ObjectEstimator:
         return [self._estimate(name, obs.t_ns, R, p, v, w, cov, fresh=True)]
 
     def _tx_psds(self) -> tuple[float, float]:
-        """The transmitter's (acceleration, angular acceleration) PSDs at its motion class now."""
+        """The transmitter's (acceleration, angular acceleration) PSDs at its motion class now
+        (none in an outage, where its bounded drift stands for its motion)."""
+        if self.filter.freeze_motion:
+            return 0.0, 0.0
         n, m = self.filter.noise, self.filter.tx_moving
         return (
             n.tx_accel_still + m * (n.tx_accel_moving - n.tx_accel_still),

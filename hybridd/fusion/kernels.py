@@ -360,6 +360,9 @@ def _gain_update(P: np.ndarray, HP: np.ndarray, S: np.ndarray, y: np.ndarray) ->
 
     Through S's lower Cholesky factor L: with W = L^-1 H P the correction
     is W^T W and dx = W^T L^-1 y (no explicit inverse; row operations only).
+    An S that is not positive definite (a P that rounding has spoilt) cannot
+    be a measurement's covariance: the update is skipped (P untouched, dx
+    zero) rather than turning the state into NaN.
     """
     m, n = HP.shape
     L = np.zeros((m, m))
@@ -367,6 +370,8 @@ def _gain_update(P: np.ndarray, HP: np.ndarray, S: np.ndarray, y: np.ndarray) ->
         d = S[j, j]
         for k in range(j):
             d -= L[j, k] * L[j, k]
+        if not d > 0.0:  # also NaN
+            return np.zeros(n)
         L[j, j] = math.sqrt(d)
         for i in range(j + 1, m):
             a = S[i, j]
@@ -431,6 +436,8 @@ def _quad3(S: np.ndarray, r0: int, y: np.ndarray, y0: int, extra: float) -> floa
     A, B, C = d * f - e * e, c * e - b * f, b * e - c * d
     D, E, F = a * f - c * c, b * c - a * e, a * d - b * b
     det = a * A + b * B + c * C
+    if not det > 0.0:  # not positive definite (or NaN): outside every gate
+        return math.inf
     u, v, w = y[y0], y[y0 + 1], y[y0 + 2]
     return (A * u * u + D * v * v + F * w * w + 2.0 * (B * u * v + C * u * w + E * v * w)) / det
 
@@ -501,6 +508,8 @@ def refrx_gate(HPH, y, var_r, var_p, robust):
     d2_pos = _quad3(HPH, 3, y, 3, var_p)
     worst = max(d2_rot, d2_pos)
     inflation = 1.0
+    if not math.isfinite(worst):  # an innovation covariance that is not one: no update
+        return False, d2_rot, d2_pos, inflation
     if worst > CHI2_3_999:
         if not robust:
             return False, d2_rot, d2_pos, inflation

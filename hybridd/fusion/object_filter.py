@@ -268,7 +268,13 @@ class ObjectFilter:
         self.drift_pos_var += k * (n.tx_drift_pos_m**2 - self.drift_pos_var)
 
     def end_outage(self) -> None:
-        """The laser sees the fixture again: the drift is measured, not guessed, from now on."""
+        """The laser sees the fixture again: the drift is measured, not guessed, from now on.
+
+        After an outage (any gap in the laser longer than `laser_fresh_ns` that
+        the filter predicted across) the transmitter's velocity is open again
+        (`tx_v_reacquire_m_s`, its cross-covariances dropped): the outage held
+        it at rest, and the worker may walk off.
+        """
         if self.drift_rot_var > 0.0 and self._has_tx:  # the end of an outage
             self.P[T_V, :] = 0.0
             self.P[:, T_V] = 0.0
