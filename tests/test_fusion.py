@@ -203,6 +203,20 @@ def test_laser_is_reacquired_after_the_10_s_outage(long_session):
     assert np.median(err_mm) < 3.0
 
 
+def test_stats_count_every_observation_once_late_or_not(long_session):
+    """Most laser cycles arrive late and are applied through the history: they count as
+    cycles (and an outage's end as a reacquisition) once, not again when replayed."""
+    tracker = make_tracker(long_session.header)
+    replay(long_session, tracker)
+    (est,) = tracker.estimators.values()
+    cycles = sum(e["type"] == "laser" for e in long_session.capture.truth)
+    st = est.stats
+    assert st.replayed > 0.3 * cycles  # most cycles did go through the history
+    assert abs(st.laser_cycles - cycles) <= 0.01 * cycles, (st.laser_cycles, cycles)
+    outages = Scenario(seconds=92.0, seed=1).outages
+    assert st.reacquisitions == len(outages), (st.reacquisitions, outages)
+
+
 def test_config_for_the_emulated_site_names_the_hands(long_session):
     cfg = estimator_config_for_truth(long_session.header)
     assert cfg.components == {2: "left_hand", 3: "right_hand"}

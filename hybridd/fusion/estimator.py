@@ -178,7 +178,7 @@ class ObjectEstimator:
             return self._component(obs)
         if self.filter.initialised and obs.t_ns < self.filter.t_ns:
             return self._late(obs)
-        out = self._apply(obs, publish=True)
+        out = self._apply(obs, publish=True, count=True)
         self._remember(obs)
         return out
 
@@ -200,11 +200,13 @@ class ObjectEstimator:
 
     # ------------------------------------------------------------ object filter
 
-    def _apply(self, obs: Observation, publish: bool) -> list[PoseEstimate]:
+    def _apply(self, obs: Observation, publish: bool, count: bool) -> list[PoseEstimate]:
+        """`publish`: return the poses it gives; `count`: its first application (counted in
+        the stats), not a replay of the history."""
         self.filter.freeze_motion = self.source_at(obs.t_ns)[0] != "laser"
         if isinstance(obs, LaserObservation):
-            return self._laser(obs, publish)
-        return self._reference(obs, publish)
+            return self._laser(obs, publish, count)
+        return self._reference(obs, publish, count)
 
     def _remember(self, obs: Observation) -> None:
         """Keep the state after `obs`, for a later-arriving, earlier observation to go before."""
@@ -214,12 +216,15 @@ class ObjectEstimator:
             self.history.popleft()
 
     def _snapshot(self) -> tuple:
-        """The object filter's state and the gait prior's, as after the last observation."""
+        """The object filter's state, the gait prior's and the laser's last sightings (which
+        decide, for a replayed observation, whether it falls in an outage), as after the
+        last observation."""
         gait = (self._gait_prior.copy(), self._gait_learnt, self._gait_v, self._gait_t)
-        return self.filter.snapshot(), (*gait, self._gait_dt)
+        seen = (self.last_laser_ns, self.last_full_fix_ns)
+        return self.filter.snapshot(), (*gait, self._gait_dt), seen
 
     def _restore(self, snap: tuple) -> None:
-        filt, (prior, learnt, v, t, dt) = snap
+        filt, (prior, learnt, v, t, dt), (self.last_laser_ns, self.last_full_fix_ns) = snap
         self.filter.restore(filt)
         self._gait_prior[:] = prior
         self._gait_learnt, self._gait_v, self._gait_t, self._gait_dt = learnt, v, t, dt
@@ -234,10 +239,10 @@ class ObjectEstimator:
                 return []
             k = len(entries)
         self._restore(entries[k - 1].snap)
-        self._apply(obs, publish=False)
+        self._apply(obs, publish=False, count=True)  # new, though not published by itself
         rebuilt = [*entries[:k], _Entry(obs.t_ns, obs, self._snapshot())]
         for e in entries[k:]:
-            self._apply(e.obs, publish=False)
+            self._apply(e.obs, publish=False, count=False)
             rebuilt.append(_Entry(e.t_ns, e.obs, self._snapshot()))
             self.stats.replayed += 1
         self.history = deque(rebuilt)
@@ -247,9 +252,9 @@ class ObjectEstimator:
             out.append(self._head_estimate(self.filter.t_ns))
         return out
 
-    def _laser(self, obs: LaserObservation, publish: bool) -> list[PoseEstimate]:
+    def _laser(self, obs: LaserObservation, publish: bool, count: bool) -> list[PoseEstimate]:
         cfg = self.config
-        self.stats.laser_cycles += publish
+        self.stats.laser_cycles += count
         rows, idx, s = self._pt_set(obs.pt_ids)
         if not len(idx):
             return []
@@ -272,7 +277,7 @@ class ObjectEstimator:
             absent = (
                 self.last_laser_ns is None or obs.t_ns - self.last_laser_ns > cfg.reacquire_after_ns
             )
-            self.stats.reacquisitions += publish and absent
+            self.stats.reacquisitions += count and absent
             f.laser_points(s, pts, cfg.laser_sigma_m, gate=False)
             self.last_full_fix_ns = obs.t_ns
             self._laser_only(obs.t_ns, s, pts)
@@ -281,7 +286,7 @@ class ObjectEstimator:
             return []  # three PTs that do not fit the fixture: a reflection or a moved PT
         else:
             n_accepted = int(f.laser_points(s, pts, cfg.laser_sigma_m, gate=True).sum())
-            self.stats.laser_pts_rejected += len(idx) - n_accepted
+            self.stats.laser_pts_rejected += (len(idx) - n_accepted) * count
         if n_accepted:
             self.last_laser_ns = obs.t_ns
             f.end_outage()
@@ -337,7 +342,9 @@ class ObjectEstimator:
             return None
         return fix.T_beacon_fixture[:3, :3], fix.T_beacon_fixture[:3, 3], fix.cov_beacon()
 
-    def _reference(self, obs: MagneticObservation, publish: bool) -> list[PoseEstimate]:
+    def _reference(
+        self, obs: MagneticObservation, publish: bool, count: bool
+    ) -> list[PoseEstimate]:
         f = self.filter
         if f.fixture is None:
             return []
@@ -350,7 +357,7 @@ class ObjectEstimator:
         if self.config.gait_prior:
             self._gait(obs.t_ns)
         gate = f.refrx(obs.R_tx_rx, obs.p_tx_rx_m, sig_p, sig_r, robust=True)
-        if publish:
+        if count:
             st = self.stats
             st.refrx_readings += 1
             st.refrx_downweighted += gate.inflation > 1.0
