@@ -34,7 +34,7 @@ from typing import NamedTuple
 from hybridd.config.specs import CameraSpec
 from hybridd.fusion.pose_history import OutsideHistoryError, PoseHistory
 from hybridd.output.keys import Keys
-from hybridd.output.payload import Encoding, encode, message_of
+from hybridd.output.payload import Encoding, encode_pose
 
 
 class Reply(NamedTuple):
@@ -122,7 +122,8 @@ class PoseAt:
                 st.refused += 1
                 out.append(self._error(key, str(exc), t_ns, h))
                 continue
-            msg = message_of(c.mount.apply(fixture), self.keys.site, 0, self.utc_offset_ns)
+            camera = c.mount.apply(fixture)
+            payload = encode_pose(camera, self.keys.site, 0, self.utc_offset_ns, self.encoding)
             st.answered += 1
-            out.append(Reply(key, encode(msg, self.encoding), True))
+            out.append(Reply(key, payload, True))
         return out

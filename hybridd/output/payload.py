@@ -88,23 +88,59 @@ class PoseMessage:
 
     def to_dict(self) -> dict[str, object]:
         # by hand: dataclasses.asdict deep-copies every list, a third of the encoding's time
-        return {
-            "v": self.v,
-            "site": self.site,
-            "object": self.object,
-            "component": self.component,
-            "seq": self.seq,
-            "t_mono_ns": self.t_mono_ns,
-            "t_utc_ns": self.t_utc_ns,
-            "pos_m": self.pos_m,
-            "quat_wxyz": self.quat_wxyz,
-            "vel_m_s": self.vel_m_s,
-            "angvel_rad_s": self.angvel_rad_s,
-            "cov": self.cov,
-            "source": self.source,
-            "bridged_ms": self.bridged_ms,
-            "accuracy_ok": self.accuracy_ok,
-        }
+        return _document(
+            self.v, self.site, self.object, self.component, self.seq, self.t_mono_ns,
+            self.t_utc_ns, self.pos_m, self.quat_wxyz, self.vel_m_s, self.angvel_rad_s,
+            self.cov, self.source, self.bridged_ms, self.accuracy_ok,
+        )  # fmt: skip
+
+
+def _document(
+    v: int, site: str, obj: str, component: str, seq: int, t_mono_ns: int, t_utc_ns: int,
+    pos_m: list[float], quat_wxyz: list[float], vel_m_s: list[float],
+    angvel_rad_s: list[float], cov: list[float], source: str, bridged_ms: float | None,
+    accuracy_ok: bool,
+) -> dict[str, object]:  # fmt: skip
+    """The JSON payload's document: the one place its keys and their order are written."""
+    return {
+        "v": v,
+        "site": site,
+        "object": obj,
+        "component": component,
+        "seq": seq,
+        "t_mono_ns": t_mono_ns,
+        "t_utc_ns": t_utc_ns,
+        "pos_m": pos_m,
+        "quat_wxyz": quat_wxyz,
+        "vel_m_s": vel_m_s,
+        "angvel_rad_s": angvel_rad_s,
+        "cov": cov,
+        "source": source,
+        "bridged_ms": bridged_ms,
+        "accuracy_ok": accuracy_ok,
+    }
+
+
+def _binary(
+    source: str, accuracy_ok: bool, seq: int, t_mono_ns: int, t_utc_ns: int,
+    pos_m: list[float], quat_wxyz: list[float], vel_m_s: list[float],
+    angvel_rad_s: list[float], bridged_ms: float | None, cov_6x6: np.ndarray,
+) -> bytes:  # fmt: skip
+    """The binary payload: the one place its layout (`BINARY`) is filled."""
+    return BINARY.pack(
+        VERSION,
+        _SOURCE_CODE[source],
+        1 if accuracy_ok else 0,
+        seq,
+        t_mono_ns,
+        t_utc_ns,
+        *pos_m,
+        *quat_wxyz,
+        *vel_m_s,
+        *angvel_rad_s,
+        math.nan if bridged_ms is None else bridged_ms,
+        *cov_6x6[_TRIU].tolist(),
+    )
 
 
 def quat_wxyz_from_matrix(R: np.ndarray) -> list[float]:
@@ -156,32 +192,15 @@ def message_of(p: PoseEstimate, site: str, seq: int, utc_offset_ns: int) -> Pose
     )
 
 
-def encode_json(m: PoseMessage) -> bytes:
-    """Compact JSON by orjson: 1 µs against json's 30 (the floats' text is the cost), and
-    a NaN or an infinity written as null, valid JSON, where json would write NaN."""
-    return orjson.dumps(m.to_dict())
-
-
-def encode_binary(m: PoseMessage) -> bytes:
-    cov = np.asarray(m.cov, float).reshape(6, 6)[_TRIU]
-    return BINARY.pack(
-        VERSION,
-        _SOURCE_CODE[m.source],
-        1 if m.accuracy_ok else 0,
-        m.seq,
-        m.t_mono_ns,
-        m.t_utc_ns,
-        *m.pos_m,
-        *m.quat_wxyz,
-        *m.vel_m_s,
-        *m.angvel_rad_s,
-        math.nan if m.bridged_ms is None else m.bridged_ms,
-        *cov.tolist(),
-    )
-
-
 def encode(m: PoseMessage, encoding: Encoding) -> bytes:
-    return encode_json(m) if encoding == "json" else encode_binary(m)
+    """JSON is compact, by orjson: 1 µs against json's 30 (the floats' text is the cost),
+    and a NaN or an infinity written as null, valid JSON, where json would write NaN."""
+    if encoding == "json":
+        return orjson.dumps(m.to_dict())
+    return _binary(
+        m.source, m.accuracy_ok, m.seq, m.t_mono_ns, m.t_utc_ns, m.pos_m, m.quat_wxyz,
+        m.vel_m_s, m.angvel_rad_s, m.bridged_ms, np.asarray(m.cov, float).reshape(6, 6),
+    )  # fmt: skip
 
 
 def encode_pose(
@@ -191,41 +210,19 @@ def encode_pose(
     estimate straight: the publisher's path, once per pose, where building the message
     and then its dict cost a third of the encoding (8.0 against 5.9 µs for JSON)."""
     t_mono_ns = int(p.t_ns)
-    bridged_ms = p.bridged_ms
+    t_utc_ns = t_mono_ns + utc_offset_ns
+    bridged_ms = None if math.isinf(p.bridged_ms) else float(p.bridged_ms)
+    pos_m, quat = p.p_world_m.tolist(), quat_wxyz_from_matrix(p.R_world)
+    vel, angvel = p.v_world_m_s.tolist(), p.w_world_rad_s.tolist()
+    ok = bool(p.accuracy_ok)
     if encoding == "json":
-        return orjson.dumps(
-            {  # the keys in PoseMessage.to_dict()'s order
-                "v": VERSION,
-                "site": site,
-                "object": p.object,
-                "component": p.component,
-                "seq": seq,
-                "t_mono_ns": t_mono_ns,
-                "t_utc_ns": t_mono_ns + utc_offset_ns,
-                "pos_m": p.p_world_m.tolist(),
-                "quat_wxyz": quat_wxyz_from_matrix(p.R_world),
-                "vel_m_s": p.v_world_m_s.tolist(),
-                "angvel_rad_s": p.w_world_rad_s.tolist(),
-                "cov": p.cov.ravel().tolist(),
-                "source": p.source,
-                "bridged_ms": None if math.isinf(bridged_ms) else float(bridged_ms),
-                "accuracy_ok": bool(p.accuracy_ok),
-            }
-        )
-    return BINARY.pack(
-        VERSION,
-        _SOURCE_CODE[p.source],
-        1 if p.accuracy_ok else 0,
-        seq,
-        t_mono_ns,
-        t_mono_ns + utc_offset_ns,
-        *p.p_world_m.tolist(),
-        *quat_wxyz_from_matrix(p.R_world),
-        *p.v_world_m_s.tolist(),
-        *p.w_world_rad_s.tolist(),
-        math.nan if math.isinf(bridged_ms) else float(bridged_ms),
-        *p.cov[_TRIU].tolist(),
-    )
+        doc = _document(
+            VERSION, site, p.object, p.component, seq, t_mono_ns, t_utc_ns, pos_m, quat,
+            vel, angvel, p.cov.ravel().tolist(), p.source, bridged_ms, ok,
+        )  # fmt: skip
+        return orjson.dumps(doc)
+    return _binary(p.source, ok, seq, t_mono_ns, t_utc_ns, pos_m, quat, vel, angvel,
+                   bridged_ms, p.cov)  # fmt: skip
 
 
 def decode(payload: bytes, key: str = "") -> PoseMessage:
