@@ -484,11 +484,6 @@ class ObjectEstimator:
             self.config.head_name, t_ns, body.R, body.p, body.v, body.w, cov, fresh=True
         )
 
-    def _limit_of(self, name: str) -> tuple[float, float]:
-        lim = self.config.limits.get(name, _DEFAULT_LIMIT)
-        self._limit_var[name] = (lim.pos_m**2, lim.rot_rad**2)
-        return self._limit_var[name]
-
     def _estimate(
         self,
         name: str,
@@ -506,7 +501,7 @@ class ObjectEstimator:
             drift = self.filter.drift_cov(p)
             if drift is not None:
                 cov = cov + drift
-        pos_var, rot_var = self._limit_var.get(name) or self._limit_of(name)
+        pos_var, rot_var = self._limit_var[name]
         d = cov.diagonal().tolist()
         ok = d[3] + d[4] + d[5] <= pos_var and d[0] + d[1] + d[2] <= rot_var
         return PoseEstimate(

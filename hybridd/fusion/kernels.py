@@ -218,9 +218,9 @@ def _sandwich(F: np.ndarray, P: np.ndarray, Q: np.ndarray, k: int) -> np.ndarray
     products at the filter's 30 states.
     """
     n = F.shape[0]
-    cols = np.empty((n, n), dtype=np.int64)
-    count = np.zeros(n, dtype=np.int64)
-    for i in range(n):
+    cols = np.empty((k, n), dtype=np.int64)  # only the first k rows of F take part
+    count = np.zeros(k, dtype=np.int64)
+    for i in range(k):
         for j in range(n):
             if F[i, j] != 0.0:
                 cols[i, count[i]] = j
