@@ -10,6 +10,7 @@ import asyncio
 import contextlib
 import json
 import socket
+import subprocess
 import sys
 import time
 from collections.abc import AsyncIterator, Callable
@@ -66,6 +67,16 @@ async def hybridd_run(
             if daemon.returncode is None:
                 daemon.kill()
                 await daemon.wait()
+
+
+def replay_checked(capture: Path, out: Path) -> tuple[subprocess.CompletedProcess, list[dict]]:
+    """`hybridd replay CAPTURE --check --out OUT` as a child process: it and the poses it
+    wrote (one JSON document a line)."""
+    proc = subprocess.run(
+        [sys.executable, "-m", "hybridd", "replay", str(capture), "--check", "--out", str(out)],
+        capture_output=True, text=True, timeout=120,
+    )  # fmt: skip
+    return proc, [json.loads(x) for x in out.read_text().splitlines()] if out.exists() else []
 
 
 def notify_socket(path: Path) -> socket.socket:

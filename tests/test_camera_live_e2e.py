@@ -28,7 +28,14 @@ import numpy as np
 import pytest
 import uvloop
 import zenoh
-from e2e_helpers import free_tcp_port, hybridd_run, loopback_session, start_simulator, until
+from e2e_helpers import (
+    free_tcp_port,
+    hybridd_run,
+    loopback_session,
+    replay_checked,
+    start_simulator,
+    until,
+)
 from scipy.spatial.transform import Rotation
 from test_camera_live import write_camera_file
 
@@ -222,14 +229,9 @@ def test_a_camera_on_the_fixture_is_published_and_answers_pose_at(tmp_path):
     assert out["state"]["poses"]["worker1"]["camera"]["component"] == "camera"
 
     # the recorded session replays bit for bit, camera poses included
-    replay = subprocess.run(
-        [sys.executable, "-m", "hybridd", "replay", str(capture), "--check",
-         "--out", str(tmp_path / "poses.jsonl")],
-        capture_output=True, text=True, timeout=120,
-    )  # fmt: skip
+    replay, lines = replay_checked(capture, tmp_path / "poses.jsonl")
     assert replay.returncode == 0, replay.stderr
     assert " 0 different" in replay.stderr
-    lines = [json.loads(x) for x in (tmp_path / "poses.jsonl").read_text().splitlines()]
     assert {p["component"] for p in lines} == {"head", "left_hand", "right_hand", "camera"}
 
 

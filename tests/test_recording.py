@@ -3,14 +3,13 @@
 from __future__ import annotations
 
 import asyncio
-import json
 import signal
 import subprocess
 import sys
 from pathlib import Path
 
 import uvloop
-from e2e_helpers import free_tcp_port, start_simulator, until
+from e2e_helpers import free_tcp_port, replay_checked, start_simulator, until
 
 from hybridd.config.emulated import emulated_config
 from hybridd.config.toml_out import dumps
@@ -56,14 +55,9 @@ def test_replay_of_a_recorded_session_gives_the_live_poses(tmp_path):
     assert "[site]" in header["config"]
     kinds = [e["type"] for e in events]
     assert kinds.count("pose") > 1000 and kinds.count("laser") > 100
-    out = subprocess.run(
-        [sys.executable, "-m", "hybridd", "replay", str(capture), "--check",
-         "--out", str(tmp_path / "poses.jsonl")],
-        capture_output=True, text=True, timeout=120,
-    )  # fmt: skip
+    out, poses = replay_checked(capture, tmp_path / "poses.jsonl")
     assert out.returncode == 0, out.stderr
     assert " 0 different" in out.stderr
-    poses = [json.loads(x) for x in (tmp_path / "poses.jsonl").read_text().splitlines()]
     assert len(poses) == kinds.count("pose")
     assert {p["component"] for p in poses} == {"head", "left_hand", "right_hand"}
     # another estimator on the same records, for comparison
