@@ -98,11 +98,10 @@ def print_table(runs: Sequence[SeedRun]) -> None:
                 )
                 first = label if (g == "head" and q == 0) else ""
                 print(f"{first:11s}{g if q == 0 else '':7s}{unit:11s}{cells}")
-    fp = np.concatenate([d for r in runs for d, _ in r.floor.values()])
-    fr = np.concatenate([d for r in runs for _, d in r.floor.values()])
+    fp, fr = hands_distortion(runs)
     print(
         f"(floor for hands with the laser visible: their readings' static distortion, "
-        f"RMS {np.sqrt(np.mean(fp**2)):.2f} mm / {np.sqrt(np.mean(fr**2)):.3f} deg, "
+        f"RMS {fp:.2f} mm / {fr:.3f} deg, "
         "which no estimator can see; the oracle's readings are free of it)"
     )
     tp, tr = phase_stats(runs, TX_TRUTH, "hands", "visible")
@@ -124,6 +123,24 @@ def print_table(runs: Sequence[SeedRun]) -> None:
         f"{a_r.rms:.3f} deg (n {a_p.n}), between epochs {b_p.rms:.2f} mm / {b_r.rms:.3f} deg "
         f"(n {b_p.n}))"
     )
+    fl = head_floor(runs)
+    print(
+        f"(head floor, laser visible: a constant-acceleration Kalman filter on the laser alone, "
+        f"tuned with the truth, at hybridd's head stamps with the cycles that had arrived "
+        f"{fl['latency'][0]:.2f} mm / {fl['latency'][1]:.3f} deg; had the laser no latency "
+        f"{fl['none'][0]:.2f} mm / {fl['none'][1]:.3f} deg; hybridd on the same stamps "
+        f"{fl['hybridd'][0]:.2f} mm / {fl['hybridd'][1]:.3f} deg (n {fl['n']}))"
+    )
+    ps = partial_split(runs)
+    print(
+        "(hybridd head, partial occlusion: "
+        + ", ".join(
+            f"{k} PT{'s' if k > 1 else ''} in sight {p:.2f} mm / {r:.3f} deg (n {n})"
+            for k, (p, r, n) in sorted(ps["by_pts"].items())
+        )
+        + f"; with one PT the rotation about it is pinned only by the transmitter's "
+        f"orientation relative to its walk, whose sway there is {ps['sway_deg']:.3f} deg RMS)"
+    )
     n = {p: phase_stats(runs, "hybridd", "head", p)[0].n for p in ("visible", "partial")}
     n_end = sum(e.pos_mm.size for e in ends(runs, "hybridd", "head"))
     print(
@@ -131,6 +148,55 @@ def print_table(runs: Sequence[SeedRun]) -> None:
         f"outage-end windows {n_end}; 'reacquire' = first 100 ms after any PT was hidden; "
         "oracle and paper use eq. (6) during partial occlusions, where the worker walks)"
     )
+
+
+def hands_distortion(runs: Sequence[SeedRun]) -> tuple[float, float]:
+    """RMS (mm, deg) of the hands' static distortion at their visible-laser poses."""
+    fp = np.concatenate([d for r in runs for d, _ in r.floor.values()])
+    fr = np.concatenate([d for r in runs for _, d in r.floor.values()])
+    return float(np.sqrt(np.mean(fp**2))), float(np.sqrt(np.mean(fr**2)))
+
+
+def head_floor(runs: Sequence[SeedRun]) -> dict:
+    """RMS (mm, deg) of the head's laser-only floor, with and without the laser's latency,
+    and of hybridd's head on the same visible stamps (the floor's first second left out)."""
+    rms = lambda v: float(np.sqrt(np.mean(v**2)))  # noqa: E731
+    out: dict = {}
+    for key in ("latency", "none"):
+        pos = np.concatenate([r.head_floor[key][0] for r in runs])
+        rot = np.concatenate([r.head_floor[key][1] for r in runs])
+        ok = np.isfinite(pos)
+        out[key] = (rms(pos[ok]), rms(rot[ok]))
+    hp, hr = [], []
+    for r in runs:
+        s = r.runs["hybridd"].series[r.head]
+        s = s.where(s.phase == "visible")
+        ok = np.isfinite(r.head_floor["none"][0])
+        hp.append(s.pos_mm[ok])
+        hr.append(s.rot_deg[ok])
+    out["hybridd"] = (rms(np.concatenate(hp)), rms(np.concatenate(hr)))
+    out["n"] = sum(len(v) for v in hp)
+    return out
+
+
+def partial_split(runs: Sequence[SeedRun]) -> dict:
+    """hybridd's head in partial occlusions by PTs in sight (RMS mm, deg, n), and the
+    transmitter's sway RMS (deg) where one PT is in sight."""
+    rms = lambda v: float(np.sqrt(np.mean(v**2))) if v.size else math.nan  # noqa: E731
+    pos, rot, pts, sway = [], [], [], []
+    for r in runs:
+        s = r.runs["hybridd"].series[r.head]
+        s = s.where(s.phase == "partial")
+        pos.append(s.pos_mm)
+        rot.append(s.rot_deg)
+        pts.append(r.partial_pts)
+        sway.append(r.partial_sway_deg)
+    pos, rot, pts, sway = (np.concatenate(v) for v in (pos, rot, pts, sway))
+    by_pts = {
+        int(k): (rms(pos[pts == k]), rms(rot[pts == k]), int(np.sum(pts == k)))
+        for k in np.unique(pts)
+    }
+    return {"by_pts": by_pts, "sway_deg": rms(sway[pts == 1])}
 
 
 def head_nees_values(runs: Sequence[SeedRun], mode: str, phase: str | None = None) -> np.ndarray:
@@ -192,11 +258,21 @@ def print_consistency(runs: Sequence[SeedRun]) -> None:
 def goals(runs: Sequence[SeedRun]) -> list[Goal]:
     out = []
     vis = {g: phase_stats(runs, "hybridd", g, "visible") for g in GROUPS}
+    fl = head_floor(runs)
+    hand_p, hand_r = hands_distortion(runs)
+    floors = {
+        ("hands", 0): f"; static distortion floor {hand_p:.2f}",
+        ("hands", 1): f"; static distortion floor {hand_r:.3f}",
+        ("head", 0): f"; laser-only floor {fl['latency'][0]:.2f}, {fl['none'][0]:.2f} unlagged",
+        ("head", 1): f"; laser-only floor {fl['latency'][1]:.3f}, {fl['none'][1]:.3f} unlagged",
+    }
     for g in GROUPS:
         gp, gr = VIS_GOAL[g]
         p, r = vis[g]
-        out.append(Goal(f"visible {g} pos", f"{p.rms:.2f} mm", f"<= {gp} mm", p.rms <= gp))
-        out.append(Goal(f"visible {g} rot", f"{r.rms:.3f} deg", f"<= {gr} deg", r.rms <= gr))
+        fp, fr = floors.get((g, 0), ""), floors.get((g, 1), "")
+        out.append(Goal(f"visible {g} pos", f"{p.rms:.2f} mm", f"<= {gp} mm{fp}", p.rms <= gp))
+        out.append(Goal(f"visible {g} rot", f"{r.rms:.3f} deg", f"<= {gr} deg{fr}", r.rms <= gr))
+    sway = f"; one-PT sway floor {partial_split(runs)['sway_deg']:.2f} deg"
     for g in GROUPS:
         p, r = phase_stats(runs, "hybridd", g, "partial")
         vp, vr = vis[g]
@@ -212,7 +288,7 @@ def goals(runs: Sequence[SeedRun]) -> list[Goal]:
             Goal(
                 f"partial {g} rot",
                 f"{r.rms:.3f} deg",
-                f"<= {PARTIAL_FACTOR:g} x {vr.rms:.3f}",
+                f"<= {PARTIAL_FACTOR:g} x {vr.rms:.3f}{sway if g == 'head' else ''}",
                 r.rms <= PARTIAL_FACTOR * vr.rms,
             )
         )

@@ -424,6 +424,12 @@ class Scenario:
             parts[f"rx{a}"] = seg_T[seg] @ T_seg_rx
         return parts
 
+    def heading_rad(self, t_s: np.ndarray) -> np.ndarray:
+        """The worker's walking direction at times `t_s` (N,), rad about world z (default
+        scenario only)."""
+        t = np.atleast_1d(np.asarray(t_s, float))
+        return self._path(self._arc_length(t))[1]
+
     def _calibration_body(self, t: np.ndarray) -> dict[str, np.ndarray]:
         rots, pos, windows = self._stations
         site = self.site

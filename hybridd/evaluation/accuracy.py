@@ -19,6 +19,7 @@ import numpy as np
 
 from hybridd.emulator.scenario import Outage
 from hybridd.evaluation.flags import FlagCase, flag_cases, flag_from_cov
+from hybridd.evaluation.floor import floor_errors, laser_fixes, publish_times
 from hybridd.evaluation.metrics import ErrorSeries, OutageEnd, errors_against_truth, outage_ends
 from hybridd.evaluation.oracle import oracle_estimates, true_transmitter_estimates
 from hybridd.evaluation.replay import (
@@ -27,7 +28,12 @@ from hybridd.evaluation.replay import (
     replay,
     tracker_for_truth,
 )
-from hybridd.evaluation.truth import scenario_for, scenario_s, static_distortion
+from hybridd.evaluation.truth import (
+    scenario_for,
+    scenario_s,
+    static_distortion,
+    transmitter_sway_rad,
+)
 from hybridd.fusion.estimator import AccuracyLimit
 
 MODES = ("hybridd", "paper", "hold", "oracle")
@@ -53,6 +59,14 @@ class SeedRun:
     capture_s: float
     floor: dict[str, tuple[np.ndarray, np.ndarray]]  # component: static distortion (mm, deg)
     laser_epochs_s: np.ndarray  # every laser cycle's epoch sent, scenario seconds
+    # the head's causal laser-only floor (`hybridd.evaluation.floor`) at the main mode's
+    # visible head poses: {"latency": ..., "none": ...} -> (pos mm, rot deg), NaN in its
+    # first second
+    head_floor: dict[str, tuple[np.ndarray, np.ndarray]]
+    # at the main mode's partial-occlusion head poses: how many PTs were in sight, and the
+    # transmitter's sway about its walking direction (deg, `truth.transmitter_sway_rad`)
+    partial_pts: np.ndarray
+    partial_sway_deg: np.ndarray
 
 
 def run_seed(
@@ -96,6 +110,17 @@ def run_seed(
         d_p, d_r = static_distortion(scenario, a, s.t_s[s.phase == "visible"])
         floor[n] = (1e3 * d_p, np.degrees(d_r))
     epochs = np.array([e["t_ns"] for e in session.capture.truth if e["type"] == "laser"])
+    head = runs[modes[0]].series[config.head_name]
+    stamps = head.t_s[head.phase == "visible"]
+    fixes = laser_fixes(session.capture.truth, header, scenario)
+    published = publish_times(stamps, session.capture.truth, header, config.reference_address)
+    head_floor = {}
+    for key, pub in (("latency", published), ("none", None)):
+        fe = floor_errors(fixes, scenario, stamps, pub)
+        head_floor[key] = (fe.pos_mm, fe.rot_deg)
+    t_partial = head.t_s[head.phase == "partial"]
+    partial_pts = np.sum(scenario.pt_status(t_partial) == "V", axis=1)
+    partial_sway = np.degrees(transmitter_sway_rad(scenario, t_partial))
     return SeedRun(
         seed,
         seconds,
@@ -107,6 +132,9 @@ def run_seed(
         capture_s,
         floor,
         scenario_s(epochs, header),
+        head_floor,
+        partial_pts,
+        partial_sway,
     )
 
 

@@ -9,6 +9,7 @@ the estimate's own time stamp: scenario seconds are
 from __future__ import annotations
 
 import numpy as np
+from scipy.spatial.transform import Rotation
 
 from hybridd.emulator.scenario import Scenario
 from hybridd.fusion.estimator import EstimatorConfig
@@ -54,3 +55,21 @@ def static_distortion(
     T_tx_rx = np.linalg.inv(parts["transmitter"]) @ T_world_rx
     d_p, d_r, _, _ = scenario.magnetic_errors(T_tx_rx, T_world_rx)
     return np.linalg.norm(d_p, axis=1), np.linalg.norm(d_r, axis=1)
+
+
+def transmitter_sway_rad(scenario: Scenario, t_s: np.ndarray) -> np.ndarray:
+    """How far the transmitter turns, at times `t_s`, from its mean orientation relative to
+    the walking direction (rad, (N,)).
+
+    A worker's lower back sways about the way they walk. With one PT in
+    sight, the fixture and the transmitter can turn together about it unseen,
+    and what pins their rotation is the transmitter's orientation relative to
+    its walk, known only up to this sway: it is the floor of that rotation
+    error for an estimator that does not model the gait's rhythm.
+    """
+    t = np.asarray(t_s, float)
+    if not t.size:
+        return np.zeros(0)
+    R_tx = Rotation.from_matrix(scenario.body(t)["transmitter"][:, :3, :3])
+    R_heading_tx = Rotation.from_euler("z", scenario.heading_rad(t)[:, None]).inv() * R_tx
+    return (R_heading_tx * R_heading_tx.mean().inv()).magnitude()

@@ -1,0 +1,204 @@
+"""The head's causal laser-only floor: what the laser alone allows between its epochs.
+
+Most head poses are published at reference readings, 11 to 33 ms after
+the newest laser epoch that has arrived: an LBT-1 sentence reaches the host
+about 12.5 ms after its epoch (2 ms of processing and 10.4 ms on the wire
+at 115200 baud), and a reference reading about 3.8 ms after its own
+measurement. Every such pose extrapolates the laser's last fix. This
+module measures how well a generic motion model can do that, to tell an
+estimator's shortfall from the sensors' and the motion's:
+
+a constant-acceleration Kalman filter per channel (position x y z, and
+the four quaternion components, renormalised), driven by white jerk, fed
+the very PT positions the controller sent (registered into fixture poses
+with the same registration the estimator uses), with the truth's
+knowledge of which cycles saw the whole fixture, tuned with the truth
+(the best of a sweep of jerk densities), and asked at the estimator's own
+head time stamps with only the laser cycles that had arrived by the time
+that pose was published. It runs "with latency" (the real arrival times)
+and "without" (each cycle usable from its own epoch), the second showing
+what is left of the shortfall if the laser had no latency at all.
+
+A floor for this kind of model, not for every estimator: a model that
+knew the gait's rhythm could extrapolate better. Written with numpy
+because every channel shares one covariance recursion (the noise and the
+intervals are the same), which filterpy's per-filter objects would repeat
+seven times; the recursion is the textbook one.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from hybridd.emulator.scenario import LASER_SIGMA_M, Scenario
+from hybridd.geometry.fixture import FixtureGeometry
+
+JERK_PSDS_POS = (10.0, 30.0, 100.0, 300.0, 1000.0)  # (m/s^3)^2/Hz
+JERK_PSDS_QUAT = (3.0, 10.0, 30.0, 100.0, 300.0, 1000.0, 3000.0, 10000.0)  # (1/s^3)^2/Hz
+WARMUP_FIXES = 45  # the filter's first second of fixes is its start, not its floor
+MATCH_S = 5e-4  # a pose stamp within this of a measurement's time is that measurement's
+
+
+@dataclass(frozen=True, slots=True)
+class LaserFixes:
+    """The laser cycles that saw the whole fixture: their epochs, arrivals and world poses."""
+
+    epoch_s: np.ndarray  # (N,) scenario seconds
+    arrival_s: np.ndarray  # (N,) the sentence's last byte on the host
+    p_world_m: np.ndarray  # (N, 3) the registered fixture origin
+    q_wxyz: np.ndarray  # (N, 4) its orientation, sign-continuous
+    rot_sigma_rad: float  # one cycle's orientation noise per axis (the fixture's mean)
+
+
+@dataclass(frozen=True, slots=True)
+class FloorErrors:
+    """The floor filter's errors at a set of query stamps (NaN in its first second)."""
+
+    pos_mm: np.ndarray
+    rot_deg: np.ndarray
+    jerk_pos: float  # the best density of the sweep
+    jerk_quat: float
+
+
+def laser_fixes(truth: Sequence[dict], header: dict, scenario: Scenario) -> LaserFixes:
+    """Register every fully seen cycle of a capture's truth log into a world fixture pose."""
+    t0 = int(header["t0_ns"])
+    n_pts = len(scenario.fixture_pts_m)
+    geo = FixtureGeometry(np.asarray(header["fixture_pts_m"], float), tuple(header["pt_ids"]))
+    T_world_beacon = np.asarray(header["T_world_beacon"], float)
+    epochs, arrivals, ps, qs = [], [], [], []
+    for e in truth:
+        if e.get("type") != "laser" or e["status"] != "V" * n_pts:
+            continue
+        pts = np.asarray(_floats(e["sent_pts_beacon_m"]), float).reshape(n_pts, 3)
+        T = T_world_beacon @ geo.register(pts, sigma_m=LASER_SIGMA_M).T_beacon_fixture
+        epochs.append((e["t_ns"] - t0) * 1e-9)
+        arrivals.append((e["t_write_ns"] - t0) * 1e-9)
+        ps.append(T[:3, 3])
+        qs.append(Rotation.from_matrix(T[:3, :3]).as_quat(scalar_first=True))
+    q = np.array(qs).reshape(-1, 4)
+    for k in range(1, len(q)):  # one hemisphere along the track
+        if q[k] @ q[k - 1] < 0:
+            q[k] = -q[k]
+    cov_rot = geo.covariance(sigma_m=LASER_SIGMA_M)[:3, :3]
+    return LaserFixes(
+        np.array(epochs),
+        np.array(arrivals),
+        np.array(ps).reshape(-1, 3),
+        q,
+        math.sqrt(np.trace(cov_rot) / 3.0),
+    )
+
+
+def publish_times(
+    stamps_s: np.ndarray, truth: Sequence[dict], header: dict, reference_address: int = 1
+) -> np.ndarray:
+    """When each head pose was published: the arrival of the reading or laser sentence it
+    was stamped at (its measurement within `MATCH_S`), else the stamp itself."""
+    t0 = int(header["t0_ns"])
+    meas, arr = [], []
+    for e in truth:
+        if e.get("type") == "laser" or (
+            e.get("type") == "magnetic" and int(e["address"]) == reference_address
+        ):
+            meas.append((e["t_ns"] - t0) * 1e-9)
+            arr.append((e["t_write_ns"] - t0) * 1e-9)
+    order = np.argsort(meas)
+    m, a = np.asarray(meas)[order], np.asarray(arr)[order]
+    k = np.clip(np.searchsorted(m, stamps_s), 1, len(m) - 1)
+    nearest = np.where(np.abs(stamps_s - m[k - 1]) <= np.abs(stamps_s - m[k]), k - 1, k)
+    found = np.abs(stamps_s - m[nearest]) <= MATCH_S
+    return np.where(found, a[nearest], stamps_s)
+
+
+def floor_errors(
+    fixes: LaserFixes,
+    scenario: Scenario,
+    stamps_s: np.ndarray,
+    published_s: np.ndarray | None,
+) -> FloorErrors:
+    """The floor filter's errors at `stamps_s`: each pose uses the fixes that had arrived
+    when it was published (`published_s`), or, given None, every fix up to its own stamp
+    (a laser without latency)."""
+    T_true = scenario.body(stamps_s)["fixture"]
+    if published_s is None:
+        j = np.searchsorted(fixes.epoch_s, stamps_s, side="right") - 1
+    else:
+        j = np.searchsorted(fixes.arrival_s, published_s, side="right") - 1
+    have = j >= WARMUP_FIXES
+    jj = np.maximum(j, 0)
+    dt = stamps_s - fixes.epoch_s[jj]
+    sig_p = LASER_SIGMA_M / math.sqrt(3.0)  # the circumcentre of three PTs, per axis
+    best_p = min((_rms(_pos_err(fixes, T_true, jj, dt, q, sig_p)[have]), q) for q in JERK_PSDS_POS)
+    best_q = min((_rms(_rot_err(fixes, T_true, jj, dt, q)[have]), q) for q in JERK_PSDS_QUAT)
+    pos = _pos_err(fixes, T_true, jj, dt, best_p[1], sig_p)
+    rot = _rot_err(fixes, T_true, jj, dt, best_q[1])
+    pos[~have] = np.nan
+    rot[~have] = np.nan
+    return FloorErrors(pos, rot, best_p[1], best_q[1])
+
+
+def _pos_err(fixes, T_true, jj, dt, q, sig) -> np.ndarray:
+    x = _ca_filter(fixes.epoch_s, fixes.p_world_m, q, sig)
+    p = _extrapolate(x[jj], dt)
+    return 1e3 * np.linalg.norm(p - T_true[:, :3, 3], axis=1)
+
+
+def _rot_err(fixes, T_true, jj, dt, q) -> np.ndarray:
+    # a small rotation theta moves each unit-quaternion component by about theta / 2
+    x = _ca_filter(fixes.epoch_s, fixes.q_wxyz, q, 0.5 * fixes.rot_sigma_rad)
+    quat = _extrapolate(x[jj], dt)
+    R_est = Rotation.from_quat(quat, scalar_first=True)
+    R_true = Rotation.from_matrix(T_true[:, :3, :3])
+    return np.degrees((R_true * R_est.inv()).magnitude())
+
+
+def _ca_filter(t_s: np.ndarray, z: np.ndarray, q: float, sigma: float) -> np.ndarray:
+    """Filtered [value, rate, acceleration] per channel after each measurement: (N, 3, C)."""
+    n, c = z.shape
+    out = np.empty((n, 3, c))
+    x = np.zeros((3, c))
+    x[0] = z[0]
+    P = np.diag([sigma**2, 1.0, 100.0])
+    r = sigma**2
+    out[0] = x
+    for k in range(1, n):
+        h = t_s[k] - t_s[k - 1]
+        F = np.array([[1.0, h, 0.5 * h * h], [0.0, 1.0, h], [0.0, 0.0, 1.0]])
+        Q = q * np.array(
+            [
+                [h**5 / 20, h**4 / 8, h**3 / 6],
+                [h**4 / 8, h**3 / 3, h**2 / 2],
+                [h**3 / 6, h**2 / 2, h],
+            ]
+        )
+        x = F @ x
+        P = F @ P @ F.T + Q
+        K = P[:, 0] / (P[0, 0] + r)
+        x = x + np.outer(K, z[k] - x[0])
+        P = P - np.outer(K, P[0])
+        out[k] = x
+    return out
+
+
+def _extrapolate(x: np.ndarray, dt: np.ndarray) -> np.ndarray:
+    """Each row's [value, rate, acceleration] (N, 3, C) carried `dt` (N,) ahead: (N, C)."""
+    d = dt[:, None]
+    return x[:, 0] + x[:, 1] * d + 0.5 * x[:, 2] * d * d
+
+
+def _rms(v: np.ndarray) -> float:
+    return float(np.sqrt(np.mean(v**2))) if v.size else math.nan
+
+
+def _floats(v: object) -> list[float]:
+    """A truth-log array: a list already, or its JSON text."""
+    if isinstance(v, str):
+        return json.loads(v)
+    return list(np.ravel(np.asarray(v, float)))

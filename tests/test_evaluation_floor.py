@@ -1,0 +1,72 @@
+"""The head's laser-only floor and the transmitter's sway (the accuracy benchmark's floors)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from hybridd.emulator.scenario import EVENT_STARTS_S, Scenario
+from hybridd.evaluation import floor
+from hybridd.evaluation.metrics import phases
+from hybridd.evaluation.replay import emulated_session
+from hybridd.evaluation.truth import scenario_for, transmitter_sway_rad
+
+
+def test_constant_acceleration_filter_extrapolates_a_parabola_exactly():
+    t = np.arange(0.0, 2.0, 0.022)
+    z = np.column_stack([0.3 + 1.2 * t - 0.5 * 2.0 * t**2, np.full_like(t, 1.7)])
+    x = floor._ca_filter(t, z, q=1.0, sigma=1e-7)
+    dt = np.full(10, 0.033)
+    got = floor._extrapolate(x[-10:], dt)
+    t_q = t[-10:] + dt
+    want = np.column_stack([0.3 + 1.2 * t_q - t_q**2, np.full_like(t_q, 1.7)])
+    np.testing.assert_allclose(got, want, atol=1e-6)
+
+
+@pytest.fixture(scope="module")
+def session():
+    return emulated_session(seconds=6.0, seed=2)
+
+
+def test_floor_uses_only_cycles_that_had_arrived(session):
+    sc = scenario_for(session.header)
+    fixes = floor.laser_fixes(session.capture.truth, session.header, sc)
+    # the cycles that saw the whole fixture (one partial occlusion hides about a second's),
+    # registered to the laser's noise
+    T = sc.body(fixes.epoch_s)["fixture"]
+    err_mm = 1e3 * np.linalg.norm(fixes.p_world_m - T[:, :3, 3], axis=1)
+    assert 200 < len(fixes.epoch_s) < 273
+    assert 0.1 < np.sqrt(np.mean(err_mm**2)) < 0.3
+    lag_ms = 1e3 * (fixes.arrival_s - fixes.epoch_s)
+    assert 11.0 < np.median(lag_ms) < 14.0  # 2 ms processing + ~10.4 ms on the wire
+    refrx = [e for e in session.capture.truth if e["type"] == "magnetic" and e["address"] == 1]
+    t0 = session.header["t0_ns"]
+    stamps = np.array([(e["t_ns"] - t0) * 1e-9 for e in refrx])
+    published = floor.publish_times(stamps, session.capture.truth, session.header)
+    np.testing.assert_allclose(
+        published, [(e["t_write_ns"] - t0) * 1e-9 for e in refrx], atol=1e-12
+    )
+    seen = phases(sc, stamps) == "visible"  # the laser sees it all, and has for 2 s
+    stamps, published = stamps[seen], published[seen]
+    lagged = floor.floor_errors(fixes, sc, stamps, published)
+    unlagged = floor.floor_errors(fixes, sc, stamps, None)
+    rms = lambda v: np.sqrt(np.nanmean(v**2))  # noqa: E731
+    # waiting for the sentence costs accuracy; both extrapolate, so both exceed one fix
+    assert rms(unlagged.pos_mm) < rms(lagged.pos_mm)
+    assert 0.25 < rms(unlagged.pos_mm) < 2.0
+    assert rms(lagged.pos_mm) < 3.0
+    assert rms(lagged.rot_deg) < 1.0
+    # its first second of fixes is left out, and nothing after it
+    warm = np.isnan(lagged.pos_mm)
+    np.testing.assert_array_equal(warm, np.isnan(lagged.rot_deg))
+    assert warm.any() and np.all(stamps[warm] < fixes.epoch_s[floor.WARMUP_FIXES] + 0.02)
+    assert not np.isnan(lagged.pos_mm[stamps > fixes.epoch_s[floor.WARMUP_FIXES] + 0.02]).any()
+
+
+def test_transmitter_sway_is_the_scenarios_pelvis_sway_while_walking():
+    sc = Scenario(seconds=30.0, seed=1)
+    t = np.arange(1.0, EVENT_STARTS_S[0] - 1.0, 0.005)  # walking at full speed
+    sway = transmitter_sway_rad(sc, t)
+    # the pelvis yaws 0.05 rad and rolls 0.03 rad, sinusoidally, about its walk
+    assert np.sqrt(np.mean(sway**2)) == pytest.approx(np.sqrt((0.05**2 + 0.03**2) / 2), rel=0.05)
+    assert transmitter_sway_rad(sc, np.zeros(0)).shape == (0,)
