@@ -13,6 +13,7 @@ accuracy flag's timing (`hybridd.evaluation.flags`). Goals (issue 4) are
 printed next to the figures, PASS or FAIL.
 
     .venv/bin/python bench/accuracy.py [--seeds 1 2 3] [--seconds 120] [--jobs 2]
+                                       [--laser-baud 460800]
 
 Defaults take about a minute on two cores (one worker process per seed).
 The last line is a one-line summary.
@@ -353,20 +354,29 @@ def main() -> None:
         default=PaperOptions().los_noise_scale,
         help="the paper scheme's measurement-noise sigma factor during a LOS violation",
     )
+    parser.add_argument(
+        "--laser-baud",
+        type=int,
+        default=115200,
+        choices=(115200, 230400, 460800),
+        help="the laser controller's line speed (a sentence's wire time is the head's lag)",
+    )
     args = parser.parse_args()
     options = {"paper": PaperOptions(los_noise_scale=args.paper_los_scale)}
+    job = (args.seconds, MODES, options, None, args.laser_baud)
     t0 = time.perf_counter()
     if args.jobs > 1 and len(args.seeds) > 1:
         with ProcessPoolExecutor(min(args.jobs, len(args.seeds))) as pool:
-            futures = [pool.submit(run_seed, s, args.seconds, MODES, options) for s in args.seeds]
+            futures = [pool.submit(run_seed, s, *job) for s in args.seeds]
             runs = [f.result() for f in futures]
     else:
-        runs = [run_seed(s, args.seconds, MODES, options) for s in args.seeds]
+        runs = [run_seed(s, *job) for s in args.seeds]
     wall = time.perf_counter() - t0
     seeds = " ".join(str(s) for s in args.seeds)
     print(
         f"default scenario, {args.seconds:g} s, seeds {seeds}; errors against the truth at each "
-        f"pose's time stamp; paper LOS noise scale {args.paper_los_scale:g}\n"
+        f"pose's time stamp; paper LOS noise scale {args.paper_los_scale:g}; laser at "
+        f"{args.laser_baud} baud\n"
     )
     print_table(runs)
     print_consistency(runs)

@@ -75,11 +75,13 @@ def run_seed(
     modes: Sequence[str] = MODES,
     options: dict[str, object] | None = None,
     overrides: dict[str, object] | None = None,
+    laser_baud: int = 115200,
 ) -> SeedRun:
     """Every mode on one emulated session; `options[mode]` goes to that baseline,
-    `overrides` replace fields of the `EstimatorConfig` (tuning experiments)."""
+    `overrides` replace fields of the `EstimatorConfig` (tuning experiments), `laser_baud`
+    is the controller's line speed (the default scenario's: 115200)."""
     t0 = time.perf_counter()
-    session = emulated_session(seconds=seconds, seed=seed)
+    session = emulated_session(seconds=seconds, seed=seed, laser_baud=laser_baud)
     capture_s = time.perf_counter() - t0
     header = session.header
     scenario = scenario_for(header)

@@ -127,8 +127,8 @@ def floor_errors(
     when it was published (`published_s`), or, given None, every fix up to its own stamp
     (a laser without latency)."""
     T_true = scenario.body(stamps_s)["fixture"]
-    if published_s is None:
-        j = np.searchsorted(fixes.epoch_s, stamps_s, side="right") - 1
+    if published_s is None:  # (a stamp at an epoch is the host's estimate of it: within MATCH_S)
+        j = np.searchsorted(fixes.epoch_s, stamps_s + MATCH_S, side="right") - 1
     else:
         j = np.searchsorted(fixes.arrival_s, published_s, side="right") - 1
     have = j >= WARMUP_FIXES

@@ -25,6 +25,7 @@ from hybridd.fusion.modes import ModeTracker
 from hybridd.fusion.observations import PoseEstimate
 from hybridd.fusion.tracker import LaserSpec, ObjectSpec, Tracker
 from hybridd.geometry.fixture import FixtureGeometry
+from hybridd.protocols.serial_line import byte_ns
 from hybridd.records import LaserCycle, MagneticRecord
 
 OBJECT = "worker"
@@ -40,18 +41,27 @@ class Session:
 
 
 def emulated_session(
-    seconds: float = 120.0, seed: int = 1, receivers: int = 3, scenario: str = "default"
+    seconds: float = 120.0,
+    seed: int = 1,
+    receivers: int = 3,
+    scenario: str = "default",
+    laser_baud: int = 115200,
+    magnetic_baud: int = 115200,
 ) -> Session:
     opts = ShopFloorOptions(
         scenario=scenario,
         seconds=seconds,
         seed=seed,  # type: ignore[arg-type]
         receivers=receivers,
+        laser_baud=laser_baud,
+        magnetic_baud=magnetic_baud,
     )
     addresses = tuple(range(1, receivers + 1))
     options = {
-        "laser": DriverOptions("lbt1"),
-        "magnetic": DriverOptions("ascension", addresses=addresses, settle_s=0.0),
+        "laser": DriverOptions("lbt1", baudrate=laser_baud),
+        "magnetic": DriverOptions(
+            "ascension", baudrate=magnetic_baud, addresses=addresses, settle_s=0.0
+        ),
     }
     drivers = {k: make_driver(o) for k, o in options.items()}
     cap = capture(
@@ -94,6 +104,7 @@ def tracker_for_truth(
         port="laser",
         T_world_beacon=np.array(header["T_world_beacon"]),
         latency_ns=int(header["laser"]["latency_ns"]),
+        byte_ns=byte_ns(int(header["laser"]["baud"])),
     )
     obj = ObjectSpec(
         name=OBJECT,
@@ -103,6 +114,7 @@ def tracker_for_truth(
         pt_ids=tuple(header["pt_ids"]),
         slot_ns=int(header["magnetic"]["slot_ns"]),
         latency_ns=int(header["magnetic"]["measure_to_slot_end_ns"]),
+        byte_ns=byte_ns(int(header["magnetic"]["baud"])),
     )
     if mode == "hybridd" and options is None:
         return Tracker([laser], [obj])
