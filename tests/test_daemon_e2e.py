@@ -255,6 +255,8 @@ def test_daemon_end_to_end(tmp_path):
     final = out["final_status"]
     assert final["queue"]["dropped"] == 0 and final["tracker"]["errors"] == 0
     assert final["ports"]["worker1/magnetic"]["reconnects"] >= 1
+    # the collector's pauses are reported (the start-up heap is frozen out of its way)
+    assert final["cpu"]["gc_collections"] >= 0 and final["cpu"]["gc_max_pause_ms"] >= 0.0
 
     assert out["rc"] == 0
     assert out["exit_s"] < 1.0, out["exit_s"]

@@ -33,6 +33,7 @@ import zenoh
 from hybridd.config.load import Loaded
 from hybridd.config.specs import plan
 from hybridd.daemon.cpu import CpuMeter
+from hybridd.daemon.gc_pauses import GcPauses, freeze_startup_heap
 from hybridd.daemon.pipeline import ComponentState, PosePipeline
 from hybridd.daemon.pose_at import PoseAt, Reply, histories_for
 from hybridd.daemon.publisher import PosePublisher
@@ -121,7 +122,8 @@ class Daemon:
         self.t_start_ns = time.monotonic_ns()
         self.ready = False
         self.cpu = CpuMeter()
-        self._cpu_last: dict[str, float] = self.cpu.sample()
+        self.gc = GcPauses()
+        self._cpu_last: dict[str, float] = {**self.cpu.sample(), **self.gc.sample()}
         self._kick = asyncio.Event()
         self.closed_cleanly = True
 
@@ -145,7 +147,7 @@ class Daemon:
 
     def status(self, *, sample_cpu: bool = False) -> dict[str, object]:
         if sample_cpu:
-            self._cpu_last = self.cpu.sample()
+            self._cpu_last = {**self.cpu.sample(), **self.gc.sample()}
         return status_document(self, time.monotonic_ns(), self._cpu_last)
 
     async def _status(self) -> None:
@@ -251,6 +253,10 @@ class Daemon:
                 self._latest_poses,
                 self._pose_at if self.plan.cameras else None,
             )
+            # the start-up heap out of the collector's way: a full collection of it would
+            # stall the loop for tens of ms (hybridd.daemon.gc_pauses)
+            log.info("start-up heap frozen: %d objects", freeze_startup_heap())
+            self.gc.start()
             self.notifier.status("starting the devices")
             async with asyncio.TaskGroup() as tg:
                 for name, port in self.ports.items():
@@ -264,6 +270,7 @@ class Daemon:
         except* _StopRequestedError:
             pass
         finally:
+            self.gc.stop()
             self.notifier.stopping()
             self.closed_cleanly = await self.output.close(CLOSE_TIMEOUT_S)
         return 0

@@ -18,7 +18,8 @@ Version 1, JSON:
      "queue": {"capacity", "depth", "max_depth", "enqueued", "dropped"},
      "output": {"published", "put_errors", "status_published", "queries", "query_errors",
                 "ros2_published"},
-     "cpu": {"process_s", "percent", "max_rss_mib"}}
+     "cpu": {"process_s", "percent", "max_rss_mib",
+             "gc_collections", "gc_max_pause_ms"}}   # since the previous status
 
 Port names are the laser names and `<object>/magnetic`. A camera is also
 one of its object's components (its publications); `cameras` (only for an
