@@ -3,8 +3,11 @@
 After start-up the process holds some 110 thousand long-lived objects
 (numpy, scipy, numba, Zenoh, pydantic and the configuration). Every
 oldest-generation collection traverses them all: about 35 ms on the
-shop-floor PC, during which no record is read and no pose is published,
-which is the tail of the daemon's latency. `freeze_startup_heap` moves them
+shop-floor PC, during which no record is read and no pose is published.
+Such collections are rare (the hot path allocates few objects the collector
+tracks: a 60 s replay of one worker triggers 35 young collections, 3 middle
+ones and no full one), so they touch the latency's far tail over hours, not
+its p99 over seconds; but each one is a 35 ms hole. `freeze_startup_heap` moves them
 into the collector's permanent generation once start-up is done (the
 documented use of `gc.freeze`), so a collection only looks at what the
 running daemon allocated since. The collector stays on: the running
