@@ -103,7 +103,7 @@ class ComponentFilter:
         reading, its noise PSDs), in one compiled call: (in gate, R, p, v, w, cov)."""
         assert self._started
         dt = (t_ns - self.t_ns) * 1e-9
-        ok, R, p, v, w, cov = kernels.component_reading_c(
+        ok, kin, cov = kernels.component_reading_c(
             self.c, self.Pc, dt, R_tx_rx, p_tx_rx, sig_p, sig_r, self.accel_psd,
             self.angacc_psd, P_object, x_object, dt_tx_s, tx_accel_psd, tx_angacc_psd,
         )  # fmt: skip
@@ -111,7 +111,7 @@ class ComponentFilter:
             self.t_ns = t_ns
         if not ok:
             self.downweighted += 1
-        return bool(ok), R, p, v, w, cov
+        return ok, *kernels.unpack_kinematics(kin), cov
 
     @property
     def pos_sigma_m(self) -> float:

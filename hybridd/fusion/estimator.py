@@ -504,16 +504,7 @@ class ObjectEstimator:
         pos_var, rot_var = self._limit_var[name]
         d = cov.diagonal().tolist()
         ok = d[3] + d[4] + d[5] <= pos_var and d[0] + d[1] + d[2] <= rot_var
-        return PoseEstimate(
-            object=self.name,
-            component=name,
-            t_ns=t_ns,
-            R_world=R if fresh else R.copy(),
-            p_world_m=p if fresh else p.copy(),
-            v_world_m_s=v if fresh else v.copy(),
-            w_world_rad_s=w if fresh else w.copy(),
-            cov=cov,
-            source=source,
-            bridged_ms=0.0 if source == "laser" else bridged_ms,
-            accuracy_ok=bool(ok),
-        )
+        if not fresh:
+            R, p, v, w = R.copy(), p.copy(), v.copy(), w.copy()
+        # positional: PoseEstimate's field order (keywords cost a third more, per pose)
+        return PoseEstimate(self.name, name, t_ns, R, p, v, w, cov, source, bridged_ms, ok)

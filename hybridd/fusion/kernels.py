@@ -768,9 +768,34 @@ def refrx_update(P, x, R_X, p_X, R_meas, p_meas, var_r, var_p, robust, consider)
 
 @_jit
 def fixture_at_x(P, x, dt, q, freeze):
-    """`fixture_at` on a state vector."""
+    """`fixture_at` on a state vector: (kinematics as `packed_kinematics`, 6x6 covariance)."""
     fR, fp, fv, fw, facc, falpha, _, _, _, _ = _object_views(x)
-    return fixture_at(P, fR, fp, fv, fw, facc, falpha, dt, q, freeze)
+    R, p, v, w, cov = fixture_at(P, fR, fp, fv, fw, facc, falpha, dt, q, freeze)
+    return packed_kinematics(R, p, v, w), cov
+
+
+@_jit
+def packed_kinematics(R, p, v, w) -> np.ndarray:
+    """R (rows 0-2), p, v, w (rows 3, 4, 5) copied into one (6, 3) array.
+
+    For the kernels that hand a pose back to Python: boxing each returned
+    array costs ~0.3 µs, more than the arithmetic of a component's pose, and
+    rows of one array are as good as four arrays to the caller
+    (`unpack_kinematics`).
+    """
+    kin = np.empty((6, 3))
+    for j in range(3):
+        for i in range(3):
+            kin[i, j] = R[i, j]
+        kin[3, j] = p[j]
+        kin[4, j] = v[j]
+        kin[5, j] = w[j]
+    return kin
+
+
+def unpack_kinematics(kin: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """(R 3x3, p, v, w) as views of a `packed_kinematics` array."""
+    return kin[:3], kin[3], kin[4], kin[5]
 
 
 @_jit
@@ -796,11 +821,12 @@ def component_world_c(P, x, dt_tx, qa, qw, c, Pc, dt_c, accel_psd, angacc_psd):
 def component_reading_c(c, Pc, dt, R_meas, p_meas, sig_p, sig_r, accel_psd, angacc_psd, P, x, dt_tx,
                         qa, qw):  # fmt: skip
     """`component_update_c`, then `component_world_c` at the reading's instant, in one call:
-    (in gate, R, p, v, w, cov). The body is at the reading after the update (or ahead of
-    it, for a reading older than the body), so it is not carried any further."""
+    (in gate, kinematics as `packed_kinematics`, cov). The body is at the reading after the
+    update (or ahead of it, for a reading older than the body), so it is not carried any
+    further."""
     ok = component_update_c(c, Pc, dt, R_meas, p_meas, sig_p, sig_r, accel_psd, angacc_psd)
     R, p, v, w, cov = component_world_c(P, x, dt_tx, qa, qw, c, Pc, 0.0, accel_psd, angacc_psd)
-    return ok, R, p, v, w, cov
+    return ok, packed_kinematics(R, p, v, w), cov
 
 
 @_jit

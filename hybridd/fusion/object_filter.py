@@ -377,8 +377,8 @@ class ObjectFilter:
         dt = (t_ns - self.t_ns) * 1e-9
         if dt <= 0:
             return f.copy(), self.P[:6, :6].copy()
-        R, p, v, w, cov = kernels.fixture_at_x(self.P, self.x, dt, self._q, self.freeze_motion)
-        return Body(R, p, v, w), cov
+        kin, cov = kernels.fixture_at_x(self.P, self.x, dt, self._q, self.freeze_motion)
+        return Body(*kernels.unpack_kinematics(kin)), cov
 
     def fixture_cov6(self) -> np.ndarray:
         """Fixture pose covariance, [rotation, position], world frame."""

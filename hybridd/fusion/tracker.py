@@ -76,10 +76,12 @@ class Tracker:
             self.laser_feeds[spec.port] = LaserFeed(
                 spec.T_world_beacon, LaserClock(spec.latency_ns, spec.byte_ns), served
             )
-        self.magnetic_feeds: dict[str, tuple[str, MagneticFeed]] = {}
+        # port -> (object, its feed, its estimator): one look-up per reading
+        self.magnetic_feeds: dict[str, tuple[str, MagneticFeed, ObjectEstimator]] = {}
         for o in objects:
             clock = SlotClock(o.addresses, o.slot_ns, o.latency_ns, o.byte_ns, o.record_bytes)
-            self.magnetic_feeds[o.magnetic_port] = (o.name, MagneticFeed(clock, o.addresses))
+            feed = MagneticFeed(clock, o.addresses)
+            self.magnetic_feeds[o.magnetic_port] = (o.name, feed, self.estimators[o.name])
         self.stats = TrackerStats(per_object={o.name: 0 for o in objects})
         self.mounts: dict[tuple[str, str], tuple[RigidMount, ...]] = {}
         for o in objects:
@@ -96,9 +98,17 @@ class Tracker:
             if entry is None:
                 stats.unknown_port += 1
                 return []
-            name, mfeed = entry
-            out = list(self.estimators[name].observe(mfeed.observation(record, maybe_lost)))
-        elif isinstance(record, LaserCycle):
+            name, mfeed, estimator = entry
+            out = estimator.observe(mfeed.observation(record, maybe_lost))  # a new list
+            if not out:
+                return out
+            if self.mounts:
+                out = self._with_mounts(out)
+            n = len(out)
+            stats.poses += n
+            stats.per_object[name] += n  # all of them poses of this object
+            return out
+        if isinstance(record, LaserCycle):  # one cycle can give poses of several objects
             feed = self.laser_feeds.get(port)
             if feed is None:
                 stats.unknown_port += 1
