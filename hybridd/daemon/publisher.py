@@ -13,6 +13,8 @@ sequence number the pose's `seq` + 1 (rmw_zenoh counts from 1).
 
 from __future__ import annotations
 
+import asyncio
+
 from hybridd.daemon.pipeline import ComponentState, PosePipeline
 from hybridd.fusion.observations import PoseEstimate
 from hybridd.output.payload import Encoding, encode_pose
@@ -56,10 +58,31 @@ class PosePublisher:
             cdr = pose_stamped_cdr(sec, nanosec, self.ros2_frame_id, msg.pos_m, (x, y, z, w))
             self.output.put_ros2(p.object, p.component, cdr, msg.seq + 1)
 
+    def drain(self) -> None:
+        """Publish every pose the pipeline has queued, oldest first."""
+        q = self.pipeline.queue
+        while q:
+            self.publish_one(q.popleft())
+
     async def run(self) -> None:
-        q, wake = self.pipeline.queue, self.pipeline.wake
-        while True:
-            await wake.wait()
-            wake.clear()
-            while q:
-                self.publish_one(q.popleft())
+        """Publish what the pipeline queues, until cancelled.
+
+        The pipeline calls the drain from the event loop after it queued poses
+        (`PosePipeline.consume`); this task owns it: an error in it ends the
+        task (as it would have ended a loop of its own), cancelling it stops it.
+        """
+        failed: asyncio.Future[None] = asyncio.get_running_loop().create_future()
+
+        def drain() -> None:
+            try:
+                self.drain()
+            except Exception as exc:  # a bug: the task ends with it
+                self.pipeline.consume(None)
+                if not failed.done():
+                    failed.set_exception(exc)
+
+        self.pipeline.consume(drain)
+        try:
+            await failed
+        finally:
+            self.pipeline.consume(None)
