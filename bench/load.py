@@ -269,6 +269,14 @@ def main() -> int:
         print(f"{k:>16}: {v:.3f}" if isinstance(v, float) else f"{k:>16}: {v}")
     lost = r["published"] - r["received"]
     ok = r["cpu_pct"] <= 70 and r["dropped"] == 0 and lost == 0 and not r["saturated"]
+    full = r["objects"] >= 50 and r["receivers"] >= 6  # the goal's load, or more
+    verdict = ("met" if ok else "NOT met") if full else f"{'within' if ok else 'NOT within'} it here"
+    g = r["rss_growth_mib_per_min"]
+    growth = (
+        f"{g:+.2f} MiB/min in the second half"
+        if np.isfinite(g)
+        else "growth: run 40 s or more to measure it"
+    )
     print(
         f"summary: {r['objects']} objects x {r['receivers']} receivers: "
         f"{r['records_s']:.0f} records/s -> {r['poses_s']:.0f} poses/s at {r['cpu_pct']:.0f} % "
@@ -277,8 +285,7 @@ def main() -> int:
         f"the queue, {lost} not received, "
         + ("could NOT keep up (stopped 2 s behind), " if r["saturated"] else "")
         + f"replay late by up to {r['max_late_ms']:.1f} ms, RSS {r['rss_start_mib']:.0f} -> "
-        f"{r['rss_end_mib']:.0f} MiB ({r['rss_growth_mib_per_min']:+.2f} MiB/min in the second "
-        f"half) (goal <= 70 %, no loss: {'met' if ok else 'NOT met'})"
+        f"{r['rss_end_mib']:.0f} MiB ({growth}) (goal 50 x 6 at <= 70 %, no loss: {verdict})"
     )
     return 0
 
