@@ -270,7 +270,10 @@ def main() -> int:
     lost = r["published"] - r["received"]
     ok = r["cpu_pct"] <= 70 and r["dropped"] == 0 and lost == 0 and not r["saturated"]
     full = r["objects"] >= 50 and r["receivers"] >= 6  # the goal's load, or more
-    verdict = ("met" if ok else "NOT met") if full else f"{'within' if ok else 'NOT within'} it here"
+    if full:
+        verdict = "met" if ok else "NOT met"
+    else:
+        verdict = "this load within it" if ok else "this load NOT within it"
     g = r["rss_growth_mib_per_min"]
     growth = (
         f"{g:+.2f} MiB/min in the second half"
