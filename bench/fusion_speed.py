@@ -69,7 +69,8 @@ def per_measurement(session: Session, mode: str) -> dict[str, np.ndarray]:
     cfg = estimator_config_for_truth(session.header)
     tracker = tracker_for_truth(session.header, cfg, mode)
     timed = {n: TimedEstimator(e, cfg.reference_address) for n, e in tracker.estimators.items()}
-    tracker.estimators = timed  # type: ignore[assignment]
+    for n, t in timed.items():
+        tracker.set_estimator(n, t)  # type: ignore[arg-type]
     replay(session, tracker)
     (t,) = timed.values()
     us = {k: np.array(v, float) / 1e3 for k, v in t.ns.items()}

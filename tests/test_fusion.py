@@ -217,6 +217,30 @@ def test_stats_count_every_observation_once_late_or_not(long_session):
     assert st.reacquisitions == len(outages), (st.reacquisitions, outages)
 
 
+def test_a_replaced_estimator_gets_every_record_of_its_object():
+    """What bench/fusion_speed.py relies on to time each observation."""
+    session = emulated_session(seconds=3.0, seed=4)
+    tracker = make_tracker(session.header)
+    (name, est) = next(iter(tracker.estimators.items()))
+    seen: list[type] = []
+
+    class Counting:
+        def observe(self, obs):
+            seen.append(type(obs))
+            return est.observe(obs)
+
+    tracker.set_estimator(name, Counting())  # type: ignore[arg-type]
+    poses = replay(session, tracker)
+    kinds = {"laser": 0, "magnetic": 0}
+    for e in session.capture.truth:
+        if e["type"] in kinds:
+            kinds[e["type"]] += 1
+    n_laser = sum(k.__name__ == "LaserObservation" for k in seen)
+    assert poses and len(seen) == n_laser + sum(k.__name__ == "MagneticObservation" for k in seen)
+    assert abs(n_laser - kinds["laser"]) <= 2  # the first cycles come before the start-up ends
+    assert kinds["magnetic"] - 5 <= len(seen) - n_laser <= kinds["magnetic"]
+
+
 def test_config_for_the_emulated_site_names_the_hands(long_session):
     cfg = estimator_config_for_truth(long_session.header)
     assert cfg.components == {2: "left_hand", 3: "right_hand"}

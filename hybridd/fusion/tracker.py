@@ -136,6 +136,14 @@ class Tracker:
                 out.append(m.apply(p))
         return out
 
+    def set_estimator(self, name: str, estimator: ObjectEstimator) -> None:
+        """Put `estimator` in place of object `name`'s (an instrumented one, in a benchmark)
+        everywhere records reach it."""
+        self.estimators[name] = estimator
+        for port, (obj, feed, _) in self.magnetic_feeds.items():
+            if obj == name:
+                self.magnetic_feeds[port] = (obj, feed, estimator)
+
     def reset_port(self, port: str) -> None:
         """The device on `port` was restarted: its clock mapping starts again."""
         if port in self.laser_feeds:

@@ -15,6 +15,18 @@ are allocated when first needed, 64 KiB each) keeps express puts from
 waiting, but non-express puts then meet less back-pressure, which is what
 makes Zenoh batch them: at 30 objects in bench/load.py `--no-express` it
 fell behind the replay where 2 kept up. So it is left to the site.
+
+Zenoh's low-latency transport (`transport/unicast/lowlatency`, with QoS
+off) is deliberately not offered, though it halves a put's CPU (measured
+side by side at 1000-12000 puts/s: 0.41-0.73 of the default, no wake-up of
+Zenoh's transmission thread): a put then writes the socket in the caller's
+thread, so a consumer that stalls blocks it, for seconds (a 3 s pause of the
+subscriber blocked one put 0.87 s; a 6 s pause, 3.8 s), and congestion
+control DROP does not help. Here the caller is the event loop: one hung
+avatar would stop every port's reading. And every peer must set it too, or
+the link falls back to the queued transport with QoS negotiated off, where
+express puts were lost by half or more. A site that controls every peer can
+still set it through `config_file`.
 """
 
 from __future__ import annotations
