@@ -1,9 +1,13 @@
 """Latency: the last byte of a magnetic record on the pty -> its pose at a subscriber.
 
-Two processes, all real: this one runs the emulated devices on
-pseudo-terminals (`ShopFloor`, as `hybridd simulate` does) and a Zenoh
-subscriber to the hand poses; `hybridd run` (the daemon, a Zenoh peer on
-tcp/127.0.0.1) reads the ptys. The magnetic link's writes are timed here as
+Three processes, all real: this one runs the emulated devices on
+pseudo-terminals (`ShopFloor`, as `hybridd simulate` does); `hybridd run`
+(the daemon, a Zenoh peer on tcp/127.0.0.1) reads the ptys; a child process
+subscribes to the hand poses and stamps their arrival. The subscriber has a
+process (and an interpreter lock) of its own: sharing this one's, its
+callbacks waited for the emulator's Python, which put milliseconds into the
+p99 of "Zenoh" that were the benchmark's own (measured side by side: p99
+3.0-3.4 ms in the emulator's process). The magnetic link's writes are timed here as
 they happen (the emulator schedules a record for when its last byte leaves
 the line; its event loop writes it up to a timer tick later, which is not
 the daemon's latency). Each hand pose comes from exactly one hand record: it
@@ -17,10 +21,15 @@ and that record to the first write at or after its scheduled time.
     hybridd     = end to end - Zenoh: pty read, decode, clock mapping, estimator,
                   payload, the event loop
 
+`--realtime` runs the daemon and the subscriber with the round-robin
+real-time policy (SCHED_RR, priority 10), as the shipped systemd unit runs
+the daemon: on this shared 2-core machine most of the p99 is otherwise a
+woken thread waiting for a time slice behind the emulator and each other.
+
 Goals (issue 5): hybridd's added latency <= 0.2 ms p50 and 0.5 ms p99; end to end
 <= 1 ms p99. The last line is a one-line summary.
 
-    .venv/bin/python bench/latency.py [--seconds 10] [--encoding json|binary]
+    .venv/bin/python bench/latency.py [--seconds 10] [--encoding json|binary] [--realtime]
 """
 
 from __future__ import annotations
@@ -32,15 +41,14 @@ import json
 import os
 import signal
 import socket
+import subprocess
 import sys
 import tempfile
-import threading
 import time
 from pathlib import Path
 
 import numpy as np
 import uvloop
-import zenoh
 
 from hybridd.config.emulated import emulated_config
 from hybridd.config.toml_out import dumps
@@ -51,6 +59,46 @@ from hybridd.output.payload import decode
 
 HANDS = {"left_hand": 2, "right_hand": 3}
 
+# the subscriber, a process of its own: "clear" empties what it holds, "count" says how
+# many it holds, "dump" prints them (one JSON line each: arrival monotonic and realtime ns,
+# the sample's Zenoh timestamp ns, key, payload hex) then "end"
+SUBSCRIBER = r"""
+import json, sys, threading, time, zenoh
+conf = zenoh.Config()
+conf.insert_json5("scouting/multicast/enabled", "false")
+conf.insert_json5("scouting/gossip/enabled", "false")
+conf.insert_json5("connect/endpoints", json.dumps([sys.argv[1]]))
+s = zenoh.open(conf)
+got = []
+lock = threading.Lock()
+def on(sample):
+    t_mono, t_real = time.monotonic_ns(), time.time_ns()
+    ts = sample.timestamp.get_time_as_ntp64().as_nanos() if sample.timestamp is not None else 0
+    with lock:
+        got.append((t_mono, t_real, ts, str(sample.key_expr), sample.payload.to_bytes()))
+subs = [s.declare_subscriber(k, on) for k in sys.argv[2:]]
+print("ready", flush=True)
+for line in sys.stdin:
+    cmd = line.strip()
+    if cmd == "clear":
+        with lock:
+            got.clear()
+        print("ok", flush=True)
+    elif cmd == "count":
+        with lock:
+            print(len(got), flush=True)
+    elif cmd == "dump":
+        for sub in subs:
+            sub.undeclare()
+        with lock:
+            rows = list(got)
+        for m, r, ts, k, p in rows:
+            print(json.dumps([m, r, ts, k, p.hex()]))
+        print("end", flush=True)
+        break
+s.close()
+"""
+
 
 def free_port() -> int:
     with socket.socket() as s:
@@ -58,12 +106,12 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
-def session(endpoint: str) -> zenoh.Session:
-    conf = zenoh.Config()
-    conf.insert_json5("scouting/multicast/enabled", "false")
-    conf.insert_json5("scouting/gossip/enabled", "false")
-    conf.insert_json5("connect/endpoints", json.dumps([endpoint]))
-    return zenoh.open(conf)
+REALTIME_PRIORITY = 10  # the systemd unit's CPUSchedulingPriority
+
+
+def _realtime() -> None:
+    """In a child before it runs: the round-robin real-time policy (needs CAP_SYS_NICE)."""
+    os.sched_setscheduler(0, os.SCHED_RR, os.sched_param(REALTIME_PRIORITY))
 
 
 def pct(a: np.ndarray, q: float) -> float:
@@ -73,8 +121,7 @@ def pct(a: np.ndarray, q: float) -> float:
 async def measure(args: argparse.Namespace, tmp: Path) -> tuple[list, list[int], dict]:
     """Run devices + daemon + subscriber; the samples, the magnetic write times, the truth."""
     opts = ShopFloorOptions(seconds=args.seconds + 30, seed=11, directory=tmp / "sim")
-    got: list[tuple[int, int, int, bytes, str]] = []  # mono, real, zenoh ts (ns), payload, key
-    lock = threading.Lock()
+    samples: list[tuple[int, int, int, bytes, str]] = []  # mono, real, Zenoh ts ns, payload, key
     writes: list[int] = []
     async with ShopFloor(opts) as floor:
         link = floor.links["magnetic"]
@@ -91,37 +138,47 @@ async def measure(args: argparse.Namespace, tmp: Path) -> tuple[list, list[int],
         doc = emulated_config(floor.ports, listen=[endpoint], encoding=args.encoding)
         doc["output"]["express"] = args.express
         cfg.write_text(dumps(doc))
+        rt = _realtime if args.realtime else None
         daemon = await asyncio.create_subprocess_exec(
             sys.executable, "-m", "hybridd", "run", "--config", str(cfg),
-            stderr=open(tmp / "daemon.log", "wb"),  # noqa: SIM115
+            stderr=open(tmp / "daemon.log", "wb"), preexec_fn=rt,  # noqa: SIM115
         )  # fmt: skip
 
-        def on_pose(s: zenoh.Sample) -> None:
-            t_mono, t_real = time.monotonic_ns(), time.time_ns()
-            ts = s.timestamp.get_time_as_ntp64().as_nanos() if s.timestamp is not None else 0
-            with lock:
-                got.append((t_mono, t_real, ts, s.payload.to_bytes(), str(s.key_expr)))
+        keys = [f"hybridd/shopfloor/worker1/{h}/pose" for h in HANDS]
+        sub = subprocess.Popen(
+            [sys.executable, "-c", SUBSCRIBER, endpoint, *keys],
+            stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True, preexec_fn=rt,
+        )  # fmt: skip
+        assert sub.stdin is not None and sub.stdout is not None
 
-        z = session(endpoint)
+        def ask(cmd: str) -> str:
+            assert sub.stdin is not None and sub.stdout is not None
+            sub.stdin.write(cmd + "\n")
+            sub.stdin.flush()
+            return sub.stdout.readline().strip()
+
         try:
-            subs = [
-                z.declare_subscriber(f"hybridd/shopfloor/worker1/{h}/pose", on_pose) for h in HANDS
-            ]
+            if sub.stdout.readline().strip() != "ready":
+                raise SystemExit("the subscriber did not start")
             t_wait = time.monotonic() + 60
-            while not got and time.monotonic() < t_wait:  # the daemon and the devices start
+            while int(ask("count")) == 0 and time.monotonic() < t_wait:  # devices, daemon start
                 await asyncio.sleep(0.05)
-            if not got:
+            if int(ask("count")) == 0:
                 raise SystemExit("no poses arrived within 60 s")
             await asyncio.sleep(1.0)  # the clock mappings settle before measuring
-            with lock:
-                got.clear()
+            ask("clear")
             await asyncio.sleep(args.seconds)  # the measurement window
-            with lock:
-                samples = list(got)
-            for sub in subs:
-                sub.undeclare()
+            sub.stdin.write("dump\n")
+            sub.stdin.flush()
+            for line in sub.stdout:
+                if line.strip() == "end":
+                    break
+                m, r, ts, k, hexed = json.loads(line)
+                samples.append((m, r, ts, bytes.fromhex(hexed), k))
         finally:
-            z.close()
+            if sub.poll() is None:
+                sub.kill()
+            sub.wait(10)
             daemon.send_signal(signal.SIGTERM)
             await daemon.wait()
     return samples, writes, read_truth(floor.truth_path)
@@ -137,7 +194,19 @@ def main() -> int:
         default=True,
         help="[output] express: each put sent at once (default), or batched by Zenoh",
     )
+    ap.add_argument(
+        "--realtime",
+        action="store_true",
+        help=f"daemon and subscriber at SCHED_RR {REALTIME_PRIORITY}, as the systemd unit runs "
+        "the daemon (needs root or CAP_SYS_NICE)",
+    )
     args = ap.parse_args()
+    if args.realtime:
+        try:  # fail here, clearly, rather than in a child
+            _realtime()
+            os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+        except PermissionError:
+            raise SystemExit("--realtime needs root or CAP_SYS_NICE") from None
     tmp = Path(tempfile.mkdtemp(prefix="hybridd-latency-"))
     samples, writes, truth = uvloop.run(measure(args, tmp))
 
@@ -169,7 +238,8 @@ def main() -> int:
     added = e2e_a - zen_a
     print(f"samples: {len(samples)} hand poses in {args.seconds:g} s, matched {len(e2e)}, "
           f"unmatched {unmatched}, encoding {args.encoding}, Python {sys.version.split()[0]}, "
-          f"cores {os.cpu_count()}")  # fmt: skip
+          f"cores {os.cpu_count()}, "
+          f"{'SCHED_RR' if args.realtime else 'normal'} scheduling")  # fmt: skip
     print(f"{'ms':>30} {'p50':>8} {'p90':>8} {'p99':>8} {'max':>8}")
     for name, a in (("end to end (pty write -> sub)", e2e_a), ("Zenoh put -> receive", zen_a),
                     ("hybridd added", added),
@@ -179,7 +249,8 @@ def main() -> int:
     ok_added = pct(added, 50) <= 0.2 and pct(added, 99) <= 0.5
     ok_e2e = pct(e2e_a, 99) <= 1.0
     print(
-        f"summary: end-to-end p50 {pct(e2e_a, 50):.3f} ms p99 {pct(e2e_a, 99):.3f} ms "
+        f"summary ({'real-time' if args.realtime else 'normal'} scheduling): end-to-end p50 "
+        f"{pct(e2e_a, 50):.3f} ms p99 {pct(e2e_a, 99):.3f} ms "
         f"(goal p99 <= 1 ms: {'met' if ok_e2e else 'NOT met'}); hybridd added p50 "
         f"{pct(added, 50):.3f} ms p99 {pct(added, 99):.3f} ms (goal 0.2/0.5 ms: "
         f"{'met' if ok_added else 'NOT met'}); Zenoh alone p50 {pct(zen_a, 50):.3f} ms "

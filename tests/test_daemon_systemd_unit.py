@@ -38,6 +38,9 @@ def test_the_unit_says_what_the_issue_asks():
     assert {"char-ttyUSB rw", "char-ttyACM rw"} <= set(s["Service.DeviceAllow"])
     assert s["Service.RestartPreventExitStatus"] == ["2"]  # a bad config is not retried
     assert "run --config /etc/hybridd/hybridd.toml" in s["Service.ExecStart"][0]
+    # real-time scheduling set by systemd; the daemon itself still may not raise it
+    assert s["Service.CPUSchedulingPolicy"] == ["rr"] and s["Service.RestrictRealtime"] == ["yes"]
+    assert 1 <= int(s["Service.CPUSchedulingPriority"][0]) <= 49  # below the kernel's threads
 
 
 def _local_unit(tmp_path: Path) -> Path:
