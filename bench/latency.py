@@ -64,11 +64,8 @@ HANDS = {"left_hand": 2, "right_hand": 3}
 # the sample's Zenoh timestamp ns, key, payload hex) then "end"
 SUBSCRIBER = r"""
 import json, sys, threading, time, zenoh
-conf = zenoh.Config()
-conf.insert_json5("scouting/multicast/enabled", "false")
-conf.insert_json5("scouting/gossip/enabled", "false")
-conf.insert_json5("connect/endpoints", json.dumps([sys.argv[1]]))
-s = zenoh.open(conf)
+from hybridd.output.zenoh_config import loopback_peer
+s = zenoh.open(loopback_peer(sys.argv[1]))
 got = []
 lock = threading.Lock()
 def on(sample):

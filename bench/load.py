@@ -56,12 +56,9 @@ from hybridd.output.zenoh_config import zenoh_config
 from hybridd.records import LaserCycle, MagneticRecord
 
 SUBSCRIBER = r"""
-import json, sys, threading, zenoh
-conf = zenoh.Config()
-conf.insert_json5("scouting/multicast/enabled", "false")
-conf.insert_json5("scouting/gossip/enabled", "false")
-conf.insert_json5("connect/endpoints", json.dumps([sys.argv[1]]))
-s = zenoh.open(conf)
+import sys, threading, zenoh
+from hybridd.output.zenoh_config import loopback_peer
+s = zenoh.open(loopback_peer(sys.argv[1]))
 n = [0]
 lock = threading.Lock()
 def on(sample):

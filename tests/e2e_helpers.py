@@ -33,12 +33,9 @@ def loopback_session(endpoint: str):
     """A Zenoh peer session connected to `endpoint` only (scouting off), as tests use them."""
     import zenoh
 
-    conf = zenoh.Config()
-    conf.insert_json5("mode", '"peer"')
-    conf.insert_json5("scouting/multicast/enabled", "false")
-    conf.insert_json5("scouting/gossip/enabled", "false")
-    conf.insert_json5("connect/endpoints", json.dumps([endpoint]))
-    return zenoh.open(conf)
+    from hybridd.output.zenoh_config import loopback_peer
+
+    return zenoh.open(loopback_peer(endpoint))
 
 
 async def until(predicate: Callable[[], bool], timeout_s: float, what: str) -> float:

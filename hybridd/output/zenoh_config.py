@@ -65,3 +65,14 @@ def zenoh_config(z: Zenoh, base_dir: Path) -> zenoh.Config:
     if z.tls.enable_mtls:
         conf.insert_json5("transport/link/tls/enable_mtls", "true")
     return conf
+
+
+def loopback_peer(endpoint: str) -> zenoh.Config:
+    """A peer that connects to `endpoint` only (scouting off): how the end-to-end tests and
+    the benchmarks meet a daemon on tcp/127.0.0.1 without finding anything else."""
+    conf = zenoh.Config()
+    conf.insert_json5("mode", '"peer"')
+    conf.insert_json5("scouting/multicast/enabled", "false")
+    conf.insert_json5("scouting/gossip/enabled", "false")
+    conf.insert_json5("connect/endpoints", json.dumps([endpoint]))
+    return conf
