@@ -44,7 +44,6 @@ class ComponentFilter:
         # per axis: [var p, cov pv, var v (m, m/s), var theta, cov theta-w, var w (rad, rad/s)]
         self.Pc = np.zeros(6)
         self.t_ns = 0
-        self.downweighted = 0
 
     @property
     def body(self) -> Body | None:
@@ -81,8 +80,6 @@ class ComponentFilter:
         )
         if dt > 0:
             self.t_ns = t_ns
-        if not ok:
-            self.downweighted += 1
         return bool(ok)
 
     def update_in_world(
@@ -109,8 +106,6 @@ class ComponentFilter:
         )  # fmt: skip
         if dt > 0:
             self.t_ns = t_ns
-        if not ok:
-            self.downweighted += 1
         return ok, *kernels.unpack_kinematics(kin), cov
 
     @property
