@@ -124,13 +124,13 @@ def print_table(runs: Sequence[SeedRun]) -> None:
         f"{a_r.rms:.3f} deg (n {a_p.n}), between epochs {b_p.rms:.2f} mm / {b_r.rms:.3f} deg "
         f"(n {b_p.n}))"
     )
-    fl = head_floor(runs)
+    lb = head_laser_baseline(runs)
     print(
-        f"(head floor, laser visible: a constant-acceleration Kalman filter on the laser alone, "
-        f"tuned with the truth, at hybridd's head stamps with the cycles that had arrived "
-        f"{fl['latency'][0]:.2f} mm / {fl['latency'][1]:.3f} deg; had the laser no latency "
-        f"{fl['none'][0]:.2f} mm / {fl['none'][1]:.3f} deg; hybridd on the same stamps "
-        f"{fl['hybridd'][0]:.2f} mm / {fl['hybridd'][1]:.3f} deg (n {fl['n']}))"
+        f"(head, laser visible, on the same stamps (n {lb['n']}; the reference's first second "
+        f"left out): hybridd {lb['hybridd'][0]:.2f} mm / {lb['hybridd'][1]:.3f} deg; a "
+        f"laser-only constant-acceleration Kalman filter tuned with the truth, with the cycles "
+        f"that had arrived {lb['latency'][0]:.2f} mm / {lb['latency'][1]:.3f} deg, had the "
+        f"laser no latency {lb['none'][0]:.2f} mm / {lb['none'][1]:.3f} deg)"
     )
     ps = partial_split(runs)
     print(
@@ -158,25 +158,22 @@ def hands_distortion(runs: Sequence[SeedRun]) -> tuple[float, float]:
     return float(np.sqrt(np.mean(fp**2))), float(np.sqrt(np.mean(fr**2)))
 
 
-def head_floor(runs: Sequence[SeedRun]) -> dict:
-    """RMS (mm, deg) of the head's laser-only floor, with and without the laser's latency,
-    and of hybridd's head on the same visible stamps (the floor's first second left out)."""
+def head_laser_baseline(runs: Sequence[SeedRun]) -> dict:
+    """RMS (mm, deg) of the head's laser-only reference, with and without the laser's
+    latency, and of hybridd's head, all on the same visible stamps (those where both
+    references are past their first second)."""
     rms = lambda v: float(np.sqrt(np.mean(v**2)))  # noqa: E731
-    out: dict = {}
-    for key in ("latency", "none"):
-        pos = np.concatenate([r.head_floor[key][0] for r in runs])
-        rot = np.concatenate([r.head_floor[key][1] for r in runs])
-        ok = np.isfinite(pos)
-        out[key] = (rms(pos[ok]), rms(rot[ok]))
-    hp, hr = [], []
+    parts: dict[str, tuple[list, list]] = {k: ([], []) for k in ("latency", "none", "hybridd")}
     for r in runs:
         s = r.runs["hybridd"].series[r.head]
         s = s.where(s.phase == "visible")
-        ok = np.isfinite(r.head_floor["none"][0])
-        hp.append(s.pos_mm[ok])
-        hr.append(s.rot_deg[ok])
-    out["hybridd"] = (rms(np.concatenate(hp)), rms(np.concatenate(hr)))
-    out["n"] = sum(len(v) for v in hp)
+        base = r.head_laser_baseline
+        ok = np.isfinite(base["latency"][0]) & np.isfinite(base["none"][0])
+        for key, (pos, rot) in (*base.items(), ("hybridd", (s.pos_mm, s.rot_deg))):
+            parts[key][0].append(pos[ok])
+            parts[key][1].append(rot[ok])
+    out: dict = {k: (rms(np.concatenate(p)), rms(np.concatenate(q))) for k, (p, q) in parts.items()}
+    out["n"] = sum(len(v) for v in parts["hybridd"][0])
     return out
 
 
@@ -259,13 +256,15 @@ def print_consistency(runs: Sequence[SeedRun]) -> None:
 def goals(runs: Sequence[SeedRun]) -> list[Goal]:
     out = []
     vis = {g: phase_stats(runs, "hybridd", g, "visible") for g in GROUPS}
-    fl = head_floor(runs)
+    lb = head_laser_baseline(runs)
     hand_p, hand_r = hands_distortion(runs)
     floors = {
         ("hands", 0): f"; static distortion floor {hand_p:.2f}",
         ("hands", 1): f"; static distortion floor {hand_r:.3f}",
-        ("head", 0): f"; laser-only floor {fl['latency'][0]:.2f}, {fl['none'][0]:.2f} unlagged",
-        ("head", 1): f"; laser-only floor {fl['latency'][1]:.3f}, {fl['none'][1]:.3f} unlagged",
+        ("head", 0): f"; same stamps: hybridd {lb['hybridd'][0]:.2f}, laser-only reference "
+        f"{lb['latency'][0]:.2f}, {lb['none'][0]:.2f} unlagged",
+        ("head", 1): f"; same stamps: hybridd {lb['hybridd'][1]:.3f}, laser-only reference "
+        f"{lb['latency'][1]:.3f}, {lb['none'][1]:.3f} unlagged",
     }
     for g in GROUPS:
         gp, gr = VIS_GOAL[g]
@@ -273,7 +272,7 @@ def goals(runs: Sequence[SeedRun]) -> list[Goal]:
         fp, fr = floors.get((g, 0), ""), floors.get((g, 1), "")
         out.append(Goal(f"visible {g} pos", f"{p.rms:.2f} mm", f"<= {gp} mm{fp}", p.rms <= gp))
         out.append(Goal(f"visible {g} rot", f"{r.rms:.3f} deg", f"<= {gr} deg{fr}", r.rms <= gr))
-    sway = f"; one-PT sway floor {partial_split(runs)['sway_deg']:.2f} deg"
+    sway = f"; transmitter sway where one PT is seen {partial_split(runs)['sway_deg']:.2f} deg"
     for g in GROUPS:
         p, r = phase_stats(runs, "hybridd", g, "partial")
         vp, vr = vis[g]

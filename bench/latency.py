@@ -21,15 +21,18 @@ and that record to the first write at or after its scheduled time.
     hybridd     = end to end - Zenoh: pty read, decode, clock mapping, estimator,
                   payload, the event loop
 
-`--realtime` runs the daemon and the subscriber with the round-robin
-real-time policy (SCHED_RR, priority 10), as the shipped systemd unit runs
-the daemon: on this shared 2-core machine most of the p99 is otherwise a
-woken thread waiting for a time slice behind the emulator and each other.
+`--realtime daemon` runs the daemon with the round-robin real-time policy
+(SCHED_RR, priority 10), as systemd/hybridd.service.d/realtime.conf has
+systemd run it; `--realtime both` (or plain `--realtime`) the subscriber
+too, as a real-time consumer (a robot's controller) would run: on this
+shared 2-core machine most of the p99 is otherwise a woken thread waiting
+for a time slice behind the emulator and each other.
 
 Goals (issue 5): hybridd's added latency <= 0.2 ms p50 and 0.5 ms p99; end to end
 <= 1 ms p99. The last line is a one-line summary.
 
-    .venv/bin/python bench/latency.py [--seconds 10] [--encoding json|binary] [--realtime]
+    .venv/bin/python bench/latency.py [--seconds 10] [--encoding json|binary]
+                                      [--realtime [daemon|both]]
 """
 
 from __future__ import annotations
@@ -103,12 +106,18 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
-REALTIME_PRIORITY = 10  # the systemd unit's CPUSchedulingPriority
+REALTIME_PRIORITY = 10  # the systemd drop-in's CPUSchedulingPriority
+# sets the policy, then becomes the command it was given (no preexec_fn in a threaded parent)
+_REALTIME_EXEC = (
+    "import os, sys; "
+    f"os.sched_setscheduler(0, os.SCHED_RR, os.sched_param({REALTIME_PRIORITY})); "
+    "os.execv(sys.executable, [sys.executable, *sys.argv[1:]])"
+)
 
 
-def _realtime() -> None:
-    """In a child before it runs: the round-robin real-time policy (needs CAP_SYS_NICE)."""
-    os.sched_setscheduler(0, os.SCHED_RR, os.sched_param(REALTIME_PRIORITY))
+def realtime(argv: list[str], on: bool) -> list[str]:
+    """A Python command line (argv[0] the interpreter) run at SCHED_RR if `on`."""
+    return [argv[0], "-c", _REALTIME_EXEC, *argv[1:]] if on else argv
 
 
 def pct(a: np.ndarray, q: float) -> float:
@@ -135,16 +144,16 @@ async def measure(args: argparse.Namespace, tmp: Path) -> tuple[list, list[int],
         doc = emulated_config(floor.ports, listen=[endpoint], encoding=args.encoding)
         doc["output"]["express"] = args.express
         cfg.write_text(dumps(doc))
-        rt = _realtime if args.realtime else None
         daemon = await asyncio.create_subprocess_exec(
-            sys.executable, "-m", "hybridd", "run", "--config", str(cfg),
-            stderr=open(tmp / "daemon.log", "wb"), preexec_fn=rt,  # noqa: SIM115
+            *realtime([sys.executable, "-m", "hybridd", "run", "--config", str(cfg)],
+                      args.realtime in ("daemon", "both")),
+            stderr=open(tmp / "daemon.log", "wb"),  # noqa: SIM115
         )  # fmt: skip
 
         keys = [f"hybridd/shopfloor/worker1/{h}/pose" for h in HANDS]
         sub = subprocess.Popen(
-            [sys.executable, "-c", SUBSCRIBER, endpoint, *keys],
-            stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True, preexec_fn=rt,
+            realtime([sys.executable, "-c", SUBSCRIBER, endpoint, *keys], args.realtime == "both"),
+            stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True,
         )  # fmt: skip
         assert sub.stdin is not None and sub.stdout is not None
 
@@ -193,14 +202,17 @@ def main() -> int:
     )
     ap.add_argument(
         "--realtime",
-        action="store_true",
-        help=f"daemon and subscriber at SCHED_RR {REALTIME_PRIORITY}, as the systemd unit runs "
-        "the daemon (needs root or CAP_SYS_NICE)",
+        nargs="?",
+        const="both",
+        default="none",
+        choices=["none", "daemon", "both"],
+        help=f"SCHED_RR {REALTIME_PRIORITY} for the daemon (as the systemd drop-in runs it) or "
+        "for the daemon and the subscriber (plain --realtime); needs root or CAP_SYS_NICE",
     )
     args = ap.parse_args()
-    if args.realtime:
+    if args.realtime != "none":
         try:  # fail here, clearly, rather than in a child
-            _realtime()
+            os.sched_setscheduler(0, os.SCHED_RR, os.sched_param(REALTIME_PRIORITY))
             os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
         except PermissionError:
             raise SystemExit("--realtime needs root or CAP_SYS_NICE") from None
@@ -236,7 +248,7 @@ def main() -> int:
     print(f"samples: {len(samples)} hand poses in {args.seconds:g} s, matched {len(e2e)}, "
           f"unmatched {unmatched}, encoding {args.encoding}, Python {sys.version.split()[0]}, "
           f"cores {os.cpu_count()}, "
-          f"{'SCHED_RR' if args.realtime else 'normal'} scheduling")  # fmt: skip
+          f"SCHED_RR for: {args.realtime}")  # fmt: skip
     print(f"{'ms':>30} {'p50':>8} {'p90':>8} {'p99':>8} {'max':>8}")
     for name, a in (("end to end (pty write -> sub)", e2e_a), ("Zenoh put -> receive", zen_a),
                     ("hybridd added", added),
@@ -246,7 +258,7 @@ def main() -> int:
     ok_added = pct(added, 50) <= 0.2 and pct(added, 99) <= 0.5
     ok_e2e = pct(e2e_a, 99) <= 1.0
     print(
-        f"summary ({'real-time' if args.realtime else 'normal'} scheduling): end-to-end p50 "
+        f"summary (real-time scheduling for: {args.realtime}): end-to-end p50 "
         f"{pct(e2e_a, 50):.3f} ms p99 {pct(e2e_a, 99):.3f} ms "
         f"(goal p99 <= 1 ms: {'met' if ok_e2e else 'NOT met'}); hybridd added p50 "
         f"{pct(added, 50):.3f} ms p99 {pct(added, 99):.3f} ms (goal 0.2/0.5 ms: "

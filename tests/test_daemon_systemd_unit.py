@@ -11,12 +11,13 @@ from pathlib import Path
 import pytest
 
 UNIT = Path(__file__).resolve().parents[1] / "systemd" / "hybridd.service"
+REALTIME = UNIT.parent / "hybridd.service.d" / "realtime.conf"
 
 
-def _service() -> dict[str, list[str]]:
+def _service(path: Path = UNIT) -> dict[str, list[str]]:
     out: dict[str, list[str]] = {}
     section = ""
-    for raw in UNIT.read_text().splitlines():
+    for raw in path.read_text().splitlines():
         line = raw.strip()
         if not line or line.startswith("#"):
             continue
@@ -38,16 +39,24 @@ def test_the_unit_says_what_the_issue_asks():
     assert {"char-ttyUSB rw", "char-ttyACM rw"} <= set(s["Service.DeviceAllow"])
     assert s["Service.RestartPreventExitStatus"] == ["2"]  # a bad config is not retried
     assert "run --config /etc/hybridd/hybridd.toml" in s["Service.ExecStart"][0]
-    # real-time scheduling set by systemd; the daemon itself still may not raise it
-    assert s["Service.CPUSchedulingPolicy"] == ["rr"] and s["Service.RestrictRealtime"] == ["yes"]
-    assert 1 <= int(s["Service.CPUSchedulingPriority"][0]) <= 49  # below the kernel's threads
+    # real-time scheduling is an opt-in drop-in (a kernel may refuse it: the unit would not
+    # start); the daemon itself may never raise it
+    assert "Service.CPUSchedulingPolicy" not in s and s["Service.RestrictRealtime"] == ["yes"]
+    rt = _service(REALTIME)
+    assert rt["Service.CPUSchedulingPolicy"] == ["rr"]
+    assert 1 <= int(rt["Service.CPUSchedulingPriority"][0]) <= 49  # below the kernel's threads
 
 
-def _local_unit(tmp_path: Path) -> Path:
-    """The unit with ExecStart pointing at this environment's hybridd (verify checks it)."""
+def _local_unit(tmp_path: Path, realtime: bool = False) -> Path:
+    """The unit with ExecStart pointing at this environment's hybridd (verify checks it);
+    `realtime`: with the drop-in's [Service] lines folded in, as systemd merges them."""
     exe = Path(sys.executable).parent / "hybridd"
     unit = tmp_path / "hybridd.service"
-    unit.write_text(UNIT.read_text().replace("/opt/hybridd/bin/hybridd", str(exe)))
+    text = UNIT.read_text().replace("/opt/hybridd/bin/hybridd", str(exe))
+    if realtime:
+        dropin = REALTIME.read_text().split("[Service]", 1)[1]
+        text = text.replace("[Service]\n", "[Service]\n" + dropin.strip() + "\n", 1)
+    unit.write_text(text)
     return unit
 
 
@@ -57,9 +66,10 @@ needs_systemd = pytest.mark.skipif(
 
 
 @needs_systemd
-def test_systemd_analyze_verify_is_clean(tmp_path):
+@pytest.mark.parametrize("realtime", [False, True], ids=["unit", "with-realtime-drop-in"])
+def test_systemd_analyze_verify_is_clean(tmp_path, realtime):
     out = subprocess.run(
-        ["systemd-analyze", "verify", str(_local_unit(tmp_path))],
+        ["systemd-analyze", "verify", str(_local_unit(tmp_path, realtime))],
         capture_output=True,
         text=True,
         timeout=60,
@@ -68,9 +78,10 @@ def test_systemd_analyze_verify_is_clean(tmp_path):
 
 
 @needs_systemd
-def test_systemd_analyze_security_exposure_at_most_2(tmp_path):
+@pytest.mark.parametrize("realtime", [False, True], ids=["unit", "with-realtime-drop-in"])
+def test_systemd_analyze_security_exposure_at_most_2(tmp_path, realtime):
     out = subprocess.run(
-        ["systemd-analyze", "security", "--offline=yes", str(_local_unit(tmp_path))],
+        ["systemd-analyze", "security", "--offline=yes", str(_local_unit(tmp_path, realtime))],
         capture_output=True,
         text=True,
         timeout=60,

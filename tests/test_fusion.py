@@ -241,6 +241,35 @@ def test_a_replaced_estimator_gets_every_record_of_its_object():
     assert kinds["magnetic"] - 5 <= len(seen) - n_laser <= kinds["magnetic"]
 
 
+def test_pose_estimate_fields_keep_the_order_the_estimator_builds_them_in():
+    from dataclasses import fields
+
+    from hybridd.fusion.observations import PoseEstimate
+
+    assert [f.name for f in fields(PoseEstimate)] == [
+        "object", "component", "t_ns", "R_world", "p_world_m", "v_world_m_s",
+        "w_world_rad_s", "cov", "source", "bridged_ms", "accuracy_ok",
+    ]  # fmt: skip
+
+
+@pytest.mark.parametrize("baud", [115200, 460800])
+def test_a_replay_maps_the_laser_epochs_at_its_own_line_speed(baud):
+    """The tracker takes a sentence's wire time from the capture's line speed: assuming
+    115200 for a 460800 controller mapped every epoch 8 ms early, the head 10 mm off."""
+    session = emulated_session(seconds=6.0, seed=2, laser_baud=baud)
+    poses = replay(session, make_tracker(session.header))
+    sc = Scenario(seconds=6.0, seed=2)
+    t0 = session.capture.t0_ns
+    head = [p for p in poses if p.component == "head" and (p.t_ns - t0) / 1e9 > 2.0]
+    t_s = np.array([(p.t_ns - t0) / 1e9 for p in head])
+    seen = np.all(sc.pt_status(t_s) == "V", axis=1)
+    err_mm = 1e3 * np.linalg.norm(
+        np.array([p.p_world_m for p in head])[seen] - sc.body(t_s[seen])["fixture"][:, :3, 3],
+        axis=1,
+    )
+    assert seen.sum() > 100 and np.median(err_mm) < 1.0, np.median(err_mm)
+
+
 def test_config_for_the_emulated_site_names_the_hands(long_session):
     cfg = estimator_config_for_truth(long_session.header)
     assert cfg.components == {2: "left_hand", 3: "right_hand"}

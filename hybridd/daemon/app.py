@@ -122,8 +122,8 @@ class Daemon:
         self.t_start_ns = time.monotonic_ns()
         self.ready = False
         self.cpu = CpuMeter()
-        self.gc = GcPauses()
-        self._cpu_last: dict[str, float] = {**self.cpu.sample(), **self.gc.sample()}
+        self.gc_pauses = GcPauses()
+        self._cpu_last: dict[str, float] = {**self.cpu.sample(), **self.gc_pauses.sample()}
         self._kick = asyncio.Event()
         self.closed_cleanly = True
 
@@ -147,7 +147,7 @@ class Daemon:
 
     def status(self, *, sample_cpu: bool = False) -> dict[str, object]:
         if sample_cpu:
-            self._cpu_last = {**self.cpu.sample(), **self.gc.sample()}
+            self._cpu_last = {**self.cpu.sample(), **self.gc_pauses.sample()}
         return status_document(self, time.monotonic_ns(), self._cpu_last)
 
     async def _status(self) -> None:
@@ -256,7 +256,7 @@ class Daemon:
             # the start-up heap out of the collector's way: a full collection of it would
             # stall the loop for tens of ms (hybridd.daemon.gc_pauses)
             log.info("start-up heap frozen: %d objects", freeze_startup_heap())
-            self.gc.start()
+            self.gc_pauses.start()
             self.notifier.status("starting the devices")
             async with asyncio.TaskGroup() as tg:
                 for name, port in self.ports.items():
@@ -270,7 +270,7 @@ class Daemon:
         except* _StopRequestedError:
             pass
         finally:
-            self.gc.stop()
+            self.gc_pauses.stop()
             self.notifier.stopping()
             self.closed_cleanly = await self.output.close(CLOSE_TIMEOUT_S)
         return 0

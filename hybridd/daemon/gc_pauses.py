@@ -12,7 +12,10 @@ into the collector's permanent generation once start-up is done (the
 documented use of `gc.freeze`), so a collection only looks at what the
 running daemon allocated since. The collector stays on: the running
 daemon's own garbage is freed by reference counting and has no cycles to
-speak of, but a cycle somewhere must not leak.
+speak of, but a cycle among objects made after start-up must not leak. A
+frozen object is never collected, even once it is garbage: the start-up
+heap is the configuration, the modules and the sessions, kept for the
+process's life.
 
 `GcPauses` times every collection through `gc.callbacks`, for the status
 document: collections and the longest pause since the previous look.

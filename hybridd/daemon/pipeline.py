@@ -139,7 +139,11 @@ class PosePipeline:
         not empty), once for all the poses queued until then; None: no longer."""
         self._drain = drain
         self._loop = asyncio.get_running_loop() if drain is not None else None
-        if drain is not None and self.queue and not self._drain_due:
+        if drain is None:
+            # a call still pending on a loop that may never run it must not block the next
+            # consumer's scheduling (a spare call of a drain finds the queue empty)
+            self._drain_due = False
+        elif self.queue and not self._drain_due:
             self._schedule_drain()
 
     def _schedule_drain(self) -> None:

@@ -425,8 +425,9 @@ class Scenario:
         return parts
 
     def heading_rad(self, t_s: np.ndarray) -> np.ndarray:
-        """The worker's walking direction at times `t_s` (N,), rad about world z (default
-        scenario only)."""
+        """The worker's walking direction at times `t_s` (N,), rad about world z."""
+        if self._stations is not None:
+            raise ValueError("the calibration scenario has no walk, so no heading")
         t = np.atleast_1d(np.asarray(t_s, float))
         return self._path(self._arc_length(t))[1]
 

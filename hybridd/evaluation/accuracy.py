@@ -19,7 +19,7 @@ import numpy as np
 
 from hybridd.emulator.scenario import Outage
 from hybridd.evaluation.flags import FlagCase, flag_cases, flag_from_cov
-from hybridd.evaluation.floor import floor_errors, laser_fixes, publish_times
+from hybridd.evaluation.laser_baseline import baseline_errors, laser_fixes, publish_times
 from hybridd.evaluation.metrics import ErrorSeries, OutageEnd, errors_against_truth, outage_ends
 from hybridd.evaluation.oracle import oracle_estimates, true_transmitter_estimates
 from hybridd.evaluation.replay import (
@@ -59,10 +59,10 @@ class SeedRun:
     capture_s: float
     floor: dict[str, tuple[np.ndarray, np.ndarray]]  # component: static distortion (mm, deg)
     laser_epochs_s: np.ndarray  # every laser cycle's epoch sent, scenario seconds
-    # the head's causal laser-only floor (`hybridd.evaluation.floor`) at the main mode's
-    # visible head poses: {"latency": ..., "none": ...} -> (pos mm, rot deg), NaN in its
-    # first second
-    head_floor: dict[str, tuple[np.ndarray, np.ndarray]]
+    # the head's laser-only reference (`hybridd.evaluation.laser_baseline`) at the main
+    # mode's visible head poses: {"latency": ..., "none": ...} -> (pos mm, rot deg), NaN in
+    # its first second
+    head_laser_baseline: dict[str, tuple[np.ndarray, np.ndarray]]
     # at the main mode's partial-occlusion head poses: how many PTs were in sight, and the
     # transmitter's sway about its walking direction (deg, `truth.transmitter_sway_rad`)
     partial_pts: np.ndarray
@@ -116,10 +116,10 @@ def run_seed(
     stamps = head.t_s[head.phase == "visible"]
     fixes = laser_fixes(session.capture.truth, header, scenario)
     published = publish_times(stamps, session.capture.truth, header, config.reference_address)
-    head_floor = {}
+    head_laser_baseline = {}
     for key, pub in (("latency", published), ("none", None)):
-        fe = floor_errors(fixes, scenario, stamps, pub)
-        head_floor[key] = (fe.pos_mm, fe.rot_deg)
+        be = baseline_errors(fixes, scenario, stamps, pub)
+        head_laser_baseline[key] = (be.pos_mm, be.rot_deg)
     t_partial = head.t_s[head.phase == "partial"]
     partial_pts = np.sum(scenario.pt_status(t_partial) == "V", axis=1)
     partial_sway = np.degrees(transmitter_sway_rad(scenario, t_partial))
@@ -134,7 +134,7 @@ def run_seed(
         capture_s,
         floor,
         scenario_s(epochs, header),
-        head_floor,
+        head_laser_baseline,
         partial_pts,
         partial_sway,
     )

@@ -46,7 +46,11 @@ Observation = LaserObservation | MagneticObservation
 
 @dataclass(slots=True)
 class PoseEstimate:
-    """A component's world pose at `t_ns`, as published."""
+    """A component's world pose at `t_ns`, as published.
+
+    The estimator builds it positionally (a keyword call costs more per pose): keep the
+    field order, which tests/test_fusion.py pins.
+    """
 
     object: str
     component: str

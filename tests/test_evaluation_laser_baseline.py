@@ -1,4 +1,4 @@
-"""The head's laser-only floor and the transmitter's sway (the accuracy benchmark's floors)."""
+"""The head's laser-only reference and the transmitter's sway: the accuracy bench's yardsticks."""
 
 from __future__ import annotations
 
@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from hybridd.emulator.scenario import EVENT_STARTS_S, Scenario
-from hybridd.evaluation import floor
+from hybridd.evaluation import laser_baseline as lb
 from hybridd.evaluation.metrics import phases
 from hybridd.evaluation.replay import emulated_session
 from hybridd.evaluation.truth import scenario_for, transmitter_sway_rad
@@ -15,9 +15,9 @@ from hybridd.evaluation.truth import scenario_for, transmitter_sway_rad
 def test_constant_acceleration_filter_extrapolates_a_parabola_exactly():
     t = np.arange(0.0, 2.0, 0.022)
     z = np.column_stack([0.3 + 1.2 * t - 0.5 * 2.0 * t**2, np.full_like(t, 1.7)])
-    x = floor._ca_filter(t, z, q=1.0, sigma=1e-7)
+    x = lb._ca_filter(t, z, jerk_psd=1.0, sigma=1e-7)
     dt = np.full(10, 0.033)
-    got = floor._extrapolate(x[-10:], dt)
+    got = lb._extrapolate(x[-10:], dt)
     t_q = t[-10:] + dt
     want = np.column_stack([0.3 + 1.2 * t_q - t_q**2, np.full_like(t_q, 1.7)])
     np.testing.assert_allclose(got, want, atol=1e-6)
@@ -28,9 +28,9 @@ def session():
     return emulated_session(seconds=6.0, seed=2)
 
 
-def test_floor_uses_only_cycles_that_had_arrived(session):
+def test_the_reference_uses_only_cycles_that_had_arrived(session):
     sc = scenario_for(session.header)
-    fixes = floor.laser_fixes(session.capture.truth, session.header, sc)
+    fixes = lb.laser_fixes(session.capture.truth, session.header, sc)
     # the cycles that saw the whole fixture (one partial occlusion hides about a second's),
     # registered to the laser's noise
     T = sc.body(fixes.epoch_s)["fixture"]
@@ -42,14 +42,14 @@ def test_floor_uses_only_cycles_that_had_arrived(session):
     refrx = [e for e in session.capture.truth if e["type"] == "magnetic" and e["address"] == 1]
     t0 = session.header["t0_ns"]
     stamps = np.array([(e["t_ns"] - t0) * 1e-9 for e in refrx])
-    published = floor.publish_times(stamps, session.capture.truth, session.header)
+    published = lb.publish_times(stamps, session.capture.truth, session.header)
     np.testing.assert_allclose(
         published, [(e["t_write_ns"] - t0) * 1e-9 for e in refrx], atol=1e-12
     )
     seen = phases(sc, stamps) == "visible"  # the laser sees it all, and has for 2 s
     stamps, published = stamps[seen], published[seen]
-    lagged = floor.floor_errors(fixes, sc, stamps, published)
-    unlagged = floor.floor_errors(fixes, sc, stamps, None)
+    lagged = lb.baseline_errors(fixes, sc, stamps, published)
+    unlagged = lb.baseline_errors(fixes, sc, stamps, None)
     rms = lambda v: np.sqrt(np.nanmean(v**2))  # noqa: E731
     # waiting for the sentence costs accuracy; both extrapolate, so both exceed one fix
     assert rms(unlagged.pos_mm) < rms(lagged.pos_mm)
@@ -59,8 +59,8 @@ def test_floor_uses_only_cycles_that_had_arrived(session):
     # its first second of fixes is left out, and nothing after it
     warm = np.isnan(lagged.pos_mm)
     np.testing.assert_array_equal(warm, np.isnan(lagged.rot_deg))
-    assert warm.any() and np.all(stamps[warm] < fixes.epoch_s[floor.WARMUP_FIXES] + 0.02)
-    assert not np.isnan(lagged.pos_mm[stamps > fixes.epoch_s[floor.WARMUP_FIXES] + 0.02]).any()
+    assert warm.any() and np.all(stamps[warm] < fixes.epoch_s[lb.WARMUP_FIXES] + 0.02)
+    assert not np.isnan(lagged.pos_mm[stamps > fixes.epoch_s[lb.WARMUP_FIXES] + 0.02]).any()
 
 
 def test_transmitter_sway_is_the_scenarios_pelvis_sway_while_walking():
@@ -70,3 +70,5 @@ def test_transmitter_sway_is_the_scenarios_pelvis_sway_while_walking():
     # the pelvis yaws 0.05 rad and rolls 0.03 rad, sinusoidally, about its walk
     assert np.sqrt(np.mean(sway**2)) == pytest.approx(np.sqrt((0.05**2 + 0.03**2) / 2), rel=0.05)
     assert transmitter_sway_rad(sc, np.zeros(0)).shape == (0,)
+    with pytest.raises(ValueError, match="no walk"):
+        Scenario("calibration", seconds=30.0, seed=1).heading_rad(np.zeros(1))

@@ -1,29 +1,30 @@
-"""The head's causal laser-only floor: what the laser alone allows between its epochs.
+"""A laser-only reference for the head: what extrapolating the laser alone achieves.
 
 Most head poses are published at reference readings, 11 to 33 ms after
 the newest laser epoch that has arrived: an LBT-1 sentence reaches the host
 about 12.5 ms after its epoch (2 ms of processing and 10.4 ms on the wire
 at 115200 baud), and a reference reading about 3.8 ms after its own
 measurement. Every such pose extrapolates the laser's last fix. This
-module measures how well a generic motion model can do that, to tell an
-estimator's shortfall from the sensors' and the motion's:
+module measures how well a generic motion model does that on the laser
+alone, as a yardstick for the estimator's head:
 
 a constant-acceleration Kalman filter per channel (position x y z, and
 the four quaternion components, renormalised), driven by white jerk, fed
 the very PT positions the controller sent (registered into fixture poses
 with the same registration the estimator uses), with the truth's
 knowledge of which cycles saw the whole fixture, tuned with the truth
-(the best of a sweep of jerk densities), and asked at the estimator's own
-head time stamps with only the laser cycles that had arrived by the time
-that pose was published. It runs "with latency" (the real arrival times)
-and "without" (each cycle usable from its own epoch), the second showing
-what is left of the shortfall if the laser had no latency at all.
+(the best of a sweep of jerk densities, scored on the very stamps it is
+asked at), and asked at the estimator's own head time stamps with only
+the laser cycles that had arrived by the time that pose was published. It
+runs "with latency" (the real arrival times) and "without" (each cycle
+usable from its own epoch), the second showing how much of the error the
+laser's latency makes.
 
-A floor for this kind of model, not for every estimator: a model that
-knew the gait's rhythm could extrapolate better. Written with numpy
-because every channel shares one covariance recursion (the noise and the
-intervals are the same), which filterpy's per-filter objects would repeat
-seven times; the recursion is the textbook one.
+A reference, not a bound: the estimator also has the reference receiver,
+and a model that knew the gait's rhythm could extrapolate better. Written
+with numpy because every channel shares one covariance recursion (the noise
+and the intervals are the same), which filterpy's per-filter objects would
+repeat seven times; the recursion is the textbook one.
 """
 
 from __future__ import annotations
@@ -41,7 +42,7 @@ from hybridd.geometry.fixture import FixtureGeometry
 
 JERK_PSDS_POS = (10.0, 30.0, 100.0, 300.0, 1000.0)  # (m/s^3)^2/Hz
 JERK_PSDS_QUAT = (3.0, 10.0, 30.0, 100.0, 300.0, 1000.0, 3000.0, 10000.0)  # (1/s^3)^2/Hz
-WARMUP_FIXES = 45  # the filter's first second of fixes is its start, not its floor
+WARMUP_FIXES = 45  # the filter's first second of fixes is its start, not its steady state
 MATCH_S = 5e-4  # a pose stamp within this of a measurement's time is that measurement's
 
 
@@ -52,18 +53,18 @@ class LaserFixes:
     epoch_s: np.ndarray  # (N,) scenario seconds
     arrival_s: np.ndarray  # (N,) the sentence's last byte on the host
     p_world_m: np.ndarray  # (N, 3) the registered fixture origin
-    q_wxyz: np.ndarray  # (N, 4) its orientation, sign-continuous
+    q_world_wxyz: np.ndarray  # (N, 4) its orientation, sign-continuous
     rot_sigma_rad: float  # one cycle's orientation noise per axis (the fixture's mean)
 
 
 @dataclass(frozen=True, slots=True)
-class FloorErrors:
-    """The floor filter's errors at a set of query stamps (NaN in its first second)."""
+class BaselineErrors:
+    """The reference filter's errors at a set of query stamps (NaN in its first second)."""
 
     pos_mm: np.ndarray
     rot_deg: np.ndarray
-    jerk_pos: float  # the best density of the sweep
-    jerk_quat: float
+    jerk_psd_pos: float  # the sweep's best, (m/s^3)^2/Hz
+    jerk_psd_quat: float  # (1/s^3)^2/Hz
 
 
 def laser_fixes(truth: Sequence[dict], header: dict, scenario: Scenario) -> LaserFixes:
@@ -117,50 +118,65 @@ def publish_times(
     return np.where(found, a[nearest], stamps_s)
 
 
-def floor_errors(
+def baseline_errors(
     fixes: LaserFixes,
     scenario: Scenario,
     stamps_s: np.ndarray,
     published_s: np.ndarray | None,
-) -> FloorErrors:
-    """The floor filter's errors at `stamps_s`: each pose uses the fixes that had arrived
-    when it was published (`published_s`), or, given None, every fix up to its own stamp
-    (a laser without latency)."""
+) -> BaselineErrors:
+    """The reference filter's errors at `stamps_s`: each pose uses the fixes that had
+    arrived when it was published (`published_s`), or, given None, every fix up to its own
+    stamp (a laser without latency)."""
     T_true = scenario.body(stamps_s)["fixture"]
     if published_s is None:  # (a stamp at an epoch is the host's estimate of it: within MATCH_S)
-        j = np.searchsorted(fixes.epoch_s, stamps_s + MATCH_S, side="right") - 1
+        last_fix = np.searchsorted(fixes.epoch_s, stamps_s + MATCH_S, side="right") - 1
     else:
-        j = np.searchsorted(fixes.arrival_s, published_s, side="right") - 1
-    have = j >= WARMUP_FIXES
-    jj = np.maximum(j, 0)
-    dt = stamps_s - fixes.epoch_s[jj]
+        last_fix = np.searchsorted(fixes.arrival_s, published_s, side="right") - 1
+    steady = last_fix >= WARMUP_FIXES
+    last_fix = np.maximum(last_fix, 0)
+    ahead_s = stamps_s - fixes.epoch_s[last_fix]
     sig_p = LASER_SIGMA_M / math.sqrt(3.0)  # the circumcentre of three PTs, per axis
-    best_p = min((_rms(_pos_err(fixes, T_true, jj, dt, q, sig_p)[have]), q) for q in JERK_PSDS_POS)
-    best_q = min((_rms(_rot_err(fixes, T_true, jj, dt, q)[have]), q) for q in JERK_PSDS_QUAT)
-    pos = _pos_err(fixes, T_true, jj, dt, best_p[1], sig_p)
-    rot = _rot_err(fixes, T_true, jj, dt, best_q[1])
-    pos[~have] = np.nan
-    rot[~have] = np.nan
-    return FloorErrors(pos, rot, best_p[1], best_q[1])
-
-
-def _pos_err(fixes, T_true, jj, dt, q, sig) -> np.ndarray:
-    x = _ca_filter(fixes.epoch_s, fixes.p_world_m, q, sig)
-    p = _extrapolate(x[jj], dt)
-    return 1e3 * np.linalg.norm(p - T_true[:, :3, 3], axis=1)
-
-
-def _rot_err(fixes, T_true, jj, dt, q) -> np.ndarray:
     # a small rotation theta moves each unit-quaternion component by about theta / 2
-    x = _ca_filter(fixes.epoch_s, fixes.q_wxyz, q, 0.5 * fixes.rot_sigma_rad)
-    quat = _extrapolate(x[jj], dt)
-    R_est = Rotation.from_quat(quat, scalar_first=True)
-    R_true = Rotation.from_matrix(T_true[:, :3, :3])
-    return np.degrees((R_true * R_est.inv()).magnitude())
+    sig_q = 0.5 * fixes.rot_sigma_rad
+    pos = {
+        psd: _pos_err_mm(_ca_filter(fixes.epoch_s, fixes.p_world_m, psd, sig_p), T_true,
+                         last_fix, ahead_s)
+        for psd in JERK_PSDS_POS
+    }  # fmt: skip
+    rot = {
+        psd: _rot_err_deg(_ca_filter(fixes.epoch_s, fixes.q_world_wxyz, psd, sig_q), T_true,
+                          last_fix, ahead_s)
+        for psd in JERK_PSDS_QUAT
+    }  # fmt: skip
+    best_pos = min(pos, key=lambda psd: _rms(pos[psd][steady]))
+    best_rot = min(rot, key=lambda psd: _rms(rot[psd][steady]))
+    pos_mm, rot_deg = pos[best_pos], rot[best_rot]
+    pos_mm[~steady] = np.nan
+    rot_deg[~steady] = np.nan
+    return BaselineErrors(pos_mm, rot_deg, best_pos, best_rot)
 
 
-def _ca_filter(t_s: np.ndarray, z: np.ndarray, q: float, sigma: float) -> np.ndarray:
-    """Filtered [value, rate, acceleration] per channel after each measurement: (N, 3, C)."""
+def _pos_err_mm(
+    x_filtered: np.ndarray, T_true: np.ndarray, last_fix: np.ndarray, ahead_s: np.ndarray
+) -> np.ndarray:
+    p_world_m = _extrapolate(x_filtered[last_fix], ahead_s)
+    return 1e3 * np.linalg.norm(p_world_m - T_true[:, :3, 3], axis=1)
+
+
+def _rot_err_deg(
+    x_filtered: np.ndarray, T_true: np.ndarray, last_fix: np.ndarray, ahead_s: np.ndarray
+) -> np.ndarray:
+    R_world_est = Rotation.from_quat(_extrapolate(x_filtered[last_fix], ahead_s), scalar_first=True)
+    R_world_true = Rotation.from_matrix(T_true[:, :3, :3])
+    return np.degrees((R_world_true * R_world_est.inv()).magnitude())
+
+
+def _ca_filter(t_s: np.ndarray, z: np.ndarray, jerk_psd: float, sigma: float) -> np.ndarray:
+    """Filtered [value, rate, acceleration] per channel after each measurement: (N, 3, C).
+
+    `z` (N, C) are measured at `t_s` with white noise `sigma` (the value's unit); the
+    acceleration is driven by white jerk of spectral density `jerk_psd` (unit^2/s^6/Hz).
+    """
     n, c = z.shape
     out = np.empty((n, 3, c))
     x = np.zeros((3, c))
@@ -171,7 +187,7 @@ def _ca_filter(t_s: np.ndarray, z: np.ndarray, q: float, sigma: float) -> np.nda
     for k in range(1, n):
         h = t_s[k] - t_s[k - 1]
         F = np.array([[1.0, h, 0.5 * h * h], [0.0, 1.0, h], [0.0, 0.0, 1.0]])
-        Q = q * np.array(
+        Q = jerk_psd * np.array(
             [
                 [h**5 / 20, h**4 / 8, h**3 / 6],
                 [h**4 / 8, h**3 / 3, h**2 / 2],
@@ -187,9 +203,9 @@ def _ca_filter(t_s: np.ndarray, z: np.ndarray, q: float, sigma: float) -> np.nda
     return out
 
 
-def _extrapolate(x: np.ndarray, dt: np.ndarray) -> np.ndarray:
-    """Each row's [value, rate, acceleration] (N, 3, C) carried `dt` (N,) ahead: (N, C)."""
-    d = dt[:, None]
+def _extrapolate(x: np.ndarray, ahead_s: np.ndarray) -> np.ndarray:
+    """Each row's [value, rate, acceleration] (N, 3, C) carried `ahead_s` (N,): (N, C)."""
+    d = ahead_s[:, None]
     return x[:, 0] + x[:, 1] * d + 0.5 * x[:, 2] * d * d
 
 
