@@ -138,6 +138,11 @@ class ZenohOutput:
                     congestion_control=drop,
                     express=self.express,
                     cache=zext.CacheConfig(1),
+                    # sequence numbers: without them an AdvancedSubscriber orders and drops
+                    # samples per session by time stamp, and one on a wildcard (`hybridd
+                    # echo`) lost poses our sibling publishers put back to back, history
+                    # and live (tests/test_output_wildcard_subscriber.py)
+                    sample_miss_detection=zext.MissDetectionConfig(),
                     publisher_detection=True,
                 )
 
