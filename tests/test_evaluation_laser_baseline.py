@@ -8,8 +8,8 @@ import pytest
 from hybridd.emulator.scenario import EVENT_STARTS_S, Scenario
 from hybridd.evaluation import laser_baseline as lb
 from hybridd.evaluation.metrics import phases
-from hybridd.evaluation.replay import emulated_session
-from hybridd.evaluation.truth import scenario_for, transmitter_sway_rad
+from hybridd.evaluation.replay import emulated_session, replay, tracker_for_truth
+from hybridd.evaluation.truth import scenario_for, scenario_s, transmitter_sway_rad
 
 
 def test_constant_acceleration_filter_extrapolates_a_parabola_exactly():
@@ -39,13 +39,14 @@ def test_the_reference_uses_only_cycles_that_had_arrived(session):
     assert 0.1 < np.sqrt(np.mean(err_mm**2)) < 0.3
     lag_ms = 1e3 * (fixes.arrival_s - fixes.epoch_s)
     assert 11.0 < np.median(lag_ms) < 14.0  # 2 ms processing + ~10.4 ms on the wire
-    refrx = [e for e in session.capture.truth if e["type"] == "magnetic" and e["address"] == 1]
-    t0 = session.header["t0_ns"]
-    stamps = np.array([(e["t_ns"] - t0) * 1e-9 for e in refrx])
-    published = lb.publish_times(stamps, session.capture.truth, session.header)
-    np.testing.assert_allclose(
-        published, [(e["t_write_ns"] - t0) * 1e-9 for e in refrx], atol=1e-12
-    )
+    # the head's poses, and when each was published
+    published_ns: list[int] = []
+    poses = replay(session, tracker_for_truth(session.header), None, published_ns)
+    head = [(p.t_ns, t) for p, t in zip(poses, published_ns, strict=True) if p.component == "head"]
+    stamps = scenario_s(np.array([s for s, _ in head]), session.header)
+    published = scenario_s(np.array([t for _, t in head]), session.header)
+    # published once its record had arrived: a reading's ~3.8 ms, a laser sentence's ~12.5
+    assert np.all(published >= stamps) and np.all(published - stamps < 0.040)
     seen = phases(sc, stamps) == "visible"  # the laser sees it all, and has for 2 s
     stamps, published = stamps[seen], published[seen]
     lagged = lb.baseline_errors(fixes, sc, stamps, published)

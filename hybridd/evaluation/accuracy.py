@@ -19,7 +19,7 @@ import numpy as np
 
 from hybridd.emulator.scenario import Outage
 from hybridd.evaluation.flags import FlagCase, flag_cases, flag_from_cov
-from hybridd.evaluation.laser_baseline import baseline_errors, laser_fixes, publish_times
+from hybridd.evaluation.laser_baseline import baseline_errors, laser_fixes
 from hybridd.evaluation.metrics import ErrorSeries, OutageEnd, errors_against_truth, outage_ends
 from hybridd.evaluation.oracle import oracle_estimates, true_transmitter_estimates
 from hybridd.evaluation.replay import (
@@ -35,6 +35,7 @@ from hybridd.evaluation.truth import (
     transmitter_sway_rad,
 )
 from hybridd.fusion.estimator import AccuracyLimit
+from hybridd.fusion.observations import PoseEstimate
 
 MODES = ("hybridd", "paper", "hold", "oracle")
 TX_TRUTH = "tx-truth"  # not an estimator: components from the true transmitter, raw readings
@@ -87,13 +88,17 @@ def run_seed(
     scenario = scenario_for(header)
     config = estimator_config_for_truth(header, **(overrides or {}))
     runs = {}
+    head_published_s = np.zeros(0)  # the main mode's head poses: when each was published
     for mode in modes:
         t0 = time.perf_counter()
         if mode == "oracle":
             poses = oracle_estimates(session, scenario, config)
         else:
             opts = (options or {}).get(mode)
-            poses = replay(session, tracker_for_truth(header, config, mode, opts))
+            published: list[int] = []
+            poses = replay(session, tracker_for_truth(header, config, mode, opts), None, published)
+            if mode == modes[0]:
+                head_published_s = _head_published_s(poses, published, config.head_name, header)
         wall = time.perf_counter() - t0
         runs[mode] = ModeRun(mode, errors_against_truth(poses, scenario, header, config), wall)
     t0 = time.perf_counter()
@@ -113,11 +118,11 @@ def run_seed(
         floor[n] = (1e3 * d_p, np.degrees(d_r))
     epochs = np.array([e["t_ns"] for e in session.capture.truth if e["type"] == "laser"])
     head = runs[modes[0]].series[config.head_name]
-    stamps = head.t_s[head.phase == "visible"]
+    visible = head.phase == "visible"
+    stamps = head.t_s[visible]
     fixes = laser_fixes(session.capture.truth, header, scenario)
-    published = publish_times(stamps, session.capture.truth, header, config.reference_address)
     head_laser_baseline = {}
-    for key, pub in (("latency", published), ("none", None)):
+    for key, pub in (("latency", head_published_s[visible]), ("none", None)):
         be = baseline_errors(fixes, scenario, stamps, pub)
         head_laser_baseline[key] = (be.pos_mm, be.rot_deg)
     t_partial = head.t_s[head.phase == "partial"]
@@ -138,6 +143,18 @@ def run_seed(
         partial_pts,
         partial_sway,
     )
+
+
+def _head_published_s(
+    poses: Sequence[PoseEstimate], published_ns: Sequence[int], head: str, header: dict
+) -> np.ndarray:
+    """The head poses' publication times, scenario s, in the order of their error series
+    (`errors_against_truth` sorts a component's poses by time stamp, stably)."""
+    rows = sorted(
+        ((p.t_ns, t) for p, t in zip(poses, published_ns, strict=True) if p.component == head),
+        key=lambda row: row[0],
+    )
+    return scenario_s(np.array([t for _, t in rows], dtype=np.int64), header)
 
 
 def group_names(run: SeedRun, group: str) -> tuple[str, ...]:

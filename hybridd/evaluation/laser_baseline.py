@@ -43,7 +43,7 @@ from hybridd.geometry.fixture import FixtureGeometry
 JERK_PSDS_POS = (10.0, 30.0, 100.0, 300.0, 1000.0)  # (m/s^3)^2/Hz
 JERK_PSDS_QUAT = (3.0, 10.0, 30.0, 100.0, 300.0, 1000.0, 3000.0, 10000.0)  # (1/s^3)^2/Hz
 WARMUP_FIXES = 45  # the filter's first second of fixes is its start, not its steady state
-MATCH_S = 5e-4  # a pose stamp within this of a measurement's time is that measurement's
+MATCH_S = 5e-4  # a pose stamped at an epoch carries the host's estimate of it, this close
 
 
 @dataclass(frozen=True, slots=True)
@@ -97,27 +97,6 @@ def laser_fixes(truth: Sequence[dict], header: dict, scenario: Scenario) -> Lase
     )
 
 
-def publish_times(
-    stamps_s: np.ndarray, truth: Sequence[dict], header: dict, reference_address: int = 1
-) -> np.ndarray:
-    """When each head pose was published: the arrival of the reading or laser sentence it
-    was stamped at (its measurement within `MATCH_S`), else the stamp itself."""
-    t0 = int(header["t0_ns"])
-    meas, arr = [], []
-    for e in truth:
-        if e.get("type") == "laser" or (
-            e.get("type") == "magnetic" and int(e["address"]) == reference_address
-        ):
-            meas.append((e["t_ns"] - t0) * 1e-9)
-            arr.append((e["t_write_ns"] - t0) * 1e-9)
-    order = np.argsort(meas)
-    m, a = np.asarray(meas)[order], np.asarray(arr)[order]
-    k = np.clip(np.searchsorted(m, stamps_s), 1, len(m) - 1)
-    nearest = np.where(np.abs(stamps_s - m[k - 1]) <= np.abs(stamps_s - m[k]), k - 1, k)
-    found = np.abs(stamps_s - m[nearest]) <= MATCH_S
-    return np.where(found, a[nearest], stamps_s)
-
-
 def baseline_errors(
     fixes: LaserFixes,
     scenario: Scenario,
@@ -125,8 +104,8 @@ def baseline_errors(
     published_s: np.ndarray | None,
 ) -> BaselineErrors:
     """The reference filter's errors at `stamps_s`: each pose uses the fixes that had
-    arrived when it was published (`published_s`), or, given None, every fix up to its own
-    stamp (a laser without latency)."""
+    arrived when it was published (`published_s`, as `replay` records it), or, given None,
+    every fix up to its own stamp (a laser without latency)."""
     T_true = scenario.body(stamps_s)["fixture"]
     if published_s is None:  # (a stamp at an epoch is the host's estimate of it: within MATCH_S)
         last_fix = np.searchsorted(fixes.epoch_s, stamps_s + MATCH_S, side="right") - 1

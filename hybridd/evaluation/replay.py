@@ -122,9 +122,14 @@ def tracker_for_truth(
 
 
 def replay(
-    session: Session, tracker: Tracker, on_pose: Callable[[PoseEstimate], None] | None = None
+    session: Session,
+    tracker: Tracker,
+    on_pose: Callable[[PoseEstimate], None] | None = None,
+    published_ns: list[int] | None = None,
 ) -> list[PoseEstimate]:
-    """Every pose the tracker publishes for the session's bytes, in publication order."""
+    """Every pose the tracker publishes for the session's bytes, in publication order;
+    `published_ns`, if given, gets each one's publication time (host ns: the arrival of
+    the bytes that completed the record it came from), in the same order."""
     # fresh decoders: a replay is repeatable, and streaming needs no start-up state
     decoders = {name: make_driver(o).decoder for name, o in session.driver_options.items()}
     streams = [
@@ -142,5 +147,7 @@ def replay(
                 if on_pose is not None:
                     for p in poses:
                         on_pose(p)
+                if published_ns is not None:
+                    published_ns.extend([t] * len(poses))
                 out.extend(poses)
     return out
