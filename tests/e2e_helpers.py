@@ -13,7 +13,7 @@ import socket
 import subprocess
 import sys
 import time
-from collections.abc import AsyncIterator, Callable
+from collections.abc import AsyncIterator, Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -90,6 +90,21 @@ def drain(sock: socket.socket, into: list[str]) -> list[str]:
         while True:
             into.extend(sock.recv(4096).decode().split("\n"))
     return into
+
+
+@contextlib.contextmanager
+def notify_listener(path: Path) -> Iterator[tuple[socket.socket, list[str]]]:
+    """A NOTIFY_SOCKET at `path` read on the running loop as datagrams come (its queue
+    holds only ~10), with the list of every line so far; unbound on the way out."""
+    sock = notify_socket(path)
+    messages: list[str] = []
+    loop = asyncio.get_running_loop()
+    loop.add_reader(sock.fileno(), drain, sock, messages)
+    try:
+        yield sock, messages
+    finally:
+        loop.remove_reader(sock.fileno())
+        sock.close()
 
 
 @dataclass

@@ -18,7 +18,7 @@ import signal
 
 import pytest
 import uvloop
-from e2e_helpers import drain, free_tcp_port, hybridd_run, notify_socket, start_simulator, until
+from e2e_helpers import free_tcp_port, hybridd_run, notify_listener, start_simulator, until
 
 from hybridd.config.emulated import emulated_config
 from hybridd.config.toml_out import dumps
@@ -38,11 +38,9 @@ def test_ready_without_an_unplugged_tracker_then_it_joins(tmp_path):
         cfg["service"] = {"ready_timeout_s": READY_TIMEOUT_S}
         cfg_path = tmp_path / "hybridd.toml"
         cfg_path.write_text(dumps(cfg))
-        notify = notify_socket(tmp_path / "notify")
-        messages: list[str] = []
-        asyncio.get_running_loop().add_reader(notify.fileno(), drain, notify, messages)
-        env = {**os.environ, "NOTIFY_SOCKET": str(tmp_path / "notify")}
         running = contextlib.AsyncExitStack()
+        _, messages = running.enter_context(notify_listener(tmp_path / "notify"))
+        env = {**os.environ, "NOTIFY_SOCKET": str(tmp_path / "notify")}
         daemon = await running.enter_async_context(
             hybridd_run(tmp_path / "daemon.log", "--config", str(cfg_path), env=env)
         )
@@ -68,8 +66,6 @@ def test_ready_without_an_unplugged_tracker_then_it_joins(tmp_path):
             out["rc"] = await asyncio.wait_for(daemon.wait(), 10)
         finally:
             await running.aclose()  # the daemon killed if the test failed before stopping it
-            asyncio.get_running_loop().remove_reader(notify.fileno())
-            notify.close()
             await sim.stop()
         return out
 

@@ -33,7 +33,7 @@ from e2e_helpers import (
     free_tcp_port,
     hybridd_run,
     loopback_session,
-    notify_socket,
+    notify_listener,
     start_simulator,
     until,
 )
@@ -126,12 +126,10 @@ def test_daemon_end_to_end(tmp_path):
         )
         cfg_path = tmp_path / "hybridd.toml"
         cfg_path.write_text(dumps(emulated_config(sim.ports, listen=[endpoint], encoding="binary")))
-        notify = notify_socket(tmp_path / "notify")
-        messages: list[str] = []  # read as they come: a datagram queue holds only ~10
-        asyncio.get_running_loop().add_reader(notify.fileno(), drain, notify, messages)
+        running = contextlib.AsyncExitStack()
+        notify, messages = running.enter_context(notify_listener(tmp_path / "notify"))
         env = {**os.environ, "NOTIFY_SOCKET": str(tmp_path / "notify"), "WATCHDOG_USEC": "600000"}
         probe = Probe(endpoint)
-        running = contextlib.AsyncExitStack()
         daemon = await running.enter_async_context(
             hybridd_run(tmp_path / "daemon.log", "--config", str(cfg_path), env=env)
         )
@@ -211,8 +209,6 @@ def test_daemon_end_to_end(tmp_path):
         finally:
             await running.aclose()  # the daemon killed if the test failed before stopping it
             probe.close()
-            asyncio.get_running_loop().remove_reader(notify.fileno())
-            notify.close()
             await sim.stop()
         return out
 
