@@ -43,7 +43,7 @@ from hybridd.evaluation.accuracy import (
     run_seed,
 )
 from hybridd.evaluation.flags import summarise
-from hybridd.evaluation.metrics import NEES_BAND_6, Stat, in_band, nees, outage_end_stats
+from hybridd.evaluation.metrics import NEES_BAND_6, Stat, in_band, nees, outage_end_stats, stat
 from hybridd.evaluation.metrics import phase_stats as _phase_stats
 from hybridd.fusion.estimator import AccuracyLimit
 from hybridd.fusion.paper import PaperOptions
@@ -155,14 +155,13 @@ def hands_distortion(runs: Sequence[SeedRun]) -> tuple[float, float]:
     """RMS (mm, deg) of the hands' static distortion at their visible-laser poses."""
     fp = np.concatenate([d for r in runs for d, _ in r.floor.values()])
     fr = np.concatenate([d for r in runs for _, d in r.floor.values()])
-    return float(np.sqrt(np.mean(fp**2))), float(np.sqrt(np.mean(fr**2)))
+    return stat(fp).rms, stat(fr).rms
 
 
 def head_laser_baseline(runs: Sequence[SeedRun]) -> dict:
     """RMS (mm, deg) of the head's laser-only reference, with and without the laser's
     latency, and of hybridd's head, all on the same visible stamps (those where both
     references are past their first second)."""
-    rms = lambda v: float(np.sqrt(np.mean(v**2)))  # noqa: E731
     parts: dict[str, tuple[list, list]] = {k: ([], []) for k in ("latency", "none", "hybridd")}
     for r in runs:
         s = r.runs["hybridd"].series[r.head]
@@ -172,7 +171,9 @@ def head_laser_baseline(runs: Sequence[SeedRun]) -> dict:
         for key, (pos, rot) in (*base.items(), ("hybridd", (s.pos_mm, s.rot_deg))):
             parts[key][0].append(pos[ok])
             parts[key][1].append(rot[ok])
-    out: dict = {k: (rms(np.concatenate(p)), rms(np.concatenate(q))) for k, (p, q) in parts.items()}
+    out: dict = {
+        k: (stat(np.concatenate(p)).rms, stat(np.concatenate(q)).rms) for k, (p, q) in parts.items()
+    }
     out["n"] = sum(len(v) for v in parts["hybridd"][0])
     return out
 
@@ -180,7 +181,6 @@ def head_laser_baseline(runs: Sequence[SeedRun]) -> dict:
 def partial_split(runs: Sequence[SeedRun]) -> dict:
     """hybridd's head in partial occlusions by PTs in sight (RMS mm, deg, n), and the
     transmitter's sway RMS (deg) where one PT is in sight."""
-    rms = lambda v: float(np.sqrt(np.mean(v**2))) if v.size else math.nan  # noqa: E731
     pos, rot, pts, sway = [], [], [], []
     for r in runs:
         s = r.runs["hybridd"].series[r.head]
@@ -191,10 +191,10 @@ def partial_split(runs: Sequence[SeedRun]) -> dict:
         sway.append(r.partial_sway_deg)
     pos, rot, pts, sway = (np.concatenate(v) for v in (pos, rot, pts, sway))
     by_pts = {
-        int(k): (rms(pos[pts == k]), rms(rot[pts == k]), int(np.sum(pts == k)))
+        int(k): (stat(pos[pts == k]).rms, stat(rot[pts == k]).rms, int(np.sum(pts == k)))
         for k in np.unique(pts)
     }
-    return {"by_pts": by_pts, "sway_deg": rms(sway[pts == 1])}
+    return {"by_pts": by_pts, "sway_deg": stat(sway[pts == 1]).rms}
 
 
 def head_nees_values(runs: Sequence[SeedRun], mode: str, phase: str | None = None) -> np.ndarray:

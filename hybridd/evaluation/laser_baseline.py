@@ -29,7 +29,6 @@ repeat seven times; the recursion is the textbook one.
 
 from __future__ import annotations
 
-import json
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -38,6 +37,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from hybridd.emulator.scenario import LASER_SIGMA_M, Scenario
+from hybridd.evaluation.metrics import stat
 from hybridd.geometry.fixture import FixtureGeometry
 
 JERK_PSDS_POS = (10.0, 30.0, 100.0, 300.0, 1000.0)  # (m/s^3)^2/Hz
@@ -77,7 +77,7 @@ def laser_fixes(truth: Sequence[dict], header: dict, scenario: Scenario) -> Lase
     for e in truth:
         if e.get("type") != "laser" or e["status"] != "V" * n_pts:
             continue
-        pts = np.asarray(_floats(e["sent_pts_beacon_m"]), float).reshape(n_pts, 3)
+        pts = np.asarray(e["sent_pts_beacon_m"], float).reshape(n_pts, 3)
         T = T_world_beacon @ geo.register(pts, sigma_m=LASER_SIGMA_M).T_beacon_fixture
         epochs.append((e["t_ns"] - t0) * 1e-9)
         arrivals.append((e["t_write_ns"] - t0) * 1e-9)
@@ -127,8 +127,8 @@ def baseline_errors(
                           last_fix, ahead_s)
         for psd in JERK_PSDS_QUAT
     }  # fmt: skip
-    best_pos = min(pos, key=lambda psd: _rms(pos[psd][steady]))
-    best_rot = min(rot, key=lambda psd: _rms(rot[psd][steady]))
+    best_pos = min(pos, key=lambda psd: stat(pos[psd][steady]).rms)
+    best_rot = min(rot, key=lambda psd: stat(rot[psd][steady]).rms)
     pos_mm, rot_deg = pos[best_pos], rot[best_rot]
     pos_mm[~steady] = np.nan
     rot_deg[~steady] = np.nan
@@ -186,14 +186,3 @@ def _extrapolate(x: np.ndarray, ahead_s: np.ndarray) -> np.ndarray:
     """Each row's [value, rate, acceleration] (N, 3, C) carried `ahead_s` (N,): (N, C)."""
     d = ahead_s[:, None]
     return x[:, 0] + x[:, 1] * d + 0.5 * x[:, 2] * d * d
-
-
-def _rms(v: np.ndarray) -> float:
-    return float(np.sqrt(np.mean(v**2))) if v.size else math.nan
-
-
-def _floats(v: object) -> list[float]:
-    """A truth-log array: a list already, or its JSON text."""
-    if isinstance(v, str):
-        return json.loads(v)
-    return list(np.ravel(np.asarray(v, float)))
