@@ -49,8 +49,8 @@ def test_the_reference_uses_only_cycles_that_had_arrived(session):
     assert np.all(published >= stamps) and np.all(published - stamps < 0.040)
     seen = phases(sc, stamps) == "visible"  # the laser sees it all, and has for 2 s
     stamps, published = stamps[seen], published[seen]
-    lagged = lb.baseline_errors(fixes, sc, stamps, published)
-    unlagged = lb.baseline_errors(fixes, sc, stamps, None)
+    got = lb.baseline_errors(fixes, sc, stamps, {"lagged": published, "unlagged": None})
+    lagged, unlagged = got["lagged"], got["unlagged"]
     rms = lambda v: np.sqrt(np.nanmean(v**2))  # noqa: E731
     # waiting for the sentence costs accuracy; both extrapolate, so both exceed one fix
     assert rms(unlagged.pos_mm) < rms(lagged.pos_mm)

@@ -121,10 +121,11 @@ def run_seed(
     visible = head.phase == "visible"
     stamps = head.t_s[visible]
     fixes = laser_fixes(session.capture.truth, header, scenario)
-    head_laser_baseline = {}
-    for key, pub in (("latency", head_published_s[visible]), ("none", None)):
-        be = baseline_errors(fixes, scenario, stamps, pub)
-        head_laser_baseline[key] = (be.pos_mm, be.rot_deg)
+    variants = {"latency": head_published_s[visible], "none": None}
+    head_laser_baseline = {
+        key: (be.pos_mm, be.rot_deg)
+        for key, be in baseline_errors(fixes, scenario, stamps, variants).items()
+    }
     t_partial = head.t_s[head.phase == "partial"]
     partial_pts = np.sum(scenario.pt_status(t_partial) == "V", axis=1)
     partial_sway = np.degrees(transmitter_sway_rad(scenario, t_partial))

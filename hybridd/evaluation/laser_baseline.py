@@ -30,7 +30,7 @@ repeat seven times; the recursion is the textbook one.
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -101,38 +101,38 @@ def baseline_errors(
     fixes: LaserFixes,
     scenario: Scenario,
     stamps_s: np.ndarray,
-    published_s: np.ndarray | None,
-) -> BaselineErrors:
-    """The reference filter's errors at `stamps_s`: each pose uses the fixes that had
-    arrived when it was published (`published_s`, as `replay` records it), or, given None,
-    every fix up to its own stamp (a laser without latency)."""
+    published_s: Mapping[str, np.ndarray | None],
+) -> dict[str, BaselineErrors]:
+    """The reference filter's errors at `stamps_s`, per variant: each pose uses the fixes
+    that had arrived when it was published (`published_s[key]`, as `replay` records it), or,
+    given None, every fix up to its own stamp (a laser without latency). The filters and
+    the truth are computed once for all the variants."""
     T_true = scenario.body(stamps_s)["fixture"]
-    if published_s is None:  # (a stamp at an epoch is the host's estimate of it: within MATCH_S)
-        last_fix = np.searchsorted(fixes.epoch_s, stamps_s + MATCH_S, side="right") - 1
-    else:
-        last_fix = np.searchsorted(fixes.arrival_s, published_s, side="right") - 1
-    steady = last_fix >= WARMUP_FIXES
-    last_fix = np.maximum(last_fix, 0)
-    ahead_s = stamps_s - fixes.epoch_s[last_fix]
     sig_p = LASER_SIGMA_M / math.sqrt(3.0)  # the circumcentre of three PTs, per axis
     # a small rotation theta moves each unit-quaternion component by about theta / 2
     sig_q = 0.5 * fixes.rot_sigma_rad
-    pos = {
-        psd: _pos_err_mm(_ca_filter(fixes.epoch_s, fixes.p_world_m, psd, sig_p), T_true,
-                         last_fix, ahead_s)
-        for psd in JERK_PSDS_POS
-    }  # fmt: skip
-    rot = {
-        psd: _rot_err_deg(_ca_filter(fixes.epoch_s, fixes.q_world_wxyz, psd, sig_q), T_true,
-                          last_fix, ahead_s)
-        for psd in JERK_PSDS_QUAT
-    }  # fmt: skip
-    best_pos = min(pos, key=lambda psd: stat(pos[psd][steady]).rms)
-    best_rot = min(rot, key=lambda psd: stat(rot[psd][steady]).rms)
-    pos_mm, rot_deg = pos[best_pos], rot[best_rot]
-    pos_mm[~steady] = np.nan
-    rot_deg[~steady] = np.nan
-    return BaselineErrors(pos_mm, rot_deg, best_pos, best_rot)
+    x_pos = {psd: _ca_filter(fixes.epoch_s, fixes.p_world_m, psd, sig_p) for psd in JERK_PSDS_POS}
+    x_quat = {
+        psd: _ca_filter(fixes.epoch_s, fixes.q_world_wxyz, psd, sig_q) for psd in JERK_PSDS_QUAT
+    }
+    out = {}
+    for key, published in published_s.items():
+        if published is None:  # (a stamp at an epoch is the host's estimate of it: MATCH_S)
+            last_fix = np.searchsorted(fixes.epoch_s, stamps_s + MATCH_S, side="right") - 1
+        else:
+            last_fix = np.searchsorted(fixes.arrival_s, published, side="right") - 1
+        steady = last_fix >= WARMUP_FIXES
+        last_fix = np.maximum(last_fix, 0)
+        ahead_s = stamps_s - fixes.epoch_s[last_fix]
+        pos = {psd: _pos_err_mm(x, T_true, last_fix, ahead_s) for psd, x in x_pos.items()}
+        rot = {psd: _rot_err_deg(x, T_true, last_fix, ahead_s) for psd, x in x_quat.items()}
+        best_pos = min(pos, key=lambda psd: stat(pos[psd][steady]).rms)
+        best_rot = min(rot, key=lambda psd: stat(rot[psd][steady]).rms)
+        pos_mm, rot_deg = pos[best_pos], rot[best_rot]
+        pos_mm[~steady] = np.nan
+        rot_deg[~steady] = np.nan
+        out[key] = BaselineErrors(pos_mm, rot_deg, best_pos, best_rot)
+    return out
 
 
 def _pos_err_mm(
