@@ -123,7 +123,7 @@ class Daemon:
         self.ready = False
         self.cpu = CpuMeter()
         self.gc_pauses = GcPauses()
-        self._cpu_last: dict[str, float] = {**self.cpu.sample(), **self.gc_pauses.sample()}
+        self._cpu_last = self._sample_cpu()
         self._kick = asyncio.Event()
         self.closed_cleanly = True
 
@@ -147,8 +147,12 @@ class Daemon:
 
     def status(self, *, sample_cpu: bool = False) -> dict[str, object]:
         if sample_cpu:
-            self._cpu_last = {**self.cpu.sample(), **self.gc_pauses.sample()}
+            self._cpu_last = self._sample_cpu()
         return status_document(self, time.monotonic_ns(), self._cpu_last)
+
+    def _sample_cpu(self) -> dict[str, float]:
+        """The status's `cpu` block since the previous sample: CPU use and collector pauses."""
+        return {**self.cpu.sample(), **self.gc_pauses.sample()}
 
     async def _status(self) -> None:
         period_s = 1.0 / self.cfg.output.status_hz
