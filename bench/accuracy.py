@@ -10,7 +10,9 @@ the last 50 ms of full outages of 0.5, 1, 2, 5 and 10 s (the timeline
 repeats every 100 s: 120 s hold each length once and a second 0.5 s
 outage); the head's NEES inside the two-sided 95 % band for 6 dof; the
 accuracy flag's timing (`hybridd.evaluation.flags`). Goals (issue 4) are
-printed next to the figures, PASS or FAIL.
+printed next to the figures, PASS or FAIL. Beside them, not a goal: the
+offline smoother (`hybridd replay --smooth`) on the same sessions, against
+the live estimator, over whole outages as well as at their ends.
 
     .venv/bin/python bench/accuracy.py [--seeds 1 2 3] [--seconds 120] [--jobs 2]
                                        [--laser-baud 460800]
@@ -29,10 +31,12 @@ from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.stats import chi2
 
 from hybridd.emulator.scenario import DEFAULT_OUTAGES_S
 from hybridd.evaluation.accuracy import (
     MODES,
+    SMOOTHED,
     TX_TRUTH,
     SeedRun,
     at_laser_epoch,
@@ -54,6 +58,7 @@ PARTIAL_FACTOR = 2.0
 ORACLE_FACTOR, ORACLE_MM = 1.1, 1.0
 NEES_GOAL = 0.90
 FLAG_GOAL = 0.95
+NEES_MEDIAN_6 = float(chi2.median(6))  # a consistent filter's: 5.35 (the mean is 6)
 PROBE_LIMIT = AccuracyLimit(pos_m=0.005, rot_rad=math.radians(1.0))  # informative only
 
 
@@ -219,7 +224,8 @@ def print_consistency(runs: Sequence[SeedRun]) -> None:
         v = head_nees_values(runs, m)
         print(
             f"  {m:8s} all {in_band(v) * 100:5.1f}% (below {np.mean(v < lo) * 100:4.1f}%, "
-            f"above {np.mean(v > hi) * 100:4.1f}%, median {np.median(v):5.2f}; 6 expected)   "
+            f"above {np.mean(v > hi) * 100:4.1f}%, median {np.median(v):5.2f}, "
+            f"consistent {NEES_MEDIAN_6:.2f})   "
             f"{parts}"
         )
     lim = runs[0].limits[runs[0].head]
@@ -251,6 +257,30 @@ def print_consistency(runs: Sequence[SeedRun]) -> None:
     for m in MODES[:-1]:
         s = summarise(flags(runs, m, PROBE_LIMIT))
         print(f"  {m:8s} {s.describe()}  median delay {s.median_delay_s * 1e3:+.0f} ms")
+
+
+def print_smoother(runs: Sequence[SeedRun]) -> None:
+    """The offline smoother against the live estimator: RMS over each phase and at the
+    outages' ends, and the head's NEES."""
+    print(
+        "\noffline smoother (hybridd replay --smooth: forward and backward passes fused), "
+        "the same sessions; RMS, live -> smoothed:"
+    )
+    rows = [(p, lambda m, g, p=p: phase_stats(runs, m, g, p)) for p in ("visible", "partial")]
+    rows.append(("outage", lambda m, g: phase_stats(runs, m, g, "outage")))
+    rows += [(f"end {L:g} s", lambda m, g, L=L: end_stats(runs, m, g, L)) for L in (1.0, 10.0)]
+    for label, fn in rows:
+        cells = []
+        for g in GROUPS:
+            (lp, lr), (sp, sr) = fn("hybridd", g), fn(SMOOTHED, g)
+            pos = f"{lp.rms:6.2f} -> {sp.rms:5.2f} mm"
+            cells.append(f"{g} {pos} {lr.rms:6.3f} -> {sr.rms:5.3f} deg")
+        print(f"  {label:9s} " + "   ".join(cells))
+    v = head_nees_values(runs, SMOOTHED)
+    print(
+        f"  head NEES in band {in_band(v) * 100:.1f}% (median {np.median(v):.2f}, consistent "
+        f"{NEES_MEDIAN_6:.2f}: the observation at each pose's instant is in both passes)"
+    )
 
 
 def goals(runs: Sequence[SeedRun]) -> list[Goal]:
@@ -379,6 +409,7 @@ def main() -> None:
     )
     print_table(runs)
     print_consistency(runs)
+    print_smoother(runs)
     gl = goals(runs)
     print("\ngoals (hybridd):")
     for g in gl:

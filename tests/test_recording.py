@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import asyncio
+import json
 import signal
 import subprocess
 import sys
@@ -68,6 +69,31 @@ def test_replay_of_a_recorded_session_gives_the_live_poses(tmp_path):
     )  # fmt: skip
     assert paper.returncode == 0, paper.stderr
     assert (tmp_path / "paper.jsonl").stat().st_size > 0
+    # the offline smoother on the same capture: a pose wherever the live run gave one
+    smooth = subprocess.run(
+        [sys.executable, "-m", "hybridd", "replay", str(capture), "--smooth",
+         "--out", str(tmp_path / "smooth.jsonl")],
+        capture_output=True, text=True, timeout=120,
+    )  # fmt: skip
+    assert smooth.returncode == 0, smooth.stderr
+    smoothed = [json.loads(line) for line in (tmp_path / "smooth.jsonl").open()]
+    assert " smoothed poses" in smooth.stderr
+    live_stamps = {(p["component"], p["t_ns"]) for p in poses}
+    assert live_stamps <= {(p["component"], p["t_ns"]) for p in smoothed}
+    t = [p["t_ns"] for p in smoothed]
+    assert t == sorted(t)
+
+
+def test_smooth_refuses_to_be_checked_against_the_live_poses(tmp_path):
+    capture = tmp_path / "session.jsonl"
+    doc = emulated_config({"laser": "/dev/null", "magnetic": "/dev/null"})
+    CaptureWriter(capture, dumps(doc), tmp_path).close()
+    out = subprocess.run(
+        [sys.executable, "-m", "hybridd", "replay", str(capture), "--smooth", "--check"],
+        capture_output=True, text=True, timeout=60,
+    )  # fmt: skip
+    assert out.returncode == 2
+    assert "--smooth" in out.stderr
 
 
 def test_replay_refuses_a_file_that_is_not_a_capture(tmp_path):

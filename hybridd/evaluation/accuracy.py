@@ -2,7 +2,8 @@
 
 `run_seed` emulates the default scenario in virtual time, replays its bytes
 through the real decoders into a tracker per mode (the main estimator and
-the baselines), builds the oracle from the truth, and returns each mode's
+the baselines) and into the offline smoother, builds the oracle from the
+truth, and returns each mode's
 per-component `ErrorSeries` with the scenario's outages and the configured
 accuracy limits. Results are plain data (picklable), so seeds can run in
 worker processes; `pooled`, `ends` and `flags` gather them across seeds for
@@ -26,6 +27,7 @@ from hybridd.evaluation.replay import (
     emulated_session,
     estimator_config_for_truth,
     replay,
+    smoothed,
     tracker_for_truth,
 )
 from hybridd.evaluation.truth import (
@@ -39,6 +41,7 @@ from hybridd.fusion.observations import PoseEstimate
 
 MODES = ("hybridd", "paper", "hold", "oracle")
 TX_TRUTH = "tx-truth"  # not an estimator: components from the true transmitter, raw readings
+SMOOTHED = "smoothed"  # not live: the offline smoother on the whole session (replay --smooth)
 
 
 @dataclass(frozen=True, slots=True)
@@ -105,6 +108,13 @@ def run_seed(
     poses = true_transmitter_estimates(session, scenario, config)
     runs[TX_TRUTH] = ModeRun(
         TX_TRUTH,
+        errors_against_truth(poses, scenario, header, config),
+        time.perf_counter() - t0,
+    )
+    t0 = time.perf_counter()
+    poses = smoothed(session, config)
+    runs[SMOOTHED] = ModeRun(
+        SMOOTHED,
         errors_against_truth(poses, scenario, header, config),
         time.perf_counter() - t0,
     )

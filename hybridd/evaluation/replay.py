@@ -6,7 +6,8 @@ chunks, merged in arrival order, through each port's decoder into a
 `Tracker`, as the daemon would live. `tracker_for_truth` builds the tracker
 the emulated site calls for from the ground truth's header (site survey,
 fixture geometry, the true X or a calibrated one), with the main estimator
-or a baseline (`mode`, see `hybridd.fusion.modes`).
+or a baseline (`mode`, see `hybridd.fusion.modes`); `smoothed` gives the
+session's poses from the offline smoother (`hybridd.fusion.smoother`).
 """
 
 from __future__ import annotations
@@ -23,6 +24,7 @@ from hybridd.emulator.shopfloor import ShopFloorOptions
 from hybridd.fusion.estimator import EstimatorConfig
 from hybridd.fusion.modes import ModeTracker
 from hybridd.fusion.observations import PoseEstimate
+from hybridd.fusion.smoother import SessionSmoother
 from hybridd.fusion.tracker import LaserSpec, ObjectSpec, Tracker
 from hybridd.geometry.fixture import FixtureGeometry
 from hybridd.protocols.serial_line import byte_ns
@@ -91,14 +93,10 @@ def estimator_config_for_truth(
     return replace(cfg, **overrides) if overrides else cfg
 
 
-def tracker_for_truth(
-    header: dict,
-    config: EstimatorConfig | None = None,
-    mode: str = "hybridd",
-    options: object | None = None,
-) -> Tracker:
-    """The emulated site's tracker; `mode` picks the estimator ("hybridd", "paper", "hold"),
-    `options` a baseline's settings."""
+def specs_for_truth(
+    header: dict, config: EstimatorConfig | None = None
+) -> tuple[LaserSpec, ObjectSpec]:
+    """The emulated site's laser controller and its one object, as the daemon would plan them."""
     addresses = tuple(int(a) for a in header["receivers"])
     laser = LaserSpec(
         port="laser",
@@ -116,9 +114,29 @@ def tracker_for_truth(
         latency_ns=int(header["magnetic"]["measure_to_slot_end_ns"]),
         byte_ns=byte_ns(int(header["magnetic"]["baud"])),
     )
+    return laser, obj
+
+
+def tracker_for_truth(
+    header: dict,
+    config: EstimatorConfig | None = None,
+    mode: str = "hybridd",
+    options: object | None = None,
+) -> Tracker:
+    """The emulated site's tracker; `mode` picks the estimator ("hybridd", "paper", "hold"),
+    `options` a baseline's settings."""
+    laser, obj = specs_for_truth(header, config)
     if mode == "hybridd" and options is None:
         return Tracker([laser], [obj])
     return ModeTracker([laser], [obj], mode, options)
+
+
+def smoothed(session: Session, config: EstimatorConfig | None = None) -> list[PoseEstimate]:
+    """The session's poses from the offline smoother (`hybridd replay --smooth`)."""
+    laser, obj = specs_for_truth(session.header, config)
+    smoother = SessionSmoother([laser], [obj])
+    replay(session, smoother)  # type: ignore[arg-type]
+    return smoother.poses()
 
 
 def replay(

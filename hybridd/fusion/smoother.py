@@ -1,0 +1,167 @@
+"""Offline smoothing of a recorded session: every pose estimated from the whole session.
+
+The live estimator can only use what has already arrived. In a laser outage
+its error grows until the laser is back, and a head pose between two laser
+cycles is extrapolated from the older one. A recording also holds the
+future. `smooth_object` runs the object's estimator over the session's
+observations in measurement order, then once more backward in time, and
+fuses the two estimates of every pose: the two-filter smoother (Fraser and
+Potter 1969). In an outage the backward pass starts from the fix that ended
+it, so the error no longer grows to the end of the outage but peaks in its
+middle; with the laser in sight every head pose lies between two cycles.
+This is what `hybridd replay --smooth` writes, for uses that can wait for
+the recording to end: 3-D reconstruction from camera images, motion
+analysis, ground truth for other sensors.
+
+The backward pass is the very estimator, fed the observations mirrored in
+time (`t -> t_first + t_last - t`, in reverse order). Its motion models
+(constant velocity and Gauss-Markov accelerations, the transmitter coming to
+rest in an outage, the gait prior's walking direction) read the same either
+way; its velocities come out negated. Why not filterpy's
+`KalmanFilter.rts_smoother`: it wants the linear state, transition matrices
+and priors of every step, while this estimator is an error-state filter on
+SO(3) with gating, Schmidt updates and a separate laser-only head filter; a
+second run of the same code needs none of that, and keeps the same gating
+and outlier rules.
+
+The fusion is the information-weighted mean of the two estimates on the
+pose manifold (rotation as a left, world-frame perturbation, as in
+`observations.COV_LAYOUT`). Both passes applied the observation at the
+pose's own instant, so the fused covariance counts it twice: it is somewhat
+optimistic (bench/accuracy.py prints its NEES). Velocities are the plain
+mean of the two passes' (published poses carry no velocity covariance).
+Where only one pass has a pose (the first and last instants), that pose is
+kept as it is.
+
+Pure and deterministic, like the estimator.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable, Sequence
+from dataclasses import replace
+from operator import attrgetter
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from hybridd.fusion.estimator import AccuracyLimit, EstimatorConfig, ObjectEstimator
+from hybridd.fusion.observations import Observation, PoseEstimate
+from hybridd.fusion.tracker import LaserSpec, ObjectSpec, Tracker
+
+
+class ObservationLog:
+    """An estimator's stand-in for a `Tracker`: keeps every observation, gives no pose.
+
+    The tracker's feeds still do the work of a live run (clock mapping,
+    frames, which PTs belong to which object), so the smoother sees exactly
+    the observations the live estimator saw."""
+
+    def __init__(self, name: str, config: EstimatorConfig) -> None:
+        self.name = name
+        self.config = config
+        self.observations: list[Observation] = []
+
+    def observe(self, obs: Observation) -> list[PoseEstimate]:
+        self.observations.append(obs)
+        return []
+
+
+class SessionSmoother:
+    """A recorded session's records in (as a `Tracker` takes them), its smoothed poses out
+    once the last one is in: every object's, with its rigid mounts', in time-stamp order."""
+
+    def __init__(self, lasers: Sequence[LaserSpec], objects: Sequence[ObjectSpec]) -> None:
+        self.tracker = Tracker(lasers, objects, estimator_factory=ObservationLog)  # type: ignore[arg-type]
+
+    def on_record(self, port: str, record: object, maybe_lost: bool = False) -> list[PoseEstimate]:
+        """Keeps `record`'s observations; the poses come from `poses()`, so none here."""
+        return self.tracker.on_record(port, record, maybe_lost)
+
+    def reset_port(self, port: str) -> None:
+        self.tracker.reset_port(port)
+
+    def poses(self) -> list[PoseEstimate]:
+        out: list[PoseEstimate] = []
+        mounts = self.tracker.mounts
+        for name, log in self.tracker.estimators.items():
+            assert isinstance(log, ObservationLog)
+            for p in smooth_object(name, log.config, log.observations):
+                out.append(p)
+                out.extend(m.apply(p) for m in mounts.get((name, p.component), ()))
+        out.sort(key=attrgetter("t_ns"))  # stable: a mount stays after its parent
+        return out
+
+
+def mirrored(observations: Sequence[Observation], mirror_ns: int) -> list[Observation]:
+    """The observations backward in time: each at `mirror_ns - t_ns`, the last one first."""
+    return [replace(o, t_ns=mirror_ns - o.t_ns) for o in reversed(observations)]
+
+
+def smooth_object(
+    name: str, config: EstimatorConfig, observations: Iterable[Observation]
+) -> list[PoseEstimate]:
+    """Every pose of object `name` from all of its observations, in time-stamp order."""
+    obs = sorted(observations, key=attrgetter("t_ns"))  # stable: ties keep arrival order
+    if not obs:
+        return []
+    forward = ObjectEstimator(name, config)
+    ahead = [p for o in obs for p in forward.observe(o)]
+    mirror_ns = obs[0].t_ns + obs[-1].t_ns
+    backward = ObjectEstimator(name, config)
+    behind = {
+        (p.component, mirror_ns - p.t_ns): p for o in mirrored(obs, mirror_ns)
+        for p in backward.observe(o)
+    }  # fmt: skip
+    pairs = [(f, behind.get((f.component, f.t_ns))) for f in ahead]
+    fused = fuse([f for f, b in pairs if b is not None], [b for _, b in pairs if b is not None],
+                 config)  # fmt: skip
+    it = iter(fused)
+    return [f if b is None else next(it) for f, b in pairs]
+
+
+def fuse(
+    forward: Sequence[PoseEstimate], backward: Sequence[PoseEstimate], config: EstimatorConfig
+) -> list[PoseEstimate]:
+    """Each forward pose fused with the backward pose of the same component and instant
+    (`backward` as the backward pass gave it: mirrored time stamp aside, velocities
+    negated)."""
+    n = len(forward)
+    if n == 0:
+        return []
+    R_f = np.array([p.R_world for p in forward])
+    R_b = np.array([p.R_world for p in backward])
+    P_f = np.array([p.cov for p in forward])
+    S = P_f + np.array([p.cov for p in backward])
+    e = np.empty((n, 6))
+    e[:, :3] = Rotation.from_matrix(R_b @ np.transpose(R_f, (0, 2, 1))).as_rotvec()
+    e[:, 3:] = np.array([b.p_world_m - f.p_world_m for f, b in zip(forward, backward, strict=True)])
+    # K = P_f S^-1; with both symmetric, K^T = S^-1 P_f
+    K = np.transpose(np.linalg.solve(S, P_f), (0, 2, 1))
+    d = np.einsum("nij,nj->ni", K, e)
+    R = Rotation.from_rotvec(d[:, :3]).as_matrix() @ R_f
+    P = P_f - K @ P_f
+    P = 0.5 * (P + np.transpose(P, (0, 2, 1)))
+    out = []
+    for k, (f, b) in enumerate(zip(forward, backward, strict=True)):
+        limit = config.limits.get(f.component, AccuracyLimit())
+        cov = P[k]
+        dg = cov.diagonal()
+        ok = bool(dg[3:].sum() <= limit.pos_m**2 and dg[:3].sum() <= limit.rot_rad**2)
+        source = "laser" if "laser" in (f.source, b.source) else f.source
+        out.append(
+            PoseEstimate(
+                f.object,
+                f.component,
+                f.t_ns,
+                R[k],
+                f.p_world_m + d[k, 3:],
+                0.5 * (f.v_world_m_s - b.v_world_m_s),
+                0.5 * (f.w_world_rad_s - b.w_world_rad_s),
+                cov,
+                source,  # type: ignore[arg-type]
+                min(f.bridged_ms, b.bridged_ms),  # to the nearest fix, either side
+                ok,
+            )
+        )
+    return out

@@ -1,0 +1,129 @@
+"""The offline smoother: the two passes' fusion, time mirroring, and what it buys on a session."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from hybridd.emulator.scenario import Scenario
+from hybridd.evaluation.metrics import errors_against_truth
+from hybridd.evaluation.replay import (
+    emulated_session,
+    estimator_config_for_truth,
+    replay,
+    smoothed,
+    tracker_for_truth,
+)
+from hybridd.evaluation.truth import scenario_for
+from hybridd.fusion.estimator import AccuracyLimit
+from hybridd.fusion.observations import LaserObservation, MagneticObservation, PoseEstimate
+from hybridd.fusion.smoother import fuse, mirrored
+
+
+def _pose(rotvec, p, cov, source="bridged", bridged_ms=100.0, v=(0.0, 0.0, 0.0)) -> PoseEstimate:
+    R = Rotation.from_rotvec(rotvec).as_matrix()
+    z = np.zeros(3)
+    return PoseEstimate(
+        "w", "head", 5, R, np.array(p, float), np.array(v, float), z, cov, source, bridged_ms, True
+    )
+
+
+@pytest.fixture(scope="module")
+def config():
+    return estimator_config_for_truth(emulated_session(seconds=1.0, seed=3).header)
+
+
+def test_two_equal_estimates_fuse_to_their_middle_with_half_the_covariance(config):
+    cov = np.diag([1e-4, 2e-4, 3e-4, 1e-6, 2e-6, 3e-6])
+    f = _pose([0.0, 0.0, 0.0], [1.0, 2.0, 3.0], cov, v=(1.0, 0.0, 0.0))
+    # the backward pass's velocity is the mirrored one: -v
+    b = _pose([0.0, 0.0, 0.02], [1.002, 2.0, 3.0], cov, source="laser", bridged_ms=30.0,
+              v=(-1.0, 0.0, 0.0))  # fmt: skip
+    (s,) = fuse([f], [b], config)
+    np.testing.assert_allclose(s.p_world_m, [1.001, 2.0, 3.0], atol=1e-12)
+    rv = Rotation.from_matrix(s.R_world).as_rotvec()
+    np.testing.assert_allclose(rv, [0.0, 0.0, 0.01], atol=1e-12)
+    np.testing.assert_allclose(s.cov, cov / 2, rtol=1e-12, atol=1e-20)
+    np.testing.assert_allclose(s.v_world_m_s, [1.0, 0.0, 0.0])
+    assert s.source == "laser" and s.bridged_ms == 30.0  # the nearest fix, either side
+    assert s.t_ns == f.t_ns and s.component == "head"
+
+
+def test_a_sure_estimate_outweighs_a_vague_one(config):
+    sure = np.diag([1e-8] * 3 + [1e-10] * 3)
+    vague = np.diag([1e-2] * 3 + [1e-2] * 3)
+    f = _pose([0.0, 0.1, 0.0], [0.0, 0.0, 0.0], vague)
+    b = _pose([0.0, 0.0, 0.0], [0.5, 0.0, 0.0], sure)
+    (s,) = fuse([f], [b], config)
+    np.testing.assert_allclose(s.p_world_m, [0.5, 0.0, 0.0], atol=1e-6)
+    assert np.linalg.norm(Rotation.from_matrix(s.R_world).as_rotvec()) < 1e-5
+    assert np.all(s.cov.diagonal() <= sure.diagonal() * (1 + 1e-6))
+
+
+def test_the_fused_accuracy_flag_follows_the_fused_covariance(config):
+    limit = config.limits.get("head", AccuracyLimit())
+    var = (limit.pos_m**2) / 3 * 1.5  # each pass alone over the limit, fused (half) within
+    cov = np.diag([1e-8] * 3 + [var] * 3)
+    (s,) = fuse([_pose([0, 0, 0], [0, 0, 0], cov)], [_pose([0, 0, 0], [0, 0, 0], cov)], config)
+    assert s.accuracy_ok
+    assert np.trace(cov[3:, 3:]) > limit.pos_m**2
+
+
+def test_mirrored_reverses_order_and_time():
+    a = MagneticObservation(10, 1, np.eye(3), np.zeros(3))
+    b = LaserObservation(25, (1,), np.zeros((1, 3)), 1)
+    m = mirrored([a, b], 35)
+    assert [type(o) for o in m] == [LaserObservation, MagneticObservation]
+    assert [o.t_ns for o in m] == [10, 25]
+    assert a.t_ns == 10 and b.t_ns == 25  # the originals are left alone
+
+
+@pytest.fixture(scope="module")
+def session():
+    return emulated_session(seconds=30.0, seed=1)  # outages of 0.5 and 1 s
+
+
+def _rms_mm(series, mask) -> float:
+    return float(np.sqrt(np.mean(series.pos_mm[mask] ** 2)))
+
+
+def test_smoothing_a_session_beats_the_live_estimator_where_it_can(session):
+    header = session.header
+    scenario = scenario_for(header)
+    config = estimator_config_for_truth(header)
+    live = errors_against_truth(
+        replay(session, tracker_for_truth(header, config)), scenario, header, config
+    )
+    smooth_poses = smoothed(session, config)
+    smooth = errors_against_truth(smooth_poses, scenario, header, config)
+    assert {p.component for p in smooth_poses} == {"head", "left_hand", "right_hand"}
+    t = [p.t_ns for p in smooth_poses]
+    assert t == sorted(t)
+    (one_s,) = [o for o in Scenario(seconds=30.0, seed=1).outages if math.isclose(o.seconds, 1.0)]
+    for comp in ("head", "left_hand", "right_hand"):
+        lv, sm = live[comp], smooth[comp]
+        # a pose wherever the live run gave one; the head also at every laser epoch (live,
+        # most cycles arrive after a newer reading and give no pose of their own)
+        assert np.isin(lv.t_s, sm.t_s).mean() > 0.99
+        in_l = (lv.t_s > one_s.start_s) & (lv.t_s < one_s.end_s)
+        in_s = (sm.t_s > one_s.start_s) & (sm.t_s < one_s.end_s)
+        assert in_s.sum() > 20
+        # over the outage: about half the live error (seed 1: head 14 -> 6 mm)
+        assert _rms_mm(sm, in_s) < 0.7 * _rms_mm(lv, in_l), comp
+    head_l, head_s = live["head"], smooth["head"]
+    vis_l, vis_s = head_l.phase == "visible", head_s.phase == "visible"
+    # with the laser in sight: interpolated between cycles, not extrapolated (0.9 -> 0.3 mm)
+    assert _rms_mm(head_s, vis_s) < 0.5 * _rms_mm(head_l, vis_l)
+
+
+def test_smoothing_is_deterministic_bit_for_bit(session):
+    config = estimator_config_for_truth(session.header)
+    a, b = smoothed(session, config), smoothed(session, config)
+    assert len(a) == len(b) > 1000
+    for x, y in zip(a, b, strict=True):
+        assert x.t_ns == y.t_ns and x.component == y.component and x.source == y.source
+        assert np.array_equal(x.R_world, y.R_world) and np.array_equal(x.p_world_m, y.p_world_m)
+        assert np.array_equal(x.cov, y.cov)
