@@ -9,9 +9,11 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import uvloop
 from e2e_helpers import free_tcp_port, replay_checked, start_simulator, until
 
+from hybridd.camera.poses import read_poses
 from hybridd.config.emulated import emulated_config
 from hybridd.config.toml_out import dumps
 from hybridd.recording.capture import CaptureWriter, read_capture
@@ -82,6 +84,33 @@ def test_replay_of_a_recorded_session_gives_the_live_poses(tmp_path):
     assert live_stamps <= {(p["component"], p["t_ns"]) for p in smoothed}
     t = [p["t_ns"] for p in smoothed]
     assert t == sorted(t)
+    # the fixture's smoothed pose at a camera's image instants: the poses file of
+    # calibrate-camera and reconstruct
+    head = [p for p in smoothed if p["component"] == "head"]
+    mid = head[len(head) // 2]
+    instants = {"on_a_pose": mid["t_ns"], "between": (head[10]["t_ns"] + head[11]["t_ns"]) // 2,
+                "before": head[0]["t_ns"] - 1_000_000_000}  # fmt: skip
+    images = tmp_path / "images.jsonl"
+    lines = [json.dumps({"image": k, "t_ns": v}) for k, v in instants.items()]
+    images.write_text("\n".join(lines) + "\n")
+    at = subprocess.run(
+        [sys.executable, "-m", "hybridd", "replay", str(capture), "--smooth", "--at", str(images),
+         "--out", str(tmp_path / "image_poses.jsonl")],
+        capture_output=True, text=True, timeout=120,
+    )  # fmt: skip
+    assert at.returncode == 1 and "'before': no pose" in at.stderr, at.stderr
+    got = read_poses(tmp_path / "image_poses.jsonl")
+    assert set(got) == {"on_a_pose", "between"}
+    on = got["on_a_pose"]
+    assert on.t_ns == mid["t_ns"] and on.frame == "world"
+    np.testing.assert_array_equal(on.T_frame_fixture[:3, 3], mid["p_m"])
+    R = np.array(mid["R"]).reshape(3, 3)
+    A = np.kron(np.eye(2), R)  # the fixture-frame covariance turned back into the world
+    np.testing.assert_allclose(A @ on.cov_fixture @ A.T, np.array(mid["cov"]).reshape(6, 6),
+                               rtol=1e-9, atol=1e-18)  # fmt: skip
+    a, b = (np.array(head[k]["p_m"]) for k in (10, 11))
+    between = got["between"].T_frame_fixture[:3, 3]
+    assert np.linalg.norm(between - (a + b) / 2) < 1e-3
 
 
 def test_smooth_refuses_to_be_checked_against_the_live_poses(tmp_path):
@@ -144,3 +173,17 @@ def test_replay_uses_the_calibration_recorded_in_the_capture(tmp_path):
     assert " 0 different" in out.stderr
     header, _ = read_capture(capture)
     assert header["files"] == files
+
+
+def test_at_names_the_line_of_an_image_without_a_time_stamp(tmp_path):
+    capture = tmp_path / "session.jsonl"
+    doc = emulated_config({"laser": "/dev/null", "magnetic": "/dev/null"})
+    CaptureWriter(capture, dumps(doc), tmp_path).close()
+    images = tmp_path / "images.jsonl"
+    images.write_text('{"image": "a.png", "t_ns": 5}\n{"image": "b.png"}\n')
+    out = subprocess.run(
+        [sys.executable, "-m", "hybridd", "replay", str(capture), "--at", str(images)],
+        capture_output=True, text=True, timeout=60,
+    )  # fmt: skip
+    assert out.returncode == 2
+    assert f"{images}:2: image 'b.png' has no time stamp" in out.stderr

@@ -12,6 +12,11 @@ same key on every line; the calibration's target pose is then in that
 frame. Optional `cov_fixture`: the pose's 6x6 covariance (right
 perturbation `[rot rad, trans m]`, fixture frame) to weigh the image with.
 Metres. Blank lines and lines starting with `#` are skipped.
+
+`hybridd replay --at IMAGES.jsonl` writes this file from a capture: it
+reads the images' instants (`read_instants`: lines with `image` and `t_ns`
+only) and writes a line per image (`pose_line`) from the tracker's fixture
+pose at that instant.
 """
 
 from __future__ import annotations
@@ -23,6 +28,7 @@ from pathlib import Path
 import numpy as np
 
 from hybridd.camera.errors import PosesFileError
+from hybridd.fusion.observations import PoseEstimate
 from hybridd.geometry.se3 import is_rigid
 
 POSE_KEYS = {"T_world_fixture": "world", "T_beacon_fixture": "beacon"}
@@ -68,22 +74,66 @@ def _parse_line(path: Path, lineno: int, obj: object) -> ImagePose:
     return ImagePose(name, int(t), T, POSE_KEYS[keys[0]], cov)
 
 
-def read_poses(path: str | Path) -> dict[str, ImagePose]:
-    """The file's lines by image name; raises `PosesFileError` naming the file and line."""
+def _json_lines(path: str | Path) -> list[tuple[int, object]]:
+    """(line number, document) of every line that is not blank or a comment."""
     p = Path(path)
     try:
         text = p.read_text(encoding="utf-8")
     except OSError as e:
-        raise PosesFileError(f"{p}: cannot read the poses file ({e.strerror})") from None
-    out: dict[str, ImagePose] = {}
-    frames: set[str] = set()
+        raise PosesFileError(f"{p}: cannot read the file ({e.strerror})") from None
+    out = []
     for lineno, line in enumerate(text.splitlines(), 1):
         if not line.strip() or line.lstrip().startswith("#"):
             continue
         try:
-            obj = json.loads(line)
+            out.append((lineno, json.loads(line)))
         except json.JSONDecodeError as e:
             raise PosesFileError(f"{p}:{lineno}: not JSON ({e.msg})") from None
+    return out
+
+
+def read_instants(path: str | Path) -> list[tuple[str, int]]:
+    """(image, t_ns) per line of an images file: `{"image": NAME, "t_ns": ns}`, other keys
+    ignored; raises `PosesFileError` naming the file and line."""
+    out: list[tuple[str, int]] = []
+    for lineno, obj in _json_lines(path):
+        where = f"{path}:{lineno}"
+        name = obj.get("image") if isinstance(obj, dict) else None
+        if not isinstance(name, str) or not name:
+            raise PosesFileError(f"{where}: missing 'image' (the image file's name)")
+        t = obj.get("t_ns")  # type: ignore[union-attr]
+        if not isinstance(t, int) or isinstance(t, bool):
+            raise PosesFileError(f"{where}: image {name!r} has no time stamp 't_ns' (integer ns)")
+        out.append((name, t))
+    if not out:
+        raise PosesFileError(f"{path}: no images in the file")
+    return out
+
+
+def pose_line(image: str, pose: PoseEstimate) -> dict[str, object]:
+    """The poses file's line for `image` from the fixture's `pose` at the image's instant.
+
+    The tracker's covariance is a left, world-frame perturbation (`COV_LAYOUT`); the file's
+    `cov_fixture` a right one in the fixture frame: `dtheta_w = R dtheta_f` and, to first
+    order, `dp_w = R dt_f`, so it is `A.T @ cov @ A` with `A = diag(R, R)`."""
+    R = pose.R_world
+    A = np.zeros((6, 6))
+    A[:3, :3] = A[3:, 3:] = R
+    return {
+        "image": image,
+        "t_ns": int(pose.t_ns),
+        "T_world_fixture": pose.T_world().tolist(),
+        "cov_fixture": (A.T @ pose.cov @ A).tolist(),
+        "source": pose.source,
+    }
+
+
+def read_poses(path: str | Path) -> dict[str, ImagePose]:
+    """The file's lines by image name; raises `PosesFileError` naming the file and line."""
+    p = Path(path)
+    out: dict[str, ImagePose] = {}
+    frames: set[str] = set()
+    for lineno, obj in _json_lines(p):
         entry = _parse_line(p, lineno, obj)
         if entry.image in out:
             raise PosesFileError(f"{p}:{lineno}: image {entry.image!r} appears twice")

@@ -15,6 +15,15 @@ its end, and head poses between laser cycles are interpolated rather than
 extrapolated. For work done after the recording: 3-D reconstruction from
 camera images, motion analysis. The poses come out once the capture has
 been read, in time-stamp order.
+
+`--at IMAGES.jsonl` (lines `{"image": NAME, "t_ns": ns}`, a camera's image
+times on the host clock) writes, instead of every pose, the fixture's pose
+at each image's instant (`--object`: whose; needed when the capture has
+several), interpolated between the two poses around it: the poses file
+that `calibrate-camera` and `reconstruct` read, with each pose's
+covariance and source. Exit 1 if an instant has no pose (outside the
+session, or in a gap of more than `--max-gap-ms` between poses: named on
+standard error, the others still written).
 """
 
 from __future__ import annotations
@@ -24,12 +33,17 @@ import json
 import sys
 import tempfile
 from collections import deque
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
+from typing import IO
 
+from hybridd.camera.errors import PosesFileError
+from hybridd.camera.poses import pose_line, read_instants
 from hybridd.config.load import parse_config
 from hybridd.config.specs import plan
 from hybridd.fusion.modes import make_estimator
+from hybridd.fusion.observations import PoseEstimate
+from hybridd.fusion.pose_history import OutsideHistoryError, PoseHistory
 from hybridd.fusion.smoother import SessionSmoother
 from hybridd.fusion.tracker import Tracker
 from hybridd.recording.capture import (
@@ -39,6 +53,8 @@ from hybridd.recording.capture import (
     record_from_json,
     same_pose,
 )
+
+PROG = "hybridd replay"
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
@@ -66,22 +82,66 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         action="store_true",
         help="offline smoother: every pose from the whole session (forward and backward)",
     )
+    p.add_argument(
+        "--at",
+        type=Path,
+        default=None,
+        metavar="IMAGES.jsonl",
+        help="write the fixture's pose at each image's instant (a poses file for "
+        "calibrate-camera and reconstruct) instead of every pose",
+    )
+    p.add_argument("--object", default=None, help="with --at: whose fixture")
+    p.add_argument(
+        "--max-gap-ms",
+        type=float,
+        default=100.0,
+        help="with --at: refuse an instant between two poses further apart than this",
+    )
     p.set_defaults(func=run)
+
+
+def _refuse(message: str) -> int:
+    print(f"{PROG}: {message}", file=sys.stderr)
+    return 2
+
+
+class _AtInstants:
+    """`--at`: keeps the chosen fixture's poses, then writes its pose at each instant."""
+
+    def __init__(self, instants: list[tuple[str, int]], obj: str, component: str) -> None:
+        self.instants = instants
+        self.key = (obj, component)
+        self.history = PoseHistory(2**62)  # the whole session
+
+    def add(self, p: PoseEstimate) -> None:
+        if (p.object, p.component) == self.key:
+            self.history.add(p)
+
+    def write(self, out: IO[str], max_gap_ns: int) -> int:
+        missing = 0
+        for image, t_ns in self.instants:
+            try:
+                pose = self.history.at(t_ns, max_gap_ns)
+            except OutsideHistoryError as exc:
+                print(f"{PROG}: image {image!r}: no pose ({exc})", file=sys.stderr)
+                missing += 1
+                continue
+            out.write(json.dumps(pose_line(image, pose), separators=(",", ":")) + "\n")
+        return missing
 
 
 def run(args: argparse.Namespace) -> int:
     if args.smooth and (args.check or args.mode not in (None, "hybrid")):
-        print(
-            "hybridd replay: --smooth gives other poses than the live run's, with the main "
-            "estimator: it takes neither --check nor --mode paper/hold",
-            file=sys.stderr,
+        return _refuse(
+            "--smooth gives other poses than the live run's, with the main estimator: it "
+            "takes neither --check nor --mode paper/hold"
         )
-        return 2
+    if args.at is not None and args.check:
+        return _refuse("--at writes poses at other instants than the live run's: no --check")
     try:
         header, events = read_capture(args.capture)
     except (OSError, ValueError) as exc:
-        print(f"hybridd replay: {exc}", file=sys.stderr)
-        return 2
+        return _refuse(str(exc))
     cfg, problems = parse_config(header["config"])
     if cfg is None:
         for p in problems:
@@ -95,47 +155,72 @@ def run(args: argparse.Namespace) -> int:
         try:
             specs = plan(cfg, base)
         except (OSError, ValueError) as exc:
-            print(f"hybridd replay: {args.capture}: {exc}", file=sys.stderr)
-            return 2
-    if args.smooth:
-        return _smooth(args, events, SessionSmoother(specs.lasers, specs.objects))
-    mode = args.mode or cfg.estimator.mode
-    mode = "hybridd" if mode == "hybrid" else mode
-    tracker = Tracker(
-        specs.lasers, specs.objects, estimator_factory=lambda n, c: make_estimator(mode, n, c)
-    )  # type: ignore[arg-type,return-value]
+            return _refuse(f"{args.capture}: {exc}")
+    at = None
+    if args.at is not None:
+        names = [o.name for o in specs.objects]
+        obj = args.object or (names[0] if len(names) == 1 else None)
+        if obj not in names:
+            return _refuse(f"--at: name the object with --object, one of {', '.join(names)}")
+        try:
+            instants = read_instants(args.at)
+        except PosesFileError as exc:
+            return _refuse(str(exc))
+        (spec,) = [o for o in specs.objects if o.name == obj]
+        at = _AtInstants(instants, obj, spec.estimator.head_name)
     out = sys.stdout if args.out == "-" else open(args.out, "w")  # noqa: SIM115
-    pending: deque = deque()
-    n_records = n_poses = checked = mismatches = 0
     try:
-        for ev in events:
-            kind = ev["type"]
-            if kind in ("laser", "magnetic"):
-                n_records += 1
-                poses = tracker.on_record(ev["port"], record_from_json(ev), maybe_lost=ev["lost"])
-                for p in poses:
-                    out.write(json.dumps(pose_json(p), separators=(",", ":")) + "\n")
-                n_poses += len(poses)
-                if args.check:
-                    pending.extend(poses)
-            elif kind == "reset":
-                tracker.reset_port(ev["port"])
-            elif kind == "pose" and args.check:
-                checked += 1
-                if not pending or not same_pose(pending.popleft(), ev):
-                    mismatches += 1
+        if at is not None:
+            emit: Callable[[PoseEstimate], None] = at.add
+        else:
+            emit = lambda p: out.write(json.dumps(pose_json(p), separators=(",", ":")) + "\n")  # noqa: E731
+        if args.smooth:
+            status = _smooth(events, SessionSmoother(specs.lasers, specs.objects), emit)
+        else:
+            mode = args.mode or cfg.estimator.mode
+            mode = "hybridd" if mode == "hybrid" else mode
+            tracker = Tracker(specs.lasers, specs.objects, lambda n, c: make_estimator(mode, n, c))  # type: ignore[arg-type,return-value]
+            status = _replay(events, tracker, emit, args.check)
+        if at is not None and at.write(out, int(args.max_gap_ms * 1e6)):
+            status = 1
     finally:
         if out is not sys.stdout:
             out.close()
-    summary = f"hybridd replay: {n_records} records, {n_poses} poses"
-    if args.check:
+    return status
+
+
+def _replay(
+    events: Iterator[dict], tracker: Tracker, emit: Callable[[PoseEstimate], None], check: bool
+) -> int:
+    pending: deque = deque()
+    n_records = n_poses = checked = mismatches = 0
+    for ev in events:
+        kind = ev["type"]
+        if kind in ("laser", "magnetic"):
+            n_records += 1
+            poses = tracker.on_record(ev["port"], record_from_json(ev), maybe_lost=ev["lost"])
+            for p in poses:
+                emit(p)
+            n_poses += len(poses)
+            if check:
+                pending.extend(poses)
+        elif kind == "reset":
+            tracker.reset_port(ev["port"])
+        elif kind == "pose" and check:
+            checked += 1
+            if not pending or not same_pose(pending.popleft(), ev):
+                mismatches += 1
+    summary = f"{PROG}: {n_records} records, {n_poses} poses"
+    if check:
         mismatches += len(pending)
         summary += f", {checked} live poses compared, {mismatches} different"
     print(summary, file=sys.stderr)
-    return 1 if args.check and mismatches else 0
+    return 1 if check and mismatches else 0
 
 
-def _smooth(args: argparse.Namespace, events: Iterator[dict], smoother: SessionSmoother) -> int:
+def _smooth(
+    events: Iterator[dict], smoother: SessionSmoother, emit: Callable[[PoseEstimate], None]
+) -> int:
     n_records = 0
     for ev in events:
         kind = ev["type"]
@@ -145,12 +230,7 @@ def _smooth(args: argparse.Namespace, events: Iterator[dict], smoother: SessionS
         elif kind == "reset":
             smoother.reset_port(ev["port"])
     poses = smoother.poses()
-    out = sys.stdout if args.out == "-" else open(args.out, "w")  # noqa: SIM115
-    try:
-        for p in poses:
-            out.write(json.dumps(pose_json(p), separators=(",", ":")) + "\n")
-    finally:
-        if out is not sys.stdout:
-            out.close()
-    print(f"hybridd replay: {n_records} records, {len(poses)} smoothed poses", file=sys.stderr)
+    for p in poses:
+        emit(p)
+    print(f"{PROG}: {n_records} records, {len(poses)} smoothed poses", file=sys.stderr)
     return 0
