@@ -63,6 +63,22 @@ def test_replay_of_a_recorded_session_gives_the_live_poses(tmp_path):
     assert " 0 different" in out.stderr
     assert len(poses) == kinds.count("pose")
     assert {p["component"] for p in poses} == {"head", "left_hand", "right_hand"}
+    # the bytes on the wire: decoded again, they give every record the tracker was fed
+    _, events = read_capture(capture)
+    recorded = [e for e in events if e["type"] in ("laser", "magnetic")]
+    for port in sorted({e["port"] for e in recorded}):
+        dec = subprocess.run(
+            [sys.executable, "-m", "hybridd", "decode", str(capture), "--port", port],
+            capture_output=True, text=True, timeout=120,
+        )  # fmt: skip
+        assert dec.returncode == 0, dec.stderr
+        lines = [json.loads(x) for x in dec.stdout.splitlines()]
+        assert any(d["type"] == "Sent" for d in lines)  # the start-up's commands
+        again = {(d["t_rx_ns"], d.get("seq", d.get("pos_m") and tuple(d["pos_m"])))
+                 for d in lines if d["type"] in ("LaserCycle", "MagneticRecord")}  # fmt: skip
+        fed = {(e["t_rx_ns"], e.get("seq", e.get("pos_m") and tuple(e["pos_m"])))
+               for e in recorded if e["port"] == port}  # fmt: skip
+        assert len(fed) > 100 and fed <= again, port
     # another estimator on the same records, for comparison
     paper = subprocess.run(
         [sys.executable, "-m", "hybridd", "replay", str(capture), "--mode", "paper",

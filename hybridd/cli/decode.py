@@ -5,11 +5,19 @@ byte's offset times the wire time of one byte (`t_rx_ns` counts from the
 capture's first byte). Errors, resyncs and discarded bytes are counted on
 stderr at the end; the exit status is 0 even when bytes were bad, as the
 daemon's would be.
+
+`--port NAME` reads a daemon's capture (`hybridd run --record`) instead: the
+bytes that went over that port's wire, decoded with the port's protocol
+and options from the capture's configuration, each chunk at its arrival
+time as the daemon stamped it; the commands the host wrote come out as
+`Sent` lines (hex) in between, and the decoder is reset where the start-up
+flushed its input, as it was live.
 """
 
 from __future__ import annotations
 
 import argparse
+import base64
 import dataclasses
 import json
 import sys
@@ -18,6 +26,7 @@ from typing import BinaryIO
 
 from hybridd.drivers import DATA_FORMATS, DriverOptions, make_decoder
 from hybridd.protocols.serial_line import byte_ns
+from hybridd.recording.capture import CaptureConfigError, plan_of, read_capture
 
 CHUNK = 1 << 16
 
@@ -30,7 +39,13 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     p.add_argument("file", help="capture file, or - for standard input")
-    p.add_argument("--protocol", choices=["ascension", "lbt1"], required=True)
+    p.add_argument("--protocol", choices=["ascension", "lbt1"], help="for a raw capture")
+    p.add_argument(
+        "--port",
+        default=None,
+        help="FILE is a daemon's capture: decode the bytes of this port (its name in the "
+        "capture's records, e.g. worker1/magnetic)",
+    )
     p.add_argument("--baud", type=int, default=115200, help="for the time stamps (default 115200)")
     p.add_argument(
         "--addresses",
@@ -83,6 +98,12 @@ def _chunks(fh: BinaryIO) -> Iterator[bytes]:
 
 
 def run(args: argparse.Namespace) -> int:
+    if args.port is not None:
+        return _from_capture(args)
+    if args.protocol is None:
+        print("hybridd decode: give --protocol (a raw capture) or --port (a daemon's capture)",
+              file=sys.stderr)  # fmt: skip
+        return 2
     if args.addresses is None:
         addresses = () if args.standalone else (1, 2, 3)
     else:
@@ -111,6 +132,49 @@ def run(args: argparse.Namespace) -> int:
             decoder.receive_data(data, offset * per_byte)
             for event in decoder.drain():
                 out.write(json.dumps(event_json(event)) + "\n")
-    counters = {k: v for k, v in decoder.counters.as_dict().items() if v}
+    _counters(decoder)
+    return 0
+
+
+def _counters(decoder: object) -> None:
+    counters = {k: v for k, v in decoder.counters.as_dict().items() if v}  # type: ignore[attr-defined]
     print("hybridd decode: " + ", ".join(f"{k}={v}" for k, v in counters.items()), file=sys.stderr)
+
+
+def _from_capture(args: argparse.Namespace) -> int:
+    try:
+        header, events = read_capture(args.file)
+        _, specs = plan_of(header, args.file)
+    except CaptureConfigError as exc:
+        print("\n".join(exc.lines), file=sys.stderr)
+        return 2
+    except (OSError, ValueError) as exc:
+        print(f"hybridd decode: {exc}", file=sys.stderr)
+        return 2
+    ports = {pp.settings.name: pp.driver for pp in specs.ports}
+    if args.port not in ports:
+        print(f"hybridd decode: {args.file} has no port {args.port!r}; its ports: "
+              f"{', '.join(ports)}", file=sys.stderr)  # fmt: skip
+        return 2
+    decoder = make_decoder(ports[args.port])
+    out = sys.stdout
+    chunks = 0
+    for ev in events:
+        if ev["type"] != "bytes" or ev["port"] != args.port:
+            continue
+        chunks += 1
+        data = base64.b64decode(ev["data"])
+        if ev["dir"] == "rx":
+            decoder.receive_data(data, ev["t_ns"])
+            for event in decoder.drain():
+                out.write(json.dumps(event_json(event)) + "\n")
+        elif ev["dir"] == "tx":
+            out.write(json.dumps({"type": "Sent", "t_ns": ev["t_ns"], "raw": data.hex()}) + "\n")
+        elif ev["dir"] == "flush":
+            decoder.reset()
+    if not chunks:
+        print(f"hybridd decode: {args.file} holds no bytes of port {args.port!r} (recorded "
+              "by a version that kept only the records?)", file=sys.stderr)  # fmt: skip
+        return 1
+    _counters(decoder)
     return 0

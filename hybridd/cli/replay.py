@@ -31,7 +31,6 @@ from __future__ import annotations
 import argparse
 import json
 import sys
-import tempfile
 from collections import deque
 from collections.abc import Callable, Iterator
 from pathlib import Path
@@ -39,15 +38,14 @@ from typing import IO
 
 from hybridd.camera.errors import PosesFileError
 from hybridd.camera.poses import pose_line, read_instants
-from hybridd.config.load import parse_config
-from hybridd.config.specs import plan
 from hybridd.fusion.modes import make_estimator
 from hybridd.fusion.observations import PoseEstimate
 from hybridd.fusion.pose_history import OutsideHistoryError, PoseHistory
 from hybridd.fusion.smoother import SessionSmoother
 from hybridd.fusion.tracker import Tracker
 from hybridd.recording.capture import (
-    materialise_files,
+    CaptureConfigError,
+    plan_of,
     pose_json,
     read_capture,
     record_from_json,
@@ -142,20 +140,11 @@ def run(args: argparse.Namespace) -> int:
         header, events = read_capture(args.capture)
     except (OSError, ValueError) as exc:
         return _refuse(str(exc))
-    cfg, problems = parse_config(header["config"])
-    if cfg is None:
-        for p in problems:
-            print(p.line(f"{args.capture} (configuration)"), file=sys.stderr)
+    try:
+        cfg, specs = plan_of(header, str(args.capture))
+    except CaptureConfigError as exc:
+        print("\n".join(exc.lines), file=sys.stderr)
         return 2
-    with tempfile.TemporaryDirectory(prefix="hybridd-replay-") as tmp:
-        # the calibration files as they were when recorded (older captures: those on disk)
-        base = materialise_files(
-            header.get("files", {}), Path(header.get("config_dir", ".")), Path(tmp)
-        )
-        try:
-            specs = plan(cfg, base)
-        except (OSError, ValueError) as exc:
-            return _refuse(f"{args.capture}: {exc}")
     at = None
     if args.at is not None:
         names = [o.name for o in specs.objects]

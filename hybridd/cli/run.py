@@ -76,11 +76,13 @@ async def _main(loaded: Loaded, record: Path | None = None) -> tuple[int, bool]:
         cfg = loaded.config
         names = [o.calibration for o in cfg.object if o.calibration is not None]
         names += [c.calibration for o in cfg.object for c in o.camera]
-        daemon.pipeline.recorder = CaptureWriter(
-            record,
-            loaded.path.read_text(),
-            loaded.base_dir,
-            referenced_files(names, loaded.base_dir),
+        daemon.record_to(
+            CaptureWriter(
+                record,
+                loaded.path.read_text(),
+                loaded.base_dir,
+                referenced_files(names, loaded.base_dir),
+            )
         )
     try:
         rc = await daemon.run(stop)

@@ -47,6 +47,7 @@ from hybridd.output.keys import Keys
 from hybridd.output.publisher import ZenohOutput
 from hybridd.output.utc import utc_offset_ns
 from hybridd.output.zenoh_config import zenoh_config
+from hybridd.recording.capture import CaptureWriter
 from hybridd.records import LaserCycle, MagneticRecord
 from hybridd.transport.serial_port import SerialPort
 
@@ -126,6 +127,12 @@ class Daemon:
         self._cpu_last = self._sample_cpu()
         self._kick = asyncio.Event()
         self.closed_cleanly = True
+
+    def record_to(self, writer: CaptureWriter) -> None:
+        """`hybridd run --record`: every record, pose and byte on the wire into `writer`."""
+        self.pipeline.recorder = writer
+        for port in self.ports.values():
+            port.on_bytes = writer.wire
 
     # ------------------------------------------------------------ callbacks (loop)
 

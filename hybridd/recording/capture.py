@@ -6,21 +6,32 @@ path is written in it: a replay needs nothing else, and gives the live
 poses even after a file has been recalibrated or moved), then in arrival order `laser` and
 `magnetic` records exactly as decoded (with the port they came from and the
 decoder's "bytes were lost" flag), `reset` when a port's device was
-restarted (its clock mapping starts again), and `pose` for every pose the
-live tracker produced. Floats are written with Python's shortest
-round-tripping repr, so a replay feeds the tracker the very same numbers and
-must give the very same poses, bit for bit (the estimator reads no clock).
+restarted (its clock mapping starts again), `pose` for every pose the
+live tracker produced, and `bytes`: what went over each port's wire, as it
+was read (`dir` "rx", with its arrival time) or written ("tx", start-up
+and stop commands), and "flush" where a start-up discarded the input and
+reset the decoder (`data` base64). A replay uses the records (the same
+numbers, so the same poses); `hybridd decode --port` decodes the bytes
+again, to see what a device really sent, bad bytes included. Floats are
+written with Python's shortest round-tripping repr, so a replay feeds the
+tracker the very same numbers and must give the very same poses, bit for
+bit (the estimator reads no clock).
 """
 
 from __future__ import annotations
 
+import base64
 import json
+import tempfile
 from collections.abc import Iterator
 from pathlib import Path
 from typing import IO
 
 import numpy as np
 
+from hybridd.config.load import parse_config
+from hybridd.config.model import HybriddConfig
+from hybridd.config.specs import Plan, plan
 from hybridd.fusion.observations import PoseEstimate
 from hybridd.records import LaserCycle, MagneticRecord, TransponderFix
 
@@ -124,6 +135,31 @@ def materialise_files(files: dict[str, str], config_dir: Path, into: Path) -> Pa
     return into
 
 
+class CaptureConfigError(ValueError):
+    """The capture's configuration does not parse, or names a file that is not there."""
+
+    def __init__(self, lines: list[str]) -> None:
+        super().__init__("\n".join(lines))
+        self.lines = lines
+
+
+def plan_of(header: dict, where: str) -> tuple[HybriddConfig, Plan]:
+    """The configuration a capture was recorded with, and its plan (ports, objects), with
+    the calibration files as they were then; `where` names the capture in errors."""
+    cfg, problems = parse_config(header["config"])
+    if cfg is None:
+        raise CaptureConfigError([p.line(f"{where} (configuration)") for p in problems])
+    with tempfile.TemporaryDirectory(prefix="hybridd-capture-") as tmp:
+        # older captures hold no files: those on disk, where the configuration was
+        base = materialise_files(
+            header.get("files", {}), Path(header.get("config_dir", ".")), Path(tmp)
+        )
+        try:
+            return cfg, plan(cfg, base)
+        except (OSError, ValueError) as exc:
+            raise CaptureConfigError([f"{where}: {exc}"]) from None  # names the missing file
+
+
 class CaptureWriter:
     """Appends a session to a capture file."""
 
@@ -155,6 +191,18 @@ class CaptureWriter:
     def record(self, port: str, rec: LaserCycle | MagneticRecord, lost: bool) -> None:
         self._write(record_json(port, rec, lost))
         self.records += 1
+
+    def wire(self, port: str, t_ns: int, direction: str, data: bytes) -> None:
+        """Bytes that went over `port`'s wire (`SerialPort.on_bytes`)."""
+        self._write(
+            {
+                "type": "bytes",
+                "port": port,
+                "dir": direction,
+                "t_ns": t_ns,
+                "data": base64.b64encode(data).decode("ascii"),
+            }
+        )
 
     def reset(self, port: str) -> None:
         self._write({"type": "reset", "port": port})

@@ -105,6 +105,8 @@ class SerialPort:
         self._streaming = False
         self._awaiting: tuple[Callable[[object], bool], asyncio.Future[object]] | None = None
         self._transport: asyncio.Transport | None = None
+        # the bytes on the wire, for a recorder: (port, host ns, "rx" | "tx" | "flush", data)
+        self.on_bytes: Callable[[str, int, str, bytes], None] | None = None
 
     # ------------------------------------------------------------ data path
 
@@ -112,6 +114,8 @@ class SerialPort:
         stats = self.stats
         stats.chunks += 1
         stats.last_rx_ns = t_rx_ns
+        if self.on_bytes is not None:
+            self.on_bytes(self.settings.name, t_rx_ns, "rx", data)
         self.decoder.receive_data(data, t_rx_ns)
         for event in self.decoder.drain():
             awaiting = self._awaiting
@@ -250,6 +254,7 @@ class SerialPort:
                     return StartupResult(False, error="port lost during start-up")
                 if isinstance(action, Send):
                     transport.write(action.data)
+                    self._wire("tx", action.data)
                     reply = None
                 elif isinstance(action, Sleep):
                     await asyncio.sleep(action.seconds)
@@ -260,6 +265,7 @@ class SerialPort:
                         with contextlib.suppress(OSError, serial.SerialException):
                             ser.reset_input_buffer()
                     self.decoder.reset()
+                    self._wire("flush", b"")
                     reply = None
                 elif isinstance(action, Await):
                     fut: asyncio.Future[object] = asyncio.get_running_loop().create_future()
@@ -276,10 +282,15 @@ class SerialPort:
         except StopIteration as stop:
             return stop.value
 
+    def _wire(self, direction: str, data: bytes) -> None:
+        if self.on_bytes is not None:
+            self.on_bytes(self.settings.name, time.monotonic_ns(), direction, data)
+
     async def _close(self, transport: asyncio.Transport) -> None:
         if self._shutdown_bytes and not transport.is_closing():
             with contextlib.suppress(Exception):
                 transport.write(self._shutdown_bytes)
+                self._wire("tx", self._shutdown_bytes)
                 await asyncio.sleep(0.01)
         with contextlib.suppress(Exception):
             transport.close()
