@@ -5,6 +5,7 @@ import pytest
 
 from hybridd.evaluation.accuracy import (
     MODES,
+    SMOOTHED,
     TX_TRUTH,
     at_laser_epoch,
     ends,
@@ -21,9 +22,9 @@ def run():
 
 
 def test_every_mode_publishes_every_component(run):
-    assert set(run.runs) == {*MODES, TX_TRUTH}
+    assert set(run.runs) == {*MODES, TX_TRUTH, SMOOTHED}
     assert set(run.runs[TX_TRUTH].series) == {"left_hand", "right_hand"}
-    for m in MODES:
+    for m in (*MODES, SMOOTHED):
         assert set(run.runs[m].series) == {"head", "left_hand", "right_hand"}
         for s in run.runs[m].series.values():
             assert np.all(np.diff(s.t_s) >= 0) and len(s.t_s) > 300
