@@ -279,7 +279,7 @@ def print_smoother(runs: Sequence[SeedRun]) -> None:
     v = head_nees_values(runs, SMOOTHED)
     print(
         f"  head NEES in band {in_band(v) * 100:.1f}% (median {np.median(v):.2f}, consistent "
-        f"{NEES_MEDIAN_6:.2f}: the observation at each pose's instant is in both passes)"
+        f"{NEES_MEDIAN_6:.2f})"
     )
 
 

@@ -9,18 +9,20 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from hybridd.emulator.scenario import Scenario
-from hybridd.evaluation.metrics import errors_against_truth
+from hybridd.evaluation.metrics import errors_against_truth, in_band, nees
 from hybridd.evaluation.replay import (
     emulated_session,
     estimator_config_for_truth,
     replay,
     smoothed,
+    specs_for_truth,
     tracker_for_truth,
 )
 from hybridd.evaluation.truth import scenario_for
-from hybridd.fusion.estimator import AccuracyLimit
+from hybridd.fusion.estimator import AccuracyLimit, ObjectEstimator
 from hybridd.fusion.observations import LaserObservation, MagneticObservation, PoseEstimate
-from hybridd.fusion.smoother import fuse, mirrored
+from hybridd.fusion.smoother import ObservationLog, fuse, mirrored
+from hybridd.fusion.tracker import Tracker
 
 
 def _pose(rotvec, p, cov, source="bridged", bridged_ms=100.0, v=(0.0, 0.0, 0.0)) -> PoseEstimate:
@@ -117,6 +119,42 @@ def test_smoothing_a_session_beats_the_live_estimator_where_it_can(session):
     vis_l, vis_s = head_l.phase == "visible", head_s.phase == "visible"
     # with the laser in sight: interpolated between cycles, not extrapolated (0.9 -> 0.3 mm)
     assert _rms_mm(head_s, vis_s) < 0.5 * _rms_mm(head_l, vis_l)
+
+
+def test_the_smoothed_head_covariance_is_consistent(session):
+    """Each head pose's observation counts once (the backward pass's prediction is fused):
+    its NEES is in the two-sided 95 % band as often as the live filter's. Fusing the two
+    passes' estimates after the observation instead gives 83 % here."""
+    header = session.header
+    config = estimator_config_for_truth(header)
+    smooth = errors_against_truth(smoothed(session, config), scenario_for(header), header, config)
+    assert in_band(nees(smooth["head"])) > 0.88  # 0.906
+
+
+def test_predicting_the_head_changes_nothing(session):
+    header = session.header
+    config = estimator_config_for_truth(header)
+    est = ObjectEstimator("worker", config)
+    log = ObservationLog("worker", config)
+    laser, obj = specs_for_truth(header, config)
+    tracker = Tracker([laser], [obj], estimator_factory=lambda n, c: log)
+    replay(session, tracker)
+    obs = sorted(log.observations[:400], key=lambda o: o.t_ns)
+    # the last reference reading: applying it publishes a head pose
+    k = max(i for i, o in enumerate(obs) if isinstance(o, MagneticObservation) and o.address == 1)
+    assert est.predicted_head(obs[0].t_ns) is None  # nothing to predict from yet
+    for o in obs[:k]:
+        est.observe(o)
+    x, P, t = est.filter.x.copy(), est.filter.P.copy(), est.filter.t_ns
+    p = est.predicted_head(obs[k].t_ns)
+    assert p is not None and p.component == "head" and p.t_ns == obs[k].t_ns
+    assert np.array_equal(est.filter.x, x) and np.array_equal(est.filter.P, P)
+    assert est.filter.t_ns == t
+    assert est.predicted_head(t - 1) is None  # before the filter's own instant
+    # the pose the reading then gives starts from the prediction: close to it, and surer
+    (after,) = [q for q in est.observe(obs[k]) if q.component == "head"]
+    assert np.linalg.norm(after.p_world_m - p.p_world_m) < 0.005
+    assert np.trace(after.cov) <= np.trace(p.cov)
 
 
 def test_smoothing_is_deterministic_bit_for_bit(session):

@@ -182,6 +182,24 @@ class ObjectEstimator:
         self._remember(obs)
         return out
 
+    def predicted_head(self, t_ns: int) -> PoseEstimate | None:
+        """The head's pose at `t_ns` from the observations applied so far, as the next laser
+        cycle or reference reading at `t_ns` would publish it before applying itself;
+        nothing changes. None before the filter has a pose, or for an instant before its
+        own. The offline smoother's backward pass fuses these, so that the observation at
+        a head pose's instant counts once."""
+        f = self.filter
+        if not f.initialised or t_ns < f.t_ns:
+            return None
+        f.freeze_motion = self.source_at(t_ns)[0] != "laser"  # as `_apply` will set it
+        lo = self.laser_only
+        full = self._fully_seen(t_ns)
+        src = lo if (self.config.head_from_laser and full and lo.fixture is not None) else f
+        body, cov = src.fixture_at(t_ns)
+        return self._estimate(
+            self.config.head_name, t_ns, body.R, body.p, body.v, body.w, cov, fresh=True
+        )
+
     def source_at(self, t_ns: int) -> tuple[Source, float]:
         """Where a pose at `t_ns` comes from, and for how long the laser has been out (ms)."""
         if self.last_laser_ns is None:

@@ -26,12 +26,22 @@ and outlier rules.
 
 The fusion is the information-weighted mean of the two estimates on the
 pose manifold (rotation as a left, world-frame perturbation, as in
-`observations.COV_LAYOUT`). Both passes applied the observation at the
-pose's own instant, so the fused covariance counts it twice: it is somewhat
-optimistic (bench/accuracy.py prints its NEES). Velocities are the plain
-mean of the two passes' (published poses carry no velocity covariance).
-Where only one pass has a pose (the first and last instants), that pose is
-kept as it is.
+`observations.COV_LAYOUT`), each observation counted once where it
+matters. A head pose fuses the forward pass's estimate, which has applied
+the observation at its instant, with the backward pass's prediction to that
+instant, which has not (`ObjectEstimator.predicted_head`): that
+observation (a laser cycle, a 2 mm reference reading) is most of the head
+pose's information, and counting it twice would make the fused covariance
+overconfident (the head's NEES in its 95 % band 85 % of the time instead
+of 92 %). A component's (a hand's) pose fuses the two passes' estimates
+after its reading: both include that one reading, but its noise (0.4 mm at
+a hand's range) is small beside the transmitter's error, which dominates
+either pass's covariance, while the backward prediction of a hand over a
+reading interval, 15 ms of free hand motion, would throw away what the
+reading says of the hand relative to the transmitter (the hands' error
+doubles). Velocities are the plain mean of the two passes' (published
+poses carry no velocity covariance). Where only one pass has a pose (the
+first and last instants), that pose is kept as it is.
 
 Pure and deterministic, like the estimator.
 """
@@ -46,7 +56,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from hybridd.fusion.estimator import AccuracyLimit, EstimatorConfig, ObjectEstimator
-from hybridd.fusion.observations import Observation, PoseEstimate
+from hybridd.fusion.observations import LaserObservation, Observation, PoseEstimate
 from hybridd.fusion.tracker import LaserSpec, ObjectSpec, Tracker
 
 
@@ -109,10 +119,17 @@ def smooth_object(
     ahead = [p for o in obs for p in forward.observe(o)]
     mirror_ns = obs[0].t_ns + obs[-1].t_ns
     backward = ObjectEstimator(name, config)
-    behind = {
-        (p.component, mirror_ns - p.t_ns): p for o in mirrored(obs, mirror_ns)
-        for p in backward.observe(o)
-    }  # fmt: skip
+    head, ref = config.head_name, config.reference_address
+    behind: dict[tuple[str, int], PoseEstimate] = {}
+    for o in mirrored(obs, mirror_ns):
+        if isinstance(o, LaserObservation) or o.address == ref:
+            # the head: the backward pass's prior, what the observations after this one say
+            prior = backward.predicted_head(o.t_ns)
+            if prior is not None:
+                behind[(head, mirror_ns - o.t_ns)] = prior
+        for p in backward.observe(o):
+            if p.component != head:
+                behind[(p.component, mirror_ns - p.t_ns)] = p
     pairs = [(f, behind.get((f.component, f.t_ns))) for f in ahead]
     fused = fuse([f for f, b in pairs if b is not None], [b for _, b in pairs if b is not None],
                  config)  # fmt: skip
