@@ -192,13 +192,7 @@ class ObjectEstimator:
         if not f.initialised or t_ns < f.t_ns:
             return None
         f.freeze_motion = self.source_at(t_ns)[0] != "laser"  # as `_apply` will set it
-        lo = self.laser_only
-        full = self._fully_seen(t_ns)
-        src = lo if (self.config.head_from_laser and full and lo.fixture is not None) else f
-        body, cov = src.fixture_at(t_ns)
-        return self._estimate(
-            self.config.head_name, t_ns, body.R, body.p, body.v, body.w, cov, fresh=True
-        )
+        return self._head_pose(t_ns)
 
     def source_at(self, t_ns: int) -> tuple[Source, float]:
         """Where a pose at `t_ns` comes from, and for how long the laser has been out (ms)."""
@@ -493,6 +487,10 @@ class ObjectEstimator:
 
     def _head_estimate(self, t_ns: int) -> PoseEstimate:
         self.last_head_ns = max(self.last_head_ns, t_ns)
+        return self._head_pose(t_ns)
+
+    def _head_pose(self, t_ns: int) -> PoseEstimate:
+        """The head at `t_ns`: from the laser alone while it sees the fixture fully."""
         f = self.filter
         lo = self.laser_only
         full = self._fully_seen(t_ns)
