@@ -21,7 +21,7 @@ from hybridd.evaluation.replay import (
 from hybridd.evaluation.truth import scenario_for
 from hybridd.fusion.estimator import AccuracyLimit, ObjectEstimator
 from hybridd.fusion.observations import LaserObservation, MagneticObservation, PoseEstimate
-from hybridd.fusion.smoother import ObservationLog, fuse, mirrored
+from hybridd.fusion.smoother import ObservationLog, SessionSmoother, fuse, mirrored
 from hybridd.fusion.tracker import Tracker
 
 
@@ -165,3 +165,37 @@ def test_smoothing_is_deterministic_bit_for_bit(session):
         assert x.t_ns == y.t_ns and x.component == y.component and x.source == y.source
         assert np.array_equal(x.R_world, y.R_world) and np.array_equal(x.p_world_m, y.p_world_m)
         assert np.array_equal(x.cov, y.cov)
+
+
+def test_a_session_is_smoothed_a_segment_at_a_time_in_bounded_memory(session):
+    """Segments of 8 s with 4 s pads: the poses come out while the capture is read, each
+    once, in time order; the observations kept never exceed a segment and its pads; the
+    result is the whole-session smoothing's, but near the segments' edges."""
+    header = session.header
+    config = estimator_config_for_truth(header)
+    laser, obj = specs_for_truth(header, config)
+    smoother = SessionSmoother([laser], [obj], segment_s=8.0, pad_s=4.0)
+    (log,) = smoother.tracker.estimators.values()
+    kept = []
+
+    class Counting:  # the smoother, with the observations it keeps counted after each record
+        def on_record(self, port, record, maybe_lost=False):
+            out = smoother.on_record(port, record, maybe_lost)
+            kept.append(len(log.observations))
+            return out
+
+    streamed = replay(session, Counting())
+    seg = streamed + smoother.finish()
+    assert len(streamed) > 0.5 * len(seg)  # out before the capture had been read
+    keys = [(p.t_ns, p.component) for p in seg]
+    assert len(set(keys)) == len(keys)
+    assert [k[0] for k in keys] == sorted(k[0] for k in keys)
+    # a segment plus its pads, 16 s of ~245 observations a second, not the whole 30 s
+    assert max(kept) < 16.5 * 260
+    whole = smoothed(session, config)
+    assert len(set(keys) ^ {(p.t_ns, p.component) for p in whole}) < 0.005 * len(whole)
+    scenario = scenario_for(header)
+    a = errors_against_truth(seg, scenario, header, config)["head"]
+    b = errors_against_truth(whole, scenario, header, config)["head"]
+    assert _rms_mm(a, a.phase == "outage") < 1.1 * _rms_mm(b, b.phase == "outage")
+    assert _rms_mm(a, a.phase == "visible") < 1.1 * _rms_mm(b, b.phase == "visible")

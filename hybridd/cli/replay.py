@@ -210,16 +210,21 @@ def _replay(
 def _smooth(
     events: Iterator[dict], smoother: SessionSmoother, emit: Callable[[PoseEstimate], None]
 ) -> int:
-    n_records = 0
+    """Poses come out a segment at a time, as the capture is read, then the last one."""
+    n_records = n_poses = 0
     for ev in events:
         kind = ev["type"]
         if kind in ("laser", "magnetic"):
             n_records += 1
-            smoother.on_record(ev["port"], record_from_json(ev), maybe_lost=ev["lost"])
+            poses = smoother.on_record(ev["port"], record_from_json(ev), maybe_lost=ev["lost"])
+            for p in poses:
+                emit(p)
+            n_poses += len(poses)
         elif kind == "reset":
             smoother.reset_port(ev["port"])
-    poses = smoother.poses()
+    poses = smoother.finish()
     for p in poses:
         emit(p)
-    print(f"{PROG}: {n_records} records, {len(poses)} smoothed poses", file=sys.stderr)
+    n_poses += len(poses)
+    print(f"{PROG}: {n_records} records, {n_poses} smoothed poses", file=sys.stderr)
     return 0

@@ -135,8 +135,7 @@ def smoothed(session: Session, config: EstimatorConfig | None = None) -> list[Po
     """The session's poses from the offline smoother (`hybridd replay --smooth`)."""
     laser, obj = specs_for_truth(session.header, config)
     smoother = SessionSmoother([laser], [obj])
-    replay(session, smoother)  # type: ignore[arg-type]
-    return smoother.poses()
+    return replay(session, smoother) + smoother.finish()  # type: ignore[arg-type]
 
 
 def replay(

@@ -3,12 +3,15 @@
 The live estimator can only use what has already arrived. In a laser outage
 its error grows until the laser is back, and a head pose between two laser
 cycles is extrapolated from the older one. A recording also holds the
-future. `smooth_object` runs the object's estimator over the session's
+future. `smooth_span` runs the object's estimator over the session's
 observations in measurement order, then once more backward in time, and
 fuses the two estimates of every pose: the two-filter smoother (Fraser and
-Potter 1969). In an outage the backward pass starts from the fix that ended
-it, so the error no longer grows to the end of the outage but peaks in its
-middle; with the laser in sight every head pose lies between two cycles.
+Potter 1969). `SessionSmoother` does so a segment of the session at a time
+(`SEGMENT_S`, each pass starting `PAD_S` outside it), so that a recording
+of any length fits in memory and its poses come out as it is read. In an
+outage the backward pass starts from the fix that ended it, so the error no
+longer grows to the end of the outage but peaks in its middle; with the
+laser in sight every head pose lies between two cycles.
 This is what `hybridd replay --smooth` writes, for uses that can wait for
 the recording to end: 3-D reconstruction from camera images, motion
 analysis, ground truth for other sensors.
@@ -48,7 +51,7 @@ Pure and deterministic, like the estimator.
 
 from __future__ import annotations
 
-from collections.abc import Iterable, Sequence
+from collections.abc import Sequence
 from dataclasses import replace
 from operator import attrgetter
 
@@ -59,9 +62,12 @@ from hybridd.fusion.estimator import AccuracyLimit, EstimatorConfig, ObjectEstim
 from hybridd.fusion.observations import LaserObservation, Observation, PoseEstimate
 from hybridd.fusion.tracker import LaserSpec, ObjectSpec, Tracker
 
+SEGMENT_S = 60.0  # poses are smoothed a segment at a time: memory is bounded by it
+PAD_S = 15.0  # each pass over a segment starts this far outside it, to arrive warmed up
+
 
 class ObservationLog:
-    """An estimator's stand-in for a `Tracker`: keeps every observation, gives no pose.
+    """An estimator's stand-in for a `Tracker`: keeps the observations, gives no pose.
 
     The tracker's feeds still do the work of a live run (clock mapping,
     frames, which PTs belong to which object), so the smoother sees exactly
@@ -71,34 +77,88 @@ class ObservationLog:
         self.name = name
         self.config = config
         self.observations: list[Observation] = []
+        self.newest_ns: int | None = None
 
     def observe(self, obs: Observation) -> list[PoseEstimate]:
         self.observations.append(obs)
+        if self.newest_ns is None or obs.t_ns > self.newest_ns:
+            self.newest_ns = obs.t_ns
         return []
+
+    def within(self, lo_ns: int, hi_ns: int) -> list[Observation]:
+        """The observations with `lo_ns <= t_ns < hi_ns`, in time-stamp order (ties in
+        arrival order)."""
+        obs = [o for o in self.observations if lo_ns <= o.t_ns < hi_ns]
+        obs.sort(key=attrgetter("t_ns"))
+        return obs
+
+    def forget_before(self, t_ns: int) -> None:
+        self.observations = [o for o in self.observations if o.t_ns >= t_ns]
 
 
 class SessionSmoother:
-    """A recorded session's records in (as a `Tracker` takes them), its smoothed poses out
-    once the last one is in: every object's, with its rigid mounts', in time-stamp order."""
+    """A recorded session's records in (as a `Tracker` takes them), its smoothed poses out:
+    every object's, with its rigid mounts', in time-stamp order.
 
-    def __init__(self, lasers: Sequence[LaserSpec], objects: Sequence[ObjectSpec]) -> None:
+    A segment's poses come out (from `on_record`) once the observations reach `pad_s`
+    past its end, and the last segment's from `finish()`; each pass over a segment
+    starts `pad_s` outside it. So memory holds a segment and its pads, whatever the
+    session's length, and a pose is smoothed from at least `pad_s` of observations
+    on either side (all of them, in a session shorter than `segment_s`)."""
+
+    def __init__(
+        self,
+        lasers: Sequence[LaserSpec],
+        objects: Sequence[ObjectSpec],
+        segment_s: float = SEGMENT_S,
+        pad_s: float = PAD_S,
+    ) -> None:
         self.tracker = Tracker(lasers, objects, estimator_factory=ObservationLog)  # type: ignore[arg-type]
+        self.segment_ns = int(segment_s * 1e9)
+        self.pad_ns = int(pad_s * 1e9)
+        self._start_ns: int | None = None  # the segment being collected starts here
+        self._logs = list(self.tracker.estimators.values())
 
     def on_record(self, port: str, record: object, maybe_lost: bool = False) -> list[PoseEstimate]:
-        """Keeps `record`'s observations; the poses come from `poses()`, so none here."""
-        return self.tracker.on_record(port, record, maybe_lost)
+        """Keeps `record`'s observations; the poses of a segment it completes, if any."""
+        self.tracker.on_record(port, record, maybe_lost)
+        newest = max((g.newest_ns for g in self._logs if g.newest_ns is not None), default=None)  # type: ignore[attr-defined]
+        if newest is None:
+            return []
+        if self._start_ns is None:
+            self._start_ns = min(o.t_ns for g in self._logs for o in g.observations)  # type: ignore[attr-defined]
+        out: list[PoseEstimate] = []
+        while newest >= self._start_ns + self.segment_ns + self.pad_ns:
+            end_ns = self._start_ns + self.segment_ns
+            out.extend(self._segment(self._start_ns, end_ns))
+            self._start_ns = end_ns
+            for g in self._logs:
+                g.forget_before(end_ns - self.pad_ns)  # type: ignore[attr-defined]
+        return out
 
     def reset_port(self, port: str) -> None:
         self.tracker.reset_port(port)
 
-    def poses(self) -> list[PoseEstimate]:
+    def finish(self) -> list[PoseEstimate]:
+        """The poses not given yet: the last segment's."""
+        if self._start_ns is None:
+            return []
+        out = self._segment(self._start_ns, None)
+        self._start_ns = None
+        for g in self._logs:
+            g.forget_before(2**63 - 1)  # type: ignore[attr-defined]
+        return out
+
+    def _segment(self, lo_ns: int, hi_ns: int | None) -> list[PoseEstimate]:
         out: list[PoseEstimate] = []
         mounts = self.tracker.mounts
-        for name, log in self.tracker.estimators.items():
+        for log in self._logs:
             assert isinstance(log, ObservationLog)
-            for p in smooth_object(name, log.config, log.observations):
+            last = 2**63 - 1 if hi_ns is None else hi_ns + self.pad_ns
+            obs = log.within(lo_ns - self.pad_ns, last)
+            for p in smooth_span(log.name, log.config, obs, lo_ns, hi_ns):
                 out.append(p)
-                out.extend(m.apply(p) for m in mounts.get((name, p.component), ()))
+                out.extend(m.apply(p) for m in mounts.get((log.name, p.component), ()))
         out.sort(key=attrgetter("t_ns"))  # stable: a mount stays after its parent
         return out
 
@@ -108,32 +168,54 @@ def mirrored(observations: Sequence[Observation], mirror_ns: int) -> list[Observ
     return [replace(o, t_ns=mirror_ns - o.t_ns) for o in reversed(observations)]
 
 
-def smooth_object(
-    name: str, config: EstimatorConfig, observations: Iterable[Observation]
+def unmirrored(p: PoseEstimate, mirror_ns: int) -> PoseEstimate:
+    """A pose of the backward pass back in forward time: its instant, its velocities."""
+    return replace(
+        p, t_ns=mirror_ns - p.t_ns, v_world_m_s=-p.v_world_m_s, w_world_rad_s=-p.w_world_rad_s
+    )
+
+
+def smooth_span(
+    name: str,
+    config: EstimatorConfig,
+    observations: Sequence[Observation],
+    lo_ns: int | None = None,
+    hi_ns: int | None = None,
 ) -> list[PoseEstimate]:
-    """Every pose of object `name` from all of its observations, in time-stamp order."""
-    obs = sorted(observations, key=attrgetter("t_ns"))  # stable: ties keep arrival order
-    if not obs:
+    """Object `name`'s smoothed poses with `lo_ns <= t_ns < hi_ns` (None: no bound), from
+    both passes over `observations` (in time-stamp order), ordered by time stamp: where
+    both passes have a pose they are fused, where one has (it had not yet seen the laser
+    at a pass's start), its pose is kept."""
+    if not observations:
         return []
+    lo = -(2**63) if lo_ns is None else lo_ns
+    hi = 2**63 - 1 if hi_ns is None else hi_ns
     forward = ObjectEstimator(name, config)
-    ahead = [p for o in obs for p in forward.observe(o)]
-    mirror_ns = obs[0].t_ns + obs[-1].t_ns
+    ahead = {(p.t_ns, p.component): p for o in observations for p in forward.observe(o)}
+    mirror_ns = observations[0].t_ns + observations[-1].t_ns
     backward = ObjectEstimator(name, config)
     head, ref = config.head_name, config.reference_address
-    behind: dict[tuple[str, int], PoseEstimate] = {}
-    for o in mirrored(obs, mirror_ns):
+    prior: dict[tuple[int, str], PoseEstimate] = {}  # the head's, from the backward pass
+    behind: dict[tuple[int, str], PoseEstimate] = {}  # every pose of the backward pass
+    for o in mirrored(observations, mirror_ns):
         if isinstance(o, LaserObservation) or o.address == ref:
             # the head: the backward pass's prior, what the observations after this one say
-            prior = backward.predicted_head(o.t_ns)
-            if prior is not None:
-                behind[(head, mirror_ns - o.t_ns)] = prior
+            p = backward.predicted_head(o.t_ns)
+            if p is not None:
+                prior[(mirror_ns - o.t_ns, head)] = p
         for p in backward.observe(o):
-            if p.component != head:
-                behind[(p.component, mirror_ns - p.t_ns)] = p
-    pairs = [(f, behind.get((f.component, f.t_ns))) for f in ahead]
-    fused = fuse([f for f, b in pairs if b is not None], [b for _, b in pairs if b is not None],
-                 config)  # fmt: skip
-    it = iter(fused)
+            behind[(mirror_ns - p.t_ns, p.component)] = p
+    keys = sorted(k for k in ahead.keys() | behind.keys() if lo <= k[0] < hi)
+    pairs = []
+    for k in keys:
+        f = ahead.get(k)
+        b = (prior if k[1] == head else behind).get(k)
+        if f is None:  # before the forward pass's first fix: the backward pass alone
+            pairs.append((unmirrored(behind[k], mirror_ns), None))
+        else:
+            pairs.append((f, b))
+    both = [(f, b) for f, b in pairs if b is not None]
+    it = iter(fuse([f for f, _ in both], [b for _, b in both], config))
     return [f if b is None else next(it) for f, b in pairs]
 
 
