@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -199,3 +200,46 @@ def test_a_session_is_smoothed_a_segment_at_a_time_in_bounded_memory(session):
     b = errors_against_truth(whole, scenario, header, config)["head"]
     assert _rms_mm(a, a.phase == "outage") < 1.1 * _rms_mm(b, b.phase == "outage")
     assert _rms_mm(a, a.phase == "visible") < 1.1 * _rms_mm(b, b.phase == "visible")
+
+
+def test_a_segment_is_not_cut_inside_an_outage(session):
+    """The 1 s outage at 23.1 s, a nominal cut in its middle and pads shorter than it:
+    the cut waits for the laser's return, so both passes still bridge the whole outage."""
+    header = session.header
+    config = estimator_config_for_truth(header)
+    laser, obj = specs_for_truth(header, config)
+    scenario = scenario_for(header)
+    (outage,) = [o for o in scenario.outages if math.isclose(o.seconds, 1.0)]
+    smoother = SessionSmoother([laser], [obj], segment_s=23.6, pad_s=0.3)
+    seg = replay(session, smoother) + smoother.finish()
+    whole = smoothed(session, config)
+    a = errors_against_truth(seg, scenario, header, config)["head"]
+    b = errors_against_truth(whole, scenario, header, config)["head"]
+    in_a = (a.t_s > outage.start_s) & (a.t_s < outage.end_s)
+    in_b = (b.t_s > outage.start_s) & (b.t_s < outage.end_s)
+    assert in_a.sum() == in_b.sum() > 20
+    assert _rms_mm(a, in_a) < 1.05 * _rms_mm(b, in_b)
+
+
+def test_several_objects_come_out_merged_in_time_order(session):
+    """Two objects on one laser (the same worker's readings on a second port): each
+    object's poses are what smoothing it alone gives, the two merged by time stamp."""
+    header = session.header
+    config = estimator_config_for_truth(header)
+    laser, obj = specs_for_truth(header, config)
+    twin = replace(obj, name="twin", magnetic_port="magnetic2")
+    chunks = {**session.capture.chunks, "magnetic2": session.capture.chunks["magnetic"]}
+    options = {**session.driver_options, "magnetic2": session.driver_options["magnetic"]}
+    both = replace(session, capture=replace(session.capture, chunks=chunks),
+                   driver_options=options)  # fmt: skip
+    smoother = SessionSmoother([laser], [obj, twin], segment_s=8.0, pad_s=4.0)
+    streamed = replay(both, smoother)
+    out = streamed + smoother.finish()
+    assert streamed and [p.t_ns for p in out] == sorted(p.t_ns for p in out)
+    alone = SessionSmoother([laser], [obj], segment_s=8.0, pad_s=4.0)
+    single = replay(session, alone) + alone.finish()
+    for name in ("worker", "twin"):
+        mine = [p for p in out if p.object == name]
+        assert [(p.t_ns, p.component) for p in mine] == [(p.t_ns, p.component) for p in single]
+        for a, b in zip(mine, single, strict=True):
+            assert np.array_equal(a.p_world_m, b.p_world_m)

@@ -7,8 +7,9 @@ future. `smooth_span` runs the object's estimator over the session's
 observations in measurement order, then once more backward in time, and
 fuses the two estimates of every pose: the two-filter smoother (Fraser and
 Potter 1969). `SessionSmoother` does so a segment of the session at a time
-(`SEGMENT_S`, each pass starting `PAD_S` outside it), so that a recording
-of any length fits in memory and its poses come out as it is read. In an
+(`SEGMENT_S`, cut at a laser fix, each pass starting `PAD_S` outside it), so
+that a recording of any length fits in memory and its poses come out as it
+is read. In an
 outage the backward pass starts from the fix that ended it, so the error no
 longer grows to the end of the outage but peaks in its middle; with the
 laser in sight every head pose lies between two cycles.
@@ -51,8 +52,9 @@ Pure and deterministic, like the estimator.
 
 from __future__ import annotations
 
+import bisect
 from collections.abc import Sequence
-from dataclasses import replace
+from dataclasses import dataclass, field, replace
 from operator import attrgetter
 
 import numpy as np
@@ -78,11 +80,14 @@ class ObservationLog:
         self.config = config
         self.observations: list[Observation] = []
         self.newest_ns: int | None = None
+        self.fixes_ns: list[int] = []  # laser cycles with 3 PTs or more: a full fix
 
     def observe(self, obs: Observation) -> list[PoseEstimate]:
         self.observations.append(obs)
         if self.newest_ns is None or obs.t_ns > self.newest_ns:
             self.newest_ns = obs.t_ns
+        if isinstance(obs, LaserObservation) and len(obs.pt_ids) >= 3:
+            self.fixes_ns.append(obs.t_ns)
         return []
 
     def within(self, lo_ns: int, hi_ns: int) -> list[Observation]:
@@ -94,17 +99,32 @@ class ObservationLog:
 
     def forget_before(self, t_ns: int) -> None:
         self.observations = [o for o in self.observations if o.t_ns >= t_ns]
+        self.fixes_ns = [t for t in self.fixes_ns if t >= t_ns]
+
+
+@dataclass(slots=True)
+class _Segments:
+    """One object's progress: its segment being collected, its poses not yet given out."""
+
+    log: ObservationLog
+    start_ns: int | None = None  # the segment being collected starts here
+    done_ns: int | None = None  # every pose before this instant is in `ready`
+    ready: list[PoseEstimate] = field(default_factory=list)
 
 
 class SessionSmoother:
     """A recorded session's records in (as a `Tracker` takes them), its smoothed poses out:
     every object's, with its rigid mounts', in time-stamp order.
 
-    A segment's poses come out (from `on_record`) once the observations reach `pad_s`
-    past its end, and the last segment's from `finish()`; each pass over a segment
-    starts `pad_s` outside it. So memory holds a segment and its pads, whatever the
-    session's length, and a pose is smoothed from at least `pad_s` of observations
-    on either side (all of them, in a session shorter than `segment_s`)."""
+    Each object's session is cut into segments of about `segment_s`: a cut waits
+    for the first full laser fix after it (up to a segment more), so that both
+    passes have the laser there and an outage is never split. A segment is
+    smoothed once the observations reach `pad_s` past its end, each pass starting
+    `pad_s` outside it; its poses come out of `on_record` as soon as every object
+    is that far, the rest from `finish()`. So memory holds about a segment and its
+    pads per object whatever the session's length, and a pose is smoothed from at
+    least `pad_s` of observations on either side (all of them, in a session
+    shorter than `segment_s`)."""
 
     def __init__(
         self,
@@ -116,50 +136,79 @@ class SessionSmoother:
         self.tracker = Tracker(lasers, objects, estimator_factory=ObservationLog)  # type: ignore[arg-type]
         self.segment_ns = int(segment_s * 1e9)
         self.pad_ns = int(pad_s * 1e9)
-        self._start_ns: int | None = None  # the segment being collected starts here
-        self._logs = list(self.tracker.estimators.values())
+        self._objects = [_Segments(log) for log in self.tracker.estimators.values()]  # type: ignore[arg-type]
+        self._released_ns = -(2**63)  # every pose before this instant has been given out
 
     def on_record(self, port: str, record: object, maybe_lost: bool = False) -> list[PoseEstimate]:
-        """Keeps `record`'s observations; the poses of a segment it completes, if any."""
+        """Keeps `record`'s observations; the poses it completes, if any."""
         self.tracker.on_record(port, record, maybe_lost)
-        newest = max((g.newest_ns for g in self._logs if g.newest_ns is not None), default=None)  # type: ignore[attr-defined]
-        if newest is None:
-            return []
-        if self._start_ns is None:
-            self._start_ns = min(o.t_ns for g in self._logs for o in g.observations)  # type: ignore[attr-defined]
-        out: list[PoseEstimate] = []
-        while newest >= self._start_ns + self.segment_ns + self.pad_ns:
-            end_ns = self._start_ns + self.segment_ns
-            out.extend(self._segment(self._start_ns, end_ns))
-            self._start_ns = end_ns
-            for g in self._logs:
-                g.forget_before(end_ns - self.pad_ns)  # type: ignore[attr-defined]
-        return out
+        for st in self._objects:
+            while (cut := self._cut(st)) is not None:
+                self._smooth(st, cut)
+        return self._release(final=False)
 
     def reset_port(self, port: str) -> None:
         self.tracker.reset_port(port)
 
     def finish(self) -> list[PoseEstimate]:
-        """The poses not given yet: the last segment's."""
-        if self._start_ns is None:
-            return []
-        out = self._segment(self._start_ns, None)
-        self._start_ns = None
-        for g in self._logs:
-            g.forget_before(2**63 - 1)  # type: ignore[attr-defined]
-        return out
+        """The poses not given yet: every object's last segment."""
+        for st in self._objects:
+            if st.start_ns is not None:
+                self._smooth(st, None)
+        return self._release(final=True)
 
-    def _segment(self, lo_ns: int, hi_ns: int | None) -> list[PoseEstimate]:
-        out: list[PoseEstimate] = []
+    def _cut(self, st: _Segments) -> int | None:
+        """Where `st`'s segment ends, if its observations reach far enough past it."""
+        log = st.log
+        if log.newest_ns is None:
+            return None
+        if st.start_ns is None:
+            st.start_ns = min(o.t_ns for o in log.observations)
+        nominal = st.start_ns + self.segment_ns
+        settled = log.newest_ns - self.pad_ns  # observations are all in up to here
+        if settled < nominal:
+            return None
+        k = bisect.bisect_left(log.fixes_ns, nominal)
+        if k < len(log.fixes_ns) and log.fixes_ns[k] <= settled:
+            return log.fixes_ns[k]
+        return nominal if settled >= nominal + self.segment_ns else None  # no laser for long
+
+    def _smooth(self, st: _Segments, end_ns: int | None) -> None:
+        """Smooth `st`'s segment up to `end_ns` (None: all that is left) into `st.ready`."""
+        log = st.log
+        assert st.start_ns is not None
+        hi = 2**63 - 1 if end_ns is None else end_ns + self.pad_ns
+        obs = log.within(st.start_ns - self.pad_ns, hi)
         mounts = self.tracker.mounts
-        for log in self._logs:
-            assert isinstance(log, ObservationLog)
-            last = 2**63 - 1 if hi_ns is None else hi_ns + self.pad_ns
-            obs = log.within(lo_ns - self.pad_ns, last)
-            for p in smooth_span(log.name, log.config, obs, lo_ns, hi_ns):
-                out.append(p)
-                out.extend(m.apply(p) for m in mounts.get((log.name, p.component), ()))
-        out.sort(key=attrgetter("t_ns"))  # stable: a mount stays after its parent
+        for p in smooth_span(log.name, log.config, obs, st.start_ns, end_ns):
+            st.ready.append(p)
+            st.ready.extend(m.apply(p) for m in mounts.get((log.name, p.component), ()))
+        if end_ns is None:
+            st.start_ns = st.done_ns = None
+            log.forget_before(2**63 - 1)
+        else:
+            st.start_ns = st.done_ns = end_ns
+            log.forget_before(end_ns - self.pad_ns)
+
+    def _release(self, final: bool) -> list[PoseEstimate]:
+        """The poses every object is done with, in time-stamp order (objects in their
+        configured order at equal stamps, a mount after its parent)."""
+        if final:
+            until = 2**63 - 1
+        else:
+            started = [st.done_ns for st in self._objects if st.log.newest_ns is not None]
+            if not started or any(d is None for d in started):
+                return []
+            until = min(started)  # type: ignore[type-var]
+            if until <= self._released_ns:
+                return []
+        self._released_ns = until
+        out: list[PoseEstimate] = []
+        for st in self._objects:
+            k = bisect.bisect_left([p.t_ns for p in st.ready], until)
+            out.extend(st.ready[:k])
+            del st.ready[:k]
+        out.sort(key=attrgetter("t_ns"))  # stable
         return out
 
 
