@@ -29,6 +29,7 @@ standard error, the others still written).
 from __future__ import annotations
 
 import argparse
+import bisect
 import json
 import sys
 from collections import deque
@@ -104,22 +105,31 @@ def _refuse(message: str) -> int:
 
 
 class _AtInstants:
-    """`--at`: keeps the chosen fixture's poses, then writes its pose at each instant."""
+    """`--at`: keeps the chosen fixture's poses near an image's instant (the two around
+    it are at most `max_gap_ns` from it, or it is refused), then writes its pose at each."""
 
-    def __init__(self, instants: list[tuple[str, int]], obj: str, component: str) -> None:
+    def __init__(
+        self, instants: list[tuple[str, int]], obj: str, component: str, max_gap_ns: int
+    ) -> None:
         self.instants = instants
         self.key = (obj, component)
-        self.history = PoseHistory(2**62)  # the whole session
+        self.max_gap_ns = max_gap_ns
+        self._t_ns = sorted(t for _, t in instants)
+        self.history = PoseHistory(2**62)  # bounded by the instants, not by time
 
     def add(self, p: PoseEstimate) -> None:
-        if (p.object, p.component) == self.key:
+        if (p.object, p.component) != self.key:
+            return
+        k = bisect.bisect_left(self._t_ns, p.t_ns - self.max_gap_ns)
+        if k < len(self._t_ns) and self._t_ns[k] <= p.t_ns + self.max_gap_ns:
             self.history.add(p)
 
-    def write(self, out: IO[str], max_gap_ns: int) -> int:
+    def write(self, out: IO[str]) -> int:
+        """The poses file's lines; how many instants had no pose."""
         missing = 0
         for image, t_ns in self.instants:
             try:
-                pose = self.history.at(t_ns, max_gap_ns)
+                pose = self.history.at(t_ns, self.max_gap_ns)
             except OutsideHistoryError as exc:
                 print(f"{PROG}: image {image!r}: no pose ({exc})", file=sys.stderr)
                 missing += 1
@@ -156,7 +166,7 @@ def run(args: argparse.Namespace) -> int:
         except PosesFileError as exc:
             return _refuse(str(exc))
         (spec,) = [o for o in specs.objects if o.name == obj]
-        at = _AtInstants(instants, obj, spec.estimator.head_name)
+        at = _AtInstants(instants, obj, spec.estimator.head_name, int(args.max_gap_ms * 1e6))
     out = sys.stdout if args.out == "-" else open(args.out, "w")  # noqa: SIM115
     try:
         if at is not None:
@@ -170,7 +180,7 @@ def run(args: argparse.Namespace) -> int:
             mode = "hybridd" if mode == "hybrid" else mode
             tracker = Tracker(specs.lasers, specs.objects, lambda n, c: make_estimator(mode, n, c))  # type: ignore[arg-type,return-value]
             status = _replay(events, tracker, emit, args.check)
-        if at is not None and at.write(out, int(args.max_gap_ms * 1e6)):
+        if at is not None and at.write(out):
             status = 1
     finally:
         if out is not sys.stdout:
