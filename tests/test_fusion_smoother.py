@@ -45,7 +45,7 @@ def test_two_equal_estimates_fuse_to_their_middle_with_half_the_covariance(confi
     # the backward pass's velocity is the mirrored one: -v
     b = _pose([0.0, 0.0, 0.02], [1.002, 2.0, 3.0], cov, source="laser", bridged_ms=30.0,
               v=(-1.0, 0.0, 0.0))  # fmt: skip
-    (s,) = fuse([f], [b], config)
+    (s,) = fuse([f], [b], config.limits)
     np.testing.assert_allclose(s.p_world_m, [1.001, 2.0, 3.0], atol=1e-12)
     rv = Rotation.from_matrix(s.R_world).as_rotvec()
     np.testing.assert_allclose(rv, [0.0, 0.0, 0.01], atol=1e-12)
@@ -60,7 +60,7 @@ def test_a_sure_estimate_outweighs_a_vague_one(config):
     vague = np.diag([1e-2] * 3 + [1e-2] * 3)
     f = _pose([0.0, 0.1, 0.0], [0.0, 0.0, 0.0], vague)
     b = _pose([0.0, 0.0, 0.0], [0.5, 0.0, 0.0], sure)
-    (s,) = fuse([f], [b], config)
+    (s,) = fuse([f], [b], config.limits)
     np.testing.assert_allclose(s.p_world_m, [0.5, 0.0, 0.0], atol=1e-6)
     assert np.linalg.norm(Rotation.from_matrix(s.R_world).as_rotvec()) < 1e-5
     assert np.all(s.cov.diagonal() <= sure.diagonal() * (1 + 1e-6))
@@ -70,7 +70,9 @@ def test_the_fused_accuracy_flag_follows_the_fused_covariance(config):
     limit = config.limits.get("head", AccuracyLimit())
     var = (limit.pos_m**2) / 3 * 1.5  # each pass alone over the limit, fused (half) within
     cov = np.diag([1e-8] * 3 + [var] * 3)
-    (s,) = fuse([_pose([0, 0, 0], [0, 0, 0], cov)], [_pose([0, 0, 0], [0, 0, 0], cov)], config)
+    (s,) = fuse(
+        [_pose([0, 0, 0], [0, 0, 0], cov)], [_pose([0, 0, 0], [0, 0, 0], cov)], config.limits
+    )
     assert s.accuracy_ok
     assert np.trace(cov[3:, 3:]) > limit.pos_m**2
 
@@ -147,7 +149,11 @@ def test_predicting_the_head_changes_nothing(session):
     for o in obs[:k]:
         est.observe(o)
     x, P, t = est.filter.x.copy(), est.filter.P.copy(), est.filter.t_ns
+    frozen = est.filter.freeze_motion
+    est.filter.freeze_motion = not frozen  # whatever it is, it is left so
     p = est.predicted_head(obs[k].t_ns)
+    assert est.filter.freeze_motion is (not frozen)
+    est.filter.freeze_motion = frozen
     assert p is not None and p.component == "head" and p.t_ns == obs[k].t_ns
     assert np.array_equal(est.filter.x, x) and np.array_equal(est.filter.P, P)
     assert est.filter.t_ns == t

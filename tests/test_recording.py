@@ -72,6 +72,7 @@ def test_replay_of_a_recorded_session_gives_the_live_poses(tmp_path):
             capture_output=True, text=True, timeout=120,
         )  # fmt: skip
         assert dec.returncode == 0, dec.stderr
+        assert "discarded" not in dec.stderr and "errors" not in dec.stderr, dec.stderr
         lines = [json.loads(x) for x in dec.stdout.splitlines()]
         assert any(d["type"] == "Sent" for d in lines)  # the start-up's commands
         again = {(d["t_rx_ns"], d.get("seq", d.get("pos_m") and tuple(d["pos_m"])))
@@ -203,3 +204,41 @@ def test_at_names_the_line_of_an_image_without_a_time_stamp(tmp_path):
     )  # fmt: skip
     assert out.returncode == 2
     assert f"{images}:2: image 'b.png' has no time stamp" in out.stderr
+
+
+def test_a_capture_cut_short_is_read_to_its_last_whole_line(tmp_path):
+    """A daemon killed mid-write leaves half a line: a replay reads up to it and warns; a
+    line that is not JSON before the end is an exit-2 error naming it."""
+    capture = tmp_path / "session.jsonl"
+    doc = emulated_config({"laser": "/dev/null", "magnetic": "/dev/null"})
+    CaptureWriter(capture, dumps(doc), tmp_path).close()
+    whole = capture.read_text()
+    capture.write_text(whole + '{"type":"reset","port":"laser"}\n{"type":"lase')
+    out = subprocess.run(
+        [sys.executable, "-m", "hybridd", "replay", str(capture), "--smooth"],
+        capture_output=True, text=True, timeout=60,
+    )  # fmt: skip
+    assert out.returncode == 0, out.stderr
+    assert "cut short" in out.stderr and "Traceback" not in out.stderr
+    capture.write_text(whole + '{"type":"lase\n{"type":"reset","port":"laser"}\n')
+    out = subprocess.run(
+        [sys.executable, "-m", "hybridd", "replay", str(capture)],
+        capture_output=True, text=True, timeout=60,
+    )  # fmt: skip
+    assert out.returncode == 2
+    assert f"{capture}:2: not a JSON line" in out.stderr and "Traceback" not in out.stderr
+
+
+def test_at_refuses_an_image_twice_and_its_options_alone(tmp_path):
+    capture = tmp_path / "session.jsonl"
+    doc = emulated_config({"laser": "/dev/null", "magnetic": "/dev/null"})
+    CaptureWriter(capture, dumps(doc), tmp_path).close()
+    images = tmp_path / "images.jsonl"
+    images.write_text('{"image": "a.png", "t_ns": 5}\n{"image": "a.png", "t_ns": 9}\n')
+    replay = [sys.executable, "-m", "hybridd", "replay", str(capture)]
+    twice = subprocess.run([*replay, "--at", str(images)], capture_output=True, text=True,
+                           timeout=60)  # fmt: skip
+    assert twice.returncode == 2 and f"{images}:2: image 'a.png' appears twice" in twice.stderr
+    alone = subprocess.run([*replay, "--object", "worker1"], capture_output=True, text=True,
+                           timeout=60)  # fmt: skip
+    assert alone.returncode == 2 and "go with --at" in alone.stderr

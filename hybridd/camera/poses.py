@@ -14,9 +14,9 @@ perturbation `[rot rad, trans m]`, fixture frame) to weigh the image with.
 Metres. Blank lines and lines starting with `#` are skipped.
 
 `hybridd replay --at IMAGES.jsonl` writes this file from a capture: it
-reads the images' instants (`read_instants`: lines with `image` and `t_ns`
-only) and writes a line per image (`pose_line`) from the tracker's fixture
-pose at that instant.
+reads the images' instants (`read_instants`: lines with `image` and `t_ns`,
+other keys ignored) and writes a line per image (`pose_line`) from the
+tracker's fixture pose at that instant.
 """
 
 from __future__ import annotations
@@ -45,8 +45,8 @@ class ImagePose:
     cov_fixture: np.ndarray | None = None
 
 
-def _parse_line(path: Path, lineno: int, obj: object) -> ImagePose:
-    where = f"{path}:{lineno}"
+def _image_and_time(where: str, obj: object) -> tuple[str, int]:
+    """A line's `image` (name) and `t_ns` (integer ns)."""
     if not isinstance(obj, dict):
         raise PosesFileError(f"{where}: expected a JSON object")
     name = obj.get("image")
@@ -55,6 +55,13 @@ def _parse_line(path: Path, lineno: int, obj: object) -> ImagePose:
     t = obj.get("t_ns")
     if not isinstance(t, int) or isinstance(t, bool):
         raise PosesFileError(f"{where}: image {name!r} has no time stamp 't_ns' (integer ns)")
+    return name, t
+
+
+def _parse_line(path: Path, lineno: int, obj: object) -> ImagePose:
+    where = f"{path}:{lineno}"
+    name, t = _image_and_time(where, obj)
+    assert isinstance(obj, dict)
     keys = [k for k in POSE_KEYS if k in obj]
     if len(keys) != 1:
         raise PosesFileError(
@@ -74,13 +81,13 @@ def _parse_line(path: Path, lineno: int, obj: object) -> ImagePose:
     return ImagePose(name, int(t), T, POSE_KEYS[keys[0]], cov)
 
 
-def _json_lines(path: str | Path) -> list[tuple[int, object]]:
+def _json_lines(path: str | Path, what: str) -> list[tuple[int, object]]:
     """(line number, document) of every line that is not blank or a comment."""
     p = Path(path)
     try:
         text = p.read_text(encoding="utf-8")
     except OSError as e:
-        raise PosesFileError(f"{p}: cannot read the file ({e.strerror})") from None
+        raise PosesFileError(f"{p}: cannot read the {what} ({e.strerror})") from None
     out = []
     for lineno, line in enumerate(text.splitlines(), 1):
         if not line.strip() or line.lstrip().startswith("#"):
@@ -96,14 +103,12 @@ def read_instants(path: str | Path) -> list[tuple[str, int]]:
     """(image, t_ns) per line of an images file: `{"image": NAME, "t_ns": ns}`, other keys
     ignored; raises `PosesFileError` naming the file and line."""
     out: list[tuple[str, int]] = []
-    for lineno, obj in _json_lines(path):
-        where = f"{path}:{lineno}"
-        name = obj.get("image") if isinstance(obj, dict) else None
-        if not isinstance(name, str) or not name:
-            raise PosesFileError(f"{where}: missing 'image' (the image file's name)")
-        t = obj.get("t_ns")  # type: ignore[union-attr]
-        if not isinstance(t, int) or isinstance(t, bool):
-            raise PosesFileError(f"{where}: image {name!r} has no time stamp 't_ns' (integer ns)")
+    seen: set[str] = set()
+    for lineno, obj in _json_lines(path, "images file"):
+        name, t = _image_and_time(f"{path}:{lineno}", obj)
+        if name in seen:
+            raise PosesFileError(f"{path}:{lineno}: image {name!r} appears twice")
+        seen.add(name)
         out.append((name, t))
     if not out:
         raise PosesFileError(f"{path}: no images in the file")
@@ -133,7 +138,7 @@ def read_poses(path: str | Path) -> dict[str, ImagePose]:
     p = Path(path)
     out: dict[str, ImagePose] = {}
     frames: set[str] = set()
-    for lineno, obj in _json_lines(p):
+    for lineno, obj in _json_lines(p, "poses file"):
         entry = _parse_line(p, lineno, obj)
         if entry.image in out:
             raise PosesFileError(f"{p}:{lineno}: image {entry.image!r} appears twice")

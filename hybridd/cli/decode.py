@@ -9,15 +9,14 @@ daemon's would be.
 `--port NAME` reads a daemon's capture (`hybridd run --record`) instead: the
 bytes that went over that port's wire, decoded with the port's protocol
 and options from the capture's configuration, each chunk at its arrival
-time as the daemon stamped it; the commands the host wrote come out as
-`Sent` lines (hex) in between, and the decoder is reset where the start-up
-flushed its input, as it was live.
+time as the daemon stamped it, and each start-up sequence run again against
+them, so the decoder is set up as it was live (`hybridd.recording.wire`);
+the commands the host wrote come out as `Sent` lines (hex) in between.
 """
 
 from __future__ import annotations
 
 import argparse
-import base64
 import dataclasses
 import json
 import sys
@@ -26,7 +25,9 @@ from typing import BinaryIO
 
 from hybridd.drivers import DATA_FORMATS, DriverOptions, make_decoder
 from hybridd.protocols.serial_line import byte_ns
-from hybridd.recording.capture import CaptureConfigError, plan_of, read_capture
+from hybridd.recording.capture import CaptureConfigError, CaptureError, plan_of, read_capture
+from hybridd.recording.wire import WireDecoder
+from hybridd.transport.serial_port import Decoder
 
 CHUNK = 1 << 16
 
@@ -132,16 +133,20 @@ def run(args: argparse.Namespace) -> int:
             decoder.receive_data(data, offset * per_byte)
             for event in decoder.drain():
                 out.write(json.dumps(event_json(event)) + "\n")
-    _counters(decoder)
+    _counters(decoder)  # type: ignore[arg-type]
     return 0
 
 
-def _counters(decoder: object) -> None:
-    counters = {k: v for k, v in decoder.counters.as_dict().items() if v}  # type: ignore[attr-defined]
+def _counters(decoder: Decoder) -> None:
+    counters = {k: v for k, v in decoder.counters.as_dict().items() if v}
     print("hybridd decode: " + ", ".join(f"{k}={v}" for k, v in counters.items()), file=sys.stderr)
 
 
 def _from_capture(args: argparse.Namespace) -> int:
+    if args.file == "-" or args.protocol is not None:
+        print("hybridd decode: --port reads a capture file (not standard input) and takes the "
+              "port's protocol and options from it", file=sys.stderr)  # fmt: skip
+        return 2
     try:
         header, events = read_capture(args.file)
         _, specs = plan_of(header, args.file)
@@ -156,25 +161,20 @@ def _from_capture(args: argparse.Namespace) -> int:
         print(f"hybridd decode: {args.file} has no port {args.port!r}; its ports: "
               f"{', '.join(ports)}", file=sys.stderr)  # fmt: skip
         return 2
-    decoder = make_decoder(ports[args.port])
+    wire = WireDecoder(ports[args.port])
     out = sys.stdout
-    chunks = 0
-    for ev in events:
-        if ev["type"] != "bytes" or ev["port"] != args.port:
-            continue
-        chunks += 1
-        data = base64.b64decode(ev["data"])
-        if ev["dir"] == "rx":
-            decoder.receive_data(data, ev["t_ns"])
-            for event in decoder.drain():
+    try:
+        for ev in events:
+            if ev.get("port") != args.port:
+                continue
+            for event in wire.feed(ev):
                 out.write(json.dumps(event_json(event)) + "\n")
-        elif ev["dir"] == "tx":
-            out.write(json.dumps({"type": "Sent", "t_ns": ev["t_ns"], "raw": data.hex()}) + "\n")
-        elif ev["dir"] == "flush":
-            decoder.reset()
-    if not chunks:
+    except CaptureError as exc:
+        print(f"hybridd decode: {exc}", file=sys.stderr)
+        return 2
+    if not wire.chunks:
         print(f"hybridd decode: {args.file} holds no bytes of port {args.port!r} (recorded "
               "by a version that kept only the records?)", file=sys.stderr)  # fmt: skip
         return 1
-    _counters(decoder)
+    _counters(wire.decoder)
     return 0

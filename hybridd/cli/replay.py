@@ -10,8 +10,8 @@ another estimator (the seed paper's scheme, or hold) for comparison.
 `--smooth` writes, instead, every pose estimated from the whole session: the
 estimator run forward and backward in time and the two fused
 (`hybridd.fusion.smoother`). Not what the live run could know, and better
-for it: in a laser outage the error peaks mid-outage instead of growing to
-its end, and head poses between laser cycles are interpolated rather than
+for it: in a laser outage the error no longer grows until the laser is
+back, and head poses between laser cycles are interpolated rather than
 extrapolated. For work done after the recording: 3-D reconstruction from
 camera images, motion analysis. The poses come out once the capture has
 been read, in time-stamp order.
@@ -41,11 +41,12 @@ from hybridd.camera.errors import PosesFileError
 from hybridd.camera.poses import pose_line, read_instants
 from hybridd.fusion.modes import make_estimator
 from hybridd.fusion.observations import PoseEstimate
-from hybridd.fusion.pose_history import OutsideHistoryError, PoseHistory
+from hybridd.fusion.pose_history import UNBOUNDED_NS, OutsideHistoryError, PoseHistory
 from hybridd.fusion.smoother import SessionSmoother
 from hybridd.fusion.tracker import Tracker
 from hybridd.recording.capture import (
     CaptureConfigError,
+    CaptureError,
     plan_of,
     pose_json,
     read_capture,
@@ -54,6 +55,7 @@ from hybridd.recording.capture import (
 )
 
 PROG = "hybridd replay"
+MAX_GAP_MS = 100.0  # --at: two poses further apart than this around an image: a tracking gap
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
@@ -93,7 +95,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--max-gap-ms",
         type=float,
-        default=100.0,
+        default=MAX_GAP_MS,
         help="with --at: refuse an instant between two poses further apart than this",
     )
     p.set_defaults(func=run)
@@ -115,7 +117,7 @@ class _AtInstants:
         self.key = (obj, component)
         self.max_gap_ns = max_gap_ns
         self._t_ns = sorted(t for _, t in instants)
-        self.history = PoseHistory(2**62)  # bounded by the instants, not by time
+        self.history = PoseHistory(UNBOUNDED_NS)  # bounded by the instants, not by time
 
     def add(self, p: PoseEstimate) -> None:
         if (p.object, p.component) != self.key:
@@ -146,6 +148,10 @@ def run(args: argparse.Namespace) -> int:
         )
     if args.at is not None and args.check:
         return _refuse("--at writes poses at other instants than the live run's: no --check")
+    if args.at is None and (args.object is not None or args.max_gap_ms != MAX_GAP_MS):
+        return _refuse("--object and --max-gap-ms go with --at")
+    if args.max_gap_ms <= 0:
+        return _refuse(f"--max-gap-ms must be positive, not {args.max_gap_ms:g}")
     try:
         header, events = read_capture(args.capture)
     except (OSError, ValueError) as exc:
@@ -167,74 +173,64 @@ def run(args: argparse.Namespace) -> int:
             return _refuse(str(exc))
         (spec,) = [o for o in specs.objects if o.name == obj]
         at = _AtInstants(instants, obj, spec.estimator.head_name, int(args.max_gap_ms * 1e6))
+    if args.smooth:
+        sink: Tracker | SessionSmoother = SessionSmoother(specs.lasers, specs.objects)
+    else:
+        mode = args.mode or cfg.estimator.mode
+        mode = "hybridd" if mode == "hybrid" else mode
+        sink = Tracker(specs.lasers, specs.objects, lambda n, c: make_estimator(mode, n, c))  # type: ignore[arg-type,return-value]
     out = sys.stdout if args.out == "-" else open(args.out, "w")  # noqa: SIM115
+
+    def write(p: PoseEstimate) -> None:
+        out.write(json.dumps(pose_json(p), separators=(",", ":")) + "\n")
+
     try:
-        if at is not None:
-            emit: Callable[[PoseEstimate], None] = at.add
-        else:
-            emit = lambda p: out.write(json.dumps(pose_json(p), separators=(",", ":")) + "\n")  # noqa: E731
-        if args.smooth:
-            status = _smooth(events, SessionSmoother(specs.lasers, specs.objects), emit)
-        else:
-            mode = args.mode or cfg.estimator.mode
-            mode = "hybridd" if mode == "hybrid" else mode
-            tracker = Tracker(specs.lasers, specs.objects, lambda n, c: make_estimator(mode, n, c))  # type: ignore[arg-type,return-value]
-            status = _replay(events, tracker, emit, args.check)
+        status = _feed(events, sink, write if at is None else at.add, args.check)
         if at is not None and at.write(out):
-            status = 1
+            status = max(status, 1)
+    except CaptureError as exc:
+        status = _refuse(str(exc))
     finally:
         if out is not sys.stdout:
             out.close()
     return status
 
 
-def _replay(
-    events: Iterator[dict], tracker: Tracker, emit: Callable[[PoseEstimate], None], check: bool
+def _feed(
+    events: Iterator[dict],
+    sink: Tracker | SessionSmoother,
+    emit: Callable[[PoseEstimate], None],
+    check: bool,
 ) -> int:
+    """The capture's records through `sink` (a smoother's poses come a segment at a time,
+    the last at the end); with `check`, its poses against the live run's."""
     pending: deque = deque()
     n_records = n_poses = checked = mismatches = 0
     for ev in events:
         kind = ev["type"]
         if kind in ("laser", "magnetic"):
             n_records += 1
-            poses = tracker.on_record(ev["port"], record_from_json(ev), maybe_lost=ev["lost"])
+            poses = sink.on_record(ev["port"], record_from_json(ev), maybe_lost=ev["lost"])
             for p in poses:
                 emit(p)
             n_poses += len(poses)
             if check:
                 pending.extend(poses)
         elif kind == "reset":
-            tracker.reset_port(ev["port"])
+            sink.reset_port(ev["port"])
         elif kind == "pose" and check:
             checked += 1
             if not pending or not same_pose(pending.popleft(), ev):
                 mismatches += 1
-    summary = f"{PROG}: {n_records} records, {n_poses} poses"
+    if isinstance(sink, SessionSmoother):
+        poses = sink.finish()
+        for p in poses:
+            emit(p)
+        n_poses += len(poses)
+    what = "smoothed poses" if isinstance(sink, SessionSmoother) else "poses"
+    summary = f"{PROG}: {n_records} records, {n_poses} {what}"
     if check:
         mismatches += len(pending)
         summary += f", {checked} live poses compared, {mismatches} different"
     print(summary, file=sys.stderr)
     return 1 if check and mismatches else 0
-
-
-def _smooth(
-    events: Iterator[dict], smoother: SessionSmoother, emit: Callable[[PoseEstimate], None]
-) -> int:
-    """Poses come out a segment at a time, as the capture is read, then the last one."""
-    n_records = n_poses = 0
-    for ev in events:
-        kind = ev["type"]
-        if kind in ("laser", "magnetic"):
-            n_records += 1
-            poses = smoother.on_record(ev["port"], record_from_json(ev), maybe_lost=ev["lost"])
-            for p in poses:
-                emit(p)
-            n_poses += len(poses)
-        elif kind == "reset":
-            smoother.reset_port(ev["port"])
-    poses = smoother.finish()
-    for p in poses:
-        emit(p)
-    n_poses += len(poses)
-    print(f"{PROG}: {n_records} records, {n_poses} smoothed poses", file=sys.stderr)
-    return 0

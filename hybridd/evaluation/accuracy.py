@@ -41,7 +41,9 @@ from hybridd.fusion.observations import PoseEstimate
 
 MODES = ("hybridd", "paper", "hold", "oracle")
 TX_TRUTH = "tx-truth"  # not an estimator: components from the true transmitter, raw readings
-SMOOTHED = "smoothed"  # not live: the offline smoother on the whole session (replay --smooth)
+# not live: the offline smoother on the whole session (replay --smooth), at the main mode's
+# stamps only (it also has the head at every laser epoch, where poses are more accurate)
+SMOOTHED = "smoothed"
 
 
 @dataclass(frozen=True, slots=True)
@@ -113,9 +115,13 @@ def run_seed(
     )
     t0 = time.perf_counter()
     poses = smoothed(session, config)
+    main = runs[modes[0]].series
     runs[SMOOTHED] = ModeRun(
         SMOOTHED,
-        errors_against_truth(poses, scenario, header, config),
+        {
+            c: s.where(np.isin(s.t_s, main[c].t_s))
+            for c, s in errors_against_truth(poses, scenario, header, config).items()
+        },
         time.perf_counter() - t0,
     )
     comps = tuple(config.components.values())

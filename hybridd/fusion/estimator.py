@@ -61,6 +61,12 @@ class AccuracyLimit:
     pos_m: float = 0.010
     rot_rad: float = math.radians(2.0)
 
+    def admits(self, cov: np.ndarray) -> bool:
+        """Is a pose with this covariance (`COV_LAYOUT`) within the limit: predicted RMS
+        position and rotation errors both inside it?"""
+        d = cov.diagonal().tolist()
+        return d[3] + d[4] + d[5] <= self.pos_m**2 and d[0] + d[1] + d[2] <= self.rot_rad**2
+
 
 _DEFAULT_LIMIT = AccuracyLimit()
 
@@ -191,8 +197,12 @@ class ObjectEstimator:
         f = self.filter
         if not f.initialised or t_ns < f.t_ns:
             return None
+        frozen = f.freeze_motion
         f.freeze_motion = self.source_at(t_ns)[0] != "laser"  # as `_apply` will set it
-        return self._head_pose(t_ns)
+        try:
+            return self._head_pose(t_ns)
+        finally:
+            f.freeze_motion = frozen  # a component reading next reads it as it was
 
     def source_at(self, t_ns: int) -> tuple[Source, float]:
         """Where a pose at `t_ns` comes from, and for how long the laser has been out (ms)."""
@@ -517,7 +527,7 @@ class ObjectEstimator:
             drift = self.filter.drift_cov(p)
             if drift is not None:
                 cov = cov + drift
-        pos_var, rot_var = self._limit_var[name]
+        pos_var, rot_var = self._limit_var[name]  # `AccuracyLimit.admits`, squared once
         d = cov.diagonal().tolist()
         ok = d[3] + d[4] + d[5] <= pos_var and d[0] + d[1] + d[2] <= rot_var
         if not fresh:

@@ -15,6 +15,8 @@ from typing import Literal
 import numpy as np
 
 Source = Literal["laser", "bridged", "magnetic-only", "stale"]
+# from best to worst: a pose blended from two takes the worse, one fused from two the better
+SOURCE_RANK: dict[Source, int] = {"laser": 0, "bridged": 1, "magnetic-only": 2, "stale": 3}
 
 # covariance layout of every estimate: [rotation (3, rad), position (3, m)],
 # the rotation error as a left (world-frame) perturbation: R = Exp(dtheta) @ R_est

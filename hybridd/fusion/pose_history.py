@@ -21,11 +21,10 @@ from __future__ import annotations
 import bisect
 from collections import deque
 
-from hybridd.fusion.observations import PoseEstimate, Source
+from hybridd.fusion.observations import SOURCE_RANK, PoseEstimate
 from hybridd.geometry.interpolation import interpolate
 
-# the worse of two sources: further down this list
-_SOURCE_RANK: dict[Source, int] = {"laser": 0, "bridged": 1, "magnetic-only": 2, "stale": 3}
+UNBOUNDED_NS = 2**62  # a span no session reaches: keep every pose added
 
 
 class OutsideHistoryError(ValueError):
@@ -94,7 +93,7 @@ def blend(p0: PoseEstimate, p1: PoseEstimate, t_ns: int) -> PoseEstimate:
     f = (t_ns - p0.t_ns) / (p1.t_ns - p0.t_ns)
     T = interpolate(p0.T_world(), p1.T_world(), f)
     g = 1.0 - f
-    worse = p0 if _SOURCE_RANK[p0.source] >= _SOURCE_RANK[p1.source] else p1
+    worse = p0 if SOURCE_RANK[p0.source] >= SOURCE_RANK[p1.source] else p1
     return PoseEstimate(
         object=p0.object,
         component=p0.component,

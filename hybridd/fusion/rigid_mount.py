@@ -95,8 +95,7 @@ def mounted(
         Rc6[:3, :3] = R_wc
         Rc6[3:, 3:] = R_wc
         cov += Rc6 @ cov_mount @ Rc6.T
-    d = cov.diagonal().tolist()
-    ok = d[3] + d[4] + d[5] <= limit.pos_m**2 and d[0] + d[1] + d[2] <= limit.rot_rad**2
+    ok = limit.admits(cov)
     w = parent.w_world_rad_s
     wx, wy, wz = float(w[0]), float(w[1]), float(w[2])
     w_cross_lever = np.array([wy * lz - wz * ly, wz * lx - wx * lz, wx * ly - wy * lx])

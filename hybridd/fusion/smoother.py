@@ -11,8 +11,9 @@ Potter 1969). `SessionSmoother` does so a segment of the session at a time
 that a recording of any length fits in memory and its poses come out as it
 is read. In an
 outage the backward pass starts from the fix that ended it, so the error no
-longer grows to the end of the outage but peaks in its middle; with the
-laser in sight every head pose lies between two cycles.
+longer grows until the laser is back but stays near its level at the
+outage's start; with the laser in sight every head pose lies between two
+cycles.
 This is what `hybridd replay --smooth` writes, for uses that can wait for
 the recording to end: 3-D reconstruction from camera images, motion
 analysis, ground truth for other sensors.
@@ -53,7 +54,7 @@ Pure and deterministic, like the estimator.
 from __future__ import annotations
 
 import bisect
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field, replace
 from operator import attrgetter
 
@@ -61,7 +62,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from hybridd.fusion.estimator import AccuracyLimit, EstimatorConfig, ObjectEstimator
-from hybridd.fusion.observations import LaserObservation, Observation, PoseEstimate
+from hybridd.fusion.observations import SOURCE_RANK, LaserObservation, Observation, PoseEstimate
 from hybridd.fusion.tracker import LaserSpec, ObjectSpec, Tracker
 
 SEGMENT_S = 60.0  # poses are smoothed a segment at a time: memory is bounded by it
@@ -179,10 +180,8 @@ class SessionSmoother:
         assert st.start_ns is not None
         hi = 2**63 - 1 if end_ns is None else end_ns + self.pad_ns
         obs = log.within(st.start_ns - self.pad_ns, hi)
-        mounts = self.tracker.mounts
-        for p in smooth_span(log.name, log.config, obs, st.start_ns, end_ns):
-            st.ready.append(p)
-            st.ready.extend(m.apply(p) for m in mounts.get((log.name, p.component), ()))
+        st.ready.extend(self.tracker.with_mounts(smooth_span(log.name, log.config, obs,
+                                                             st.start_ns, end_ns)))  # fmt: skip
         if end_ns is None:
             st.start_ns = st.done_ns = None
             log.forget_before(2**63 - 1)
@@ -264,16 +263,18 @@ def smooth_span(
         else:
             pairs.append((f, b))
     both = [(f, b) for f, b in pairs if b is not None]
-    it = iter(fuse([f for f, _ in both], [b for _, b in both], config))
+    it = iter(fuse([f for f, _ in both], [b for _, b in both], config.limits))
     return [f if b is None else next(it) for f, b in pairs]
 
 
 def fuse(
-    forward: Sequence[PoseEstimate], backward: Sequence[PoseEstimate], config: EstimatorConfig
+    forward: Sequence[PoseEstimate],
+    backward: Sequence[PoseEstimate],
+    limits: Mapping[str, AccuracyLimit],
 ) -> list[PoseEstimate]:
     """Each forward pose fused with the backward pose of the same component and instant
     (`backward` as the backward pass gave it: mirrored time stamp aside, velocities
-    negated)."""
+    negated); `limits`: each component's accuracy limit (the default one if absent)."""
     n = len(forward)
     if n == 0:
         return []
@@ -291,12 +292,9 @@ def fuse(
     P = P_f - K @ P_f
     P = 0.5 * (P + np.transpose(P, (0, 2, 1)))
     out = []
+    default = AccuracyLimit()
     for k, (f, b) in enumerate(zip(forward, backward, strict=True)):
-        limit = config.limits.get(f.component, AccuracyLimit())
-        cov = P[k]
-        dg = cov.diagonal()
-        ok = bool(dg[3:].sum() <= limit.pos_m**2 and dg[:3].sum() <= limit.rot_rad**2)
-        source = "laser" if "laser" in (f.source, b.source) else f.source
+        better = f if SOURCE_RANK[f.source] <= SOURCE_RANK[b.source] else b
         out.append(
             PoseEstimate(
                 f.object,
@@ -306,10 +304,10 @@ def fuse(
                 f.p_world_m + d[k, 3:],
                 0.5 * (f.v_world_m_s - b.v_world_m_s),
                 0.5 * (f.w_world_rad_s - b.w_world_rad_s),
-                cov,
-                source,  # type: ignore[arg-type]
+                P[k],
+                better.source,  # the laser on either side makes it a laser pose
                 min(f.bridged_ms, b.bridged_ms),  # to the nearest fix, either side
-                ok,
+                limits.get(f.component, default).admits(P[k]),
             )
         )
     return out

@@ -103,7 +103,7 @@ class Tracker:
             if not out:
                 return out
             if self.mounts:
-                out = self._with_mounts(out)
+                out = self.with_mounts(out)
             n = len(out)
             stats.poses += n
             stats.per_object[name] += n  # all of them poses of this object
@@ -121,13 +121,13 @@ class Tracker:
         if not out:
             return out
         if self.mounts:
-            out = self._with_mounts(out)
+            out = self.with_mounts(out)
         stats.poses += len(out)
         for p in out:
             stats.per_object[p.object] += 1
         return out
 
-    def _with_mounts(self, poses: list[PoseEstimate]) -> list[PoseEstimate]:
+    def with_mounts(self, poses: list[PoseEstimate]) -> list[PoseEstimate]:
         """Each pose followed by the poses of the components mounted on it."""
         out: list[PoseEstimate] = []
         for p in poses:

@@ -22,6 +22,8 @@ from __future__ import annotations
 
 import base64
 import json
+import logging
+import math
 import tempfile
 from collections.abc import Iterator
 from pathlib import Path
@@ -36,6 +38,8 @@ from hybridd.fusion.observations import PoseEstimate
 from hybridd.records import LaserCycle, MagneticRecord, TransponderFix
 
 FORMAT = "hybridd-capture/1"
+
+log = logging.getLogger("hybridd.recording")
 
 
 def record_json(port: str, rec: LaserCycle | MagneticRecord, lost: bool) -> dict[str, object]:
@@ -94,7 +98,10 @@ def pose_json(p: PoseEstimate) -> dict[str, object]:
         "R": p.R_world.ravel().tolist(),
         "p_m": p.p_world_m.tolist(),
         "cov": p.cov.ravel().tolist(),
+        "v_m_s": p.v_world_m_s.tolist(),
+        "w_rad_s": p.w_world_rad_s.tolist(),
         "source": p.source,
+        "bridged_ms": p.bridged_ms if math.isfinite(p.bridged_ms) else None,  # never seen
         "accuracy_ok": p.accuracy_ok,
     }
 
@@ -216,19 +223,35 @@ class CaptureWriter:
             self._fh.close()
 
 
+class CaptureError(ValueError):
+    """A line of a capture that is not JSON (other than a last one cut short)."""
+
+
 def read_capture(path: str | Path) -> tuple[dict, Iterator[dict]]:
-    """The header and an iterator over the rest of a capture."""
+    """The header and an iterator over the rest of a capture. A last line cut short (the
+    daemon was killed while its buffer was being written) ends the capture there, with a
+    warning; any other line that is not JSON raises `CaptureError` naming it."""
     fh = open(path)  # noqa: SIM115
     first = fh.readline()
-    header = json.loads(first) if first.strip() else {}
-    if header.get("format") != FORMAT:
+    try:
+        header = json.loads(first) if first.strip() else {}
+    except json.JSONDecodeError:
+        header = {}
+    if not isinstance(header, dict) or header.get("format") != FORMAT:
         fh.close()
         raise ValueError(f"{path}: not a {FORMAT} capture")
 
     def events() -> Iterator[dict]:
         with fh:
-            for line in fh:
-                if line.strip():
+            for lineno, line in enumerate(fh, 2):
+                if not line.strip():
+                    continue
+                try:
                     yield json.loads(line)
+                except json.JSONDecodeError:
+                    if not line.endswith("\n") and not fh.read(1):
+                        log.warning("%s:%d: the capture ends in a line cut short", path, lineno)
+                        return
+                    raise CaptureError(f"{path}:{lineno}: not a JSON line") from None
 
     return header, events()

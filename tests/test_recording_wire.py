@@ -1,0 +1,76 @@
+"""A port's recorded wire bytes decode as they did live: the start-up sets the decoder up."""
+
+from __future__ import annotations
+
+import base64
+
+import pytest
+
+from hybridd.drivers import DriverOptions, make_driver
+from hybridd.protocols.actions import Await, FlushInput, Send
+from hybridd.protocols.ascension.device import AscensionDeviceProtocol
+from hybridd.recording.wire import Sent, WireDecoder
+from hybridd.records import ExamineReply, MagneticRecord
+
+
+def _live_session(options: DriverOptions, device: AscensionDeviceProtocol):
+    """The daemon's start-up and a few records against an in-memory device, the wire
+    recorded as `SerialPort.on_bytes` records it (a reset first, as a start begins)."""
+    driver = make_driver(options)
+    events = [{"type": "reset", "port": "m"}]
+    live: list[object] = []
+    t = [0]
+
+    def wire(direction: str, data: bytes) -> None:
+        events.append({"type": "bytes", "port": "m", "dir": direction, "t_ns": t[0],
+                       "data": base64.b64encode(data).decode()})  # fmt: skip
+
+    def read(data: bytes) -> list[object]:
+        t[0] += 1_000_000
+        wire("rx", data)
+        driver.decoder.receive_data(data, t[0])
+        got = driver.decoder.drain()
+        live.extend(got)
+        return got
+
+    gen = driver.startup(driver.decoder)
+    pending, reply = b"", None
+    try:
+        action = next(gen)
+        while True:
+            reply = None
+            if isinstance(action, Send):
+                wire("tx", action.data)
+                pending += device.receive_data(action.data)
+            elif isinstance(action, FlushInput):
+                driver.decoder.reset()
+                wire("flush", b"")
+                pending = b""
+            elif isinstance(action, Await):
+                got = read(pending) if pending else []
+                pending = b""
+                reply = next((e for e in got if action.match(e)), None)
+            action = gen.send(reply)
+    except StopIteration as stop:
+        assert stop.value.ok, stop.value.error
+    for a in (1, 2, 3):
+        read(device.encode_record(a, (0.5, 0.1, -0.2), (1.0, 0.0, 0.0, 0.0)))
+    return driver, events, live
+
+
+@pytest.mark.parametrize("scale_inch", [36, 72])
+def test_decoding_the_wire_again_gives_what_the_daemon_decoded(scale_inch):
+    options = DriverOptions(protocol="ascension", addresses=(1, 2, 3), settle_s=0.0)
+    device = AscensionDeviceProtocol([1, 2, 3], scale_inch=scale_inch)
+    driver, events, live = _live_session(options, device)
+    wire = WireDecoder(options)
+    again = [e for ev in events for e in wire.feed(ev)]
+    records = [e for e in again if isinstance(e, MagneticRecord)]
+    assert records == [e for e in live if isinstance(e, MagneticRecord)]
+    assert len(records) == 3 and abs(records[0].pos_m[0] - 0.5) < 1e-3  # the device's scale
+    replies = [e for e in again if isinstance(e, ExamineReply)]
+    assert replies and len(replies) == sum(isinstance(e, ExamineReply) for e in live)
+    assert wire.decoder.counters.as_dict() == driver.decoder.counters.as_dict()
+    assert wire.decoder.counters.discarded_bytes == 0
+    sent = [e for e in again if isinstance(e, Sent)]
+    assert len(sent) == sum(ev.get("dir") == "tx" for ev in events) and wire.startups == 1
