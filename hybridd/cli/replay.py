@@ -178,7 +178,7 @@ def run(args: argparse.Namespace) -> int:
     else:
         mode = args.mode or cfg.estimator.mode
         mode = "hybridd" if mode == "hybrid" else mode
-        sink = Tracker(specs.lasers, specs.objects, lambda n, c: make_estimator(mode, n, c))  # type: ignore[arg-type,return-value]
+        sink = Tracker(specs.lasers, specs.objects, lambda n, c: make_estimator(mode, n, c))
     out = sys.stdout if args.out == "-" else open(args.out, "w")  # noqa: SIM115
 
     def write(p: PoseEstimate) -> None:

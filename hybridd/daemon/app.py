@@ -77,7 +77,7 @@ class Daemon:
         self.tracker = Tracker(
             self.plan.lasers,
             self.plan.objects,
-            estimator_factory=lambda name, c: make_estimator(mode, name, c),  # type: ignore[arg-type,return-value]
+            estimator_factory=lambda name, c: make_estimator(mode, name, c),
         )
         self.histories = histories_for(self.plan.cameras)
         self.pipeline = PosePipeline(self.tracker, cfg.output.queue_size, self.histories)

@@ -25,7 +25,7 @@ from hybridd.fusion.estimator import EstimatorConfig
 from hybridd.fusion.modes import ModeTracker
 from hybridd.fusion.observations import PoseEstimate
 from hybridd.fusion.smoother import SessionSmoother
-from hybridd.fusion.tracker import LaserSpec, ObjectSpec, Tracker
+from hybridd.fusion.tracker import LaserSpec, ObjectSpec, RecordSink, Tracker
 from hybridd.geometry.fixture import FixtureGeometry
 from hybridd.protocols.serial_line import byte_ns
 from hybridd.records import LaserCycle, MagneticRecord
@@ -135,12 +135,12 @@ def smoothed(session: Session, config: EstimatorConfig | None = None) -> list[Po
     """The session's poses from the offline smoother (`hybridd replay --smooth`)."""
     laser, obj = specs_for_truth(session.header, config)
     smoother = SessionSmoother([laser], [obj])
-    return replay(session, smoother) + smoother.finish()  # type: ignore[arg-type]
+    return replay(session, smoother) + smoother.finish()
 
 
 def replay(
     session: Session,
-    tracker: Tracker,
+    tracker: RecordSink,
     on_pose: Callable[[PoseEstimate], None] | None = None,
     published_ns: list[int] | None = None,
 ) -> list[PoseEstimate]:

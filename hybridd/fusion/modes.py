@@ -12,28 +12,16 @@ pick estimators here; `ModeTracker` is a `Tracker` built with this factory.
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
-from typing import Literal, Protocol
+from collections.abc import Sequence
+from typing import Literal
 
 from hybridd.fusion.estimator import EstimatorConfig, ObjectEstimator
 from hybridd.fusion.hold import HoldEstimator
-from hybridd.fusion.observations import Observation, PoseEstimate
 from hybridd.fusion.paper import PaperEstimator
-from hybridd.fusion.tracker import LaserSpec, ObjectSpec, Tracker
+from hybridd.fusion.tracker import Estimator, EstimatorFactory, LaserSpec, ObjectSpec, Tracker
 
 Mode = Literal["hybridd", "paper", "hold"]
 
-
-class Estimator(Protocol):
-    """What the Tracker needs of an object's estimator."""
-
-    name: str
-    config: EstimatorConfig
-
-    def observe(self, obs: Observation) -> list[PoseEstimate]: ...
-
-
-EstimatorFactory = Callable[[str, EstimatorConfig], Estimator]
 
 ESTIMATORS: dict[str, EstimatorFactory] = {
     "hybridd": ObjectEstimator,

@@ -134,10 +134,16 @@ class SessionSmoother:
         segment_s: float = SEGMENT_S,
         pad_s: float = PAD_S,
     ) -> None:
-        self.tracker = Tracker(lasers, objects, estimator_factory=ObservationLog)  # type: ignore[arg-type]
+        self._objects: list[_Segments] = []  # in the objects' order
+
+        def log_for(name: str, config: EstimatorConfig) -> ObservationLog:
+            log = ObservationLog(name, config)
+            self._objects.append(_Segments(log))
+            return log
+
+        self.tracker = Tracker(lasers, objects, estimator_factory=log_for)
         self.segment_ns = int(segment_s * 1e9)
         self.pad_ns = int(pad_s * 1e9)
-        self._objects = [_Segments(log) for log in self.tracker.estimators.values()]  # type: ignore[arg-type]
         self._released_ns = -(2**63)  # every pose before this instant has been given out
 
     def on_record(self, port: str, record: object, maybe_lost: bool = False) -> list[PoseEstimate]:

@@ -14,12 +14,13 @@ from __future__ import annotations
 
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
+from typing import Protocol
 
 import numpy as np
 
 from hybridd.fusion.estimator import EstimatorConfig, ObjectEstimator
 from hybridd.fusion.feeds import LaserFeed, MagneticFeed
-from hybridd.fusion.observations import PoseEstimate
+from hybridd.fusion.observations import Observation, PoseEstimate
 from hybridd.fusion.rigid_mount import RigidMount
 from hybridd.records import LaserCycle, MagneticRecord
 from hybridd.timebase import LaserClock, SlotClock
@@ -52,6 +53,27 @@ class ObjectSpec:
     mounts: tuple[RigidMount, ...] = ()  # components rigidly fixed to another (cameras)
 
 
+class Estimator(Protocol):
+    """What the Tracker needs of an object's estimator (`ObjectEstimator`, a baseline of
+    `hybridd.fusion.modes`, the smoother's `ObservationLog`)."""
+
+    name: str
+    config: EstimatorConfig
+
+    def observe(self, obs: Observation) -> list[PoseEstimate]: ...
+
+
+EstimatorFactory = Callable[[str, EstimatorConfig], Estimator]
+
+
+class RecordSink(Protocol):
+    """What takes a session's records: a `Tracker`, or the offline `SessionSmoother`."""
+
+    def on_record(
+        self, port: str, record: object, maybe_lost: bool = False
+    ) -> list[PoseEstimate]: ...
+
+
 @dataclass(slots=True)
 class TrackerStats:
     records: int = 0
@@ -67,7 +89,7 @@ class Tracker:
         self,
         lasers: Sequence[LaserSpec],
         objects: Sequence[ObjectSpec],
-        estimator_factory: Callable[[str, EstimatorConfig], ObjectEstimator] = ObjectEstimator,
+        estimator_factory: EstimatorFactory = ObjectEstimator,
     ) -> None:
         self.estimators = {o.name: estimator_factory(o.name, o.estimator) for o in objects}
         self.laser_feeds: dict[str, LaserFeed] = {}
@@ -77,7 +99,7 @@ class Tracker:
                 spec.T_world_beacon, LaserClock(spec.latency_ns, spec.byte_ns), served
             )
         # port -> (object, its feed, its estimator): one look-up per reading
-        self.magnetic_feeds: dict[str, tuple[str, MagneticFeed, ObjectEstimator]] = {}
+        self.magnetic_feeds: dict[str, tuple[str, MagneticFeed, Estimator]] = {}
         for o in objects:
             clock = SlotClock(o.addresses, o.slot_ns, o.latency_ns, o.byte_ns, o.record_bytes)
             feed = MagneticFeed(clock, o.addresses)
@@ -136,7 +158,7 @@ class Tracker:
                 out.append(m.apply(p))
         return out
 
-    def set_estimator(self, name: str, estimator: ObjectEstimator) -> None:
+    def set_estimator(self, name: str, estimator: Estimator) -> None:
         """Put `estimator` in place of object `name`'s (an instrumented one, in a benchmark)
         everywhere records reach it."""
         self.estimators[name] = estimator
