@@ -249,3 +249,60 @@ def test_several_objects_come_out_merged_in_time_order(session):
         assert [(p.t_ns, p.component) for p in mine] == [(p.t_ns, p.component) for p in single]
         for a, b in zip(mine, single, strict=True):
             assert np.array_equal(a.p_world_m, b.p_world_m)
+
+
+def _without_laser(session, lo_s: float, hi_s: float):
+    """The session with the laser controller's bytes between lo_s and hi_s taken out."""
+    t0 = session.capture.chunks["laser"][0][0]
+    lo, hi = t0 + int(lo_s * 1e9), t0 + int(hi_s * 1e9)
+    chunks = dict(session.capture.chunks)
+    chunks["laser"] = [c for c in chunks["laser"] if not lo <= c[0] < hi]
+    return replace(session, capture=replace(session.capture, chunks=chunks))
+
+
+def test_an_outage_longer_than_segments_is_bridged_throughout(session):
+    """The laser gone for 18 s, segments of 4 s: the forward pass carries on through it as
+    the live run does (no segment of the outage is left without poses)."""
+    cut = _without_laser(session, 6.0, 24.0)
+    config = estimator_config_for_truth(session.header)
+    laser, obj = specs_for_truth(session.header, config)
+    t0 = cut.capture.chunks["magnetic"][0][0]
+    live = replay(cut, tracker_for_truth(session.header, config))
+    smoother = SessionSmoother([laser], [obj], segment_s=4.0, pad_s=2.0)
+    seg = replay(cut, smoother) + smoother.finish()
+    bins = np.arange(0.0, 31.0, 2.0)
+
+    def per_bin(poses):
+        return np.histogram([(p.t_ns - t0) / 1e9 for p in poses if p.component == "head"], bins)[0]
+
+    # the outage's 2 s bins: as many head poses as the live run gave (its edges aside)
+    assert np.all(np.abs(per_bin(seg)[3:12] - per_bin(live)[3:12]) <= 2)
+    assert np.all(per_bin(seg)[3:12] > 100)
+
+
+def test_an_object_that_falls_silent_holds_no_one_back(session):
+    """A second object whose laser and tracker are unplugged at 10 s: the first object's
+    poses still come out as the capture is read; the silent one's up to its last reading."""
+    config = estimator_config_for_truth(session.header)
+    laser, obj = specs_for_truth(session.header, config)
+    obj = replace(obj, lasers=("laser",))
+    twin = replace(obj, name="twin", magnetic_port="magnetic2", lasers=("laser2",))
+    t_cut = session.capture.chunks["laser"][0][0] + 10_000_000_000
+    chunks = dict(session.capture.chunks)
+    chunks["laser2"] = [c for c in chunks["laser"] if c[0] < t_cut]
+    chunks["magnetic2"] = [c for c in chunks["magnetic"] if c[0] < t_cut]
+    options = {**session.driver_options, "laser2": session.driver_options["laser"],
+               "magnetic2": session.driver_options["magnetic"]}  # fmt: skip
+    both = replace(session, capture=replace(session.capture, chunks=chunks),
+                   driver_options=options)  # fmt: skip
+    alone = SessionSmoother([laser], [obj], segment_s=8.0, pad_s=4.0)
+    streamed_alone = replay(session, alone)
+    smoother = SessionSmoother([laser, replace(laser, port="laser2")], [obj, twin],
+                               segment_s=8.0, pad_s=4.0)  # fmt: skip
+    streamed = replay(both, smoother)
+    first = [p for p in streamed if p.object == "worker"]
+    assert len(first) >= len(streamed_alone) > 1000  # not held back by the silent one
+    out = streamed + smoother.finish()
+    assert [p.t_ns for p in out] == sorted(p.t_ns for p in out)
+    twin_t = [p.t_ns for p in out if p.object == "twin"]
+    assert twin_t and max(twin_t) < t_cut and smoother.late == 0

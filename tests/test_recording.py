@@ -75,11 +75,11 @@ def test_replay_of_a_recorded_session_gives_the_live_poses(tmp_path):
         assert "discarded" not in dec.stderr and "errors" not in dec.stderr, dec.stderr
         lines = [json.loads(x) for x in dec.stdout.splitlines()]
         assert any(d["type"] == "Sent" for d in lines)  # the start-up's commands
-        again = {(d["t_rx_ns"], d.get("seq", d.get("pos_m") and tuple(d["pos_m"])))
-                 for d in lines if d["type"] in ("LaserCycle", "MagneticRecord")}  # fmt: skip
-        fed = {(e["t_rx_ns"], e.get("seq", e.get("pos_m") and tuple(e["pos_m"])))
-               for e in recorded if e["port"] == port}  # fmt: skip
-        assert len(fed) > 100 and fed <= again, port
+        again = [(d["t_rx_ns"], d.get("seq", d.get("pos_m") and tuple(d["pos_m"])))
+                 for d in lines if d["fed"]]  # fmt: skip
+        fed = [(e["t_rx_ns"], e.get("seq", e.get("pos_m") and tuple(e["pos_m"])))
+               for e in recorded if e["port"] == port]  # fmt: skip
+        assert len(fed) > 100 and again == fed, port  # exactly what the tracker was fed
     # another estimator on the same records, for comparison
     paper = subprocess.run(
         [sys.executable, "-m", "hybridd", "replay", str(capture), "--mode", "paper",
@@ -227,6 +227,13 @@ def test_a_capture_cut_short_is_read_to_its_last_whole_line(tmp_path):
     )  # fmt: skip
     assert out.returncode == 2
     assert f"{capture}:2: not a JSON line" in out.stderr and "Traceback" not in out.stderr
+    for bad, why in ((b"[1, 2]\n", "not an event"), (b'{"type": "reset"}\xff\n', "not UTF-8")):
+        capture.write_bytes(whole.encode() + bad + b'{"type":"reset","port":"laser"}\n')
+        out = subprocess.run(
+            [sys.executable, "-m", "hybridd", "replay", str(capture)],
+            capture_output=True, text=True, timeout=60,
+        )  # fmt: skip
+        assert out.returncode == 2 and f"{capture}:2: {why}" in out.stderr, out.stderr
 
 
 def test_at_refuses_an_image_twice_and_its_options_alone(tmp_path):

@@ -64,7 +64,10 @@ def test_decoding_the_wire_again_gives_what_the_daemon_decoded(scale_inch):
     device = AscensionDeviceProtocol([1, 2, 3], scale_inch=scale_inch)
     driver, events, live = _live_session(options, device)
     wire = WireDecoder(options)
-    again = [e for ev in events for e in wire.feed(ev)]
+    decoded = [d for ev in events for d in wire.feed(ev)]
+    again = [e for e, _ in decoded]
+    assert [e for e, fed in decoded if fed] == [e for e in live if isinstance(e, MagneticRecord)]
+    assert wire.results and wire.results[0].ok and wire.streaming
     records = [e for e in again if isinstance(e, MagneticRecord)]
     assert records == [e for e in live if isinstance(e, MagneticRecord)]
     assert len(records) == 3 and abs(records[0].pos_m[0] - 0.5) < 1e-3  # the device's scale
@@ -73,4 +76,4 @@ def test_decoding_the_wire_again_gives_what_the_daemon_decoded(scale_inch):
     assert wire.decoder.counters.as_dict() == driver.decoder.counters.as_dict()
     assert wire.decoder.counters.discarded_bytes == 0
     sent = [e for e in again if isinstance(e, Sent)]
-    assert len(sent) == sum(ev.get("dir") == "tx" for ev in events) and wire.startups == 1
+    assert len(sent) == sum(ev.get("dir") == "tx" for ev in events) and len(wire.results) == 1

@@ -12,6 +12,8 @@ and options from the capture's configuration, each chunk at its arrival
 time as the daemon stamped it, and each start-up sequence run again against
 them, so the decoder is set up as it was live (`hybridd.recording.wire`);
 the commands the host wrote come out as `Sent` lines (hex) in between.
+Each line says whether the daemon fed it to its tracker (`fed`: a record
+while the port streamed, not a start-up reply nor one after the stop).
 """
 
 from __future__ import annotations
@@ -167,8 +169,12 @@ def _from_capture(args: argparse.Namespace) -> int:
         for ev in events:
             if ev.get("port") != args.port:
                 continue
-            for event in wire.feed(ev):
-                out.write(json.dumps(event_json(event)) + "\n")
+            try:
+                decoded = list(wire.feed(ev))
+            except (KeyError, TypeError, ValueError) as exc:
+                raise CaptureError(f"{args.file}: a malformed bytes event ({exc!r})") from None
+            for event, fed in decoded:
+                out.write(json.dumps({**event_json(event), "fed": fed}) + "\n")
     except CaptureError as exc:
         print(f"hybridd decode: {exc}", file=sys.stderr)
         return 2

@@ -43,7 +43,7 @@ from hybridd.fusion.modes import make_estimator
 from hybridd.fusion.observations import PoseEstimate
 from hybridd.fusion.pose_history import UNBOUNDED_NS, OutsideHistoryError, PoseHistory
 from hybridd.fusion.smoother import SessionSmoother
-from hybridd.fusion.tracker import Tracker
+from hybridd.fusion.tracker import RecordSink, Tracker
 from hybridd.recording.capture import (
     CaptureConfigError,
     CaptureError,
@@ -174,7 +174,7 @@ def run(args: argparse.Namespace) -> int:
         (spec,) = [o for o in specs.objects if o.name == obj]
         at = _AtInstants(instants, obj, spec.estimator.head_name, int(args.max_gap_ms * 1e6))
     if args.smooth:
-        sink: Tracker | SessionSmoother = SessionSmoother(specs.lasers, specs.objects)
+        sink: RecordSink = SessionSmoother(specs.lasers, specs.objects)
     else:
         mode = args.mode or cfg.estimator.mode
         mode = "hybridd" if mode == "hybrid" else mode
@@ -189,7 +189,8 @@ def run(args: argparse.Namespace) -> int:
         if at is not None and at.write(out):
             status = max(status, 1)
     except CaptureError as exc:
-        status = _refuse(str(exc))
+        status = _refuse(f"{args.capture}: {exc}" if not str(exc).startswith(str(args.capture))
+                         else str(exc))  # fmt: skip
     finally:
         if out is not sys.stdout:
             out.close()
@@ -198,7 +199,7 @@ def run(args: argparse.Namespace) -> int:
 
 def _feed(
     events: Iterator[dict],
-    sink: Tracker | SessionSmoother,
+    sink: RecordSink,
     emit: Callable[[PoseEstimate], None],
     check: bool,
 ) -> int:
@@ -210,7 +211,11 @@ def _feed(
         kind = ev["type"]
         if kind in ("laser", "magnetic"):
             n_records += 1
-            poses = sink.on_record(ev["port"], record_from_json(ev), maybe_lost=ev["lost"])
+            try:
+                port, record, lost = ev["port"], record_from_json(ev), bool(ev["lost"])
+            except (KeyError, TypeError, ValueError, IndexError) as exc:
+                raise CaptureError(f"{kind} record {n_records}: malformed ({exc!r})") from None
+            poses = sink.on_record(port, record, maybe_lost=lost)
             for p in poses:
                 emit(p)
             n_poses += len(poses)
@@ -227,8 +232,11 @@ def _feed(
         for p in poses:
             emit(p)
         n_poses += len(poses)
-    what = "smoothed poses" if isinstance(sink, SessionSmoother) else "poses"
-    summary = f"{PROG}: {n_records} records, {n_poses} {what}"
+    summary = f"{PROG}: {n_records} records, {n_poses} poses"
+    if isinstance(sink, SessionSmoother):
+        summary = f"{PROG}: {n_records} records, {n_poses} smoothed poses"
+        if sink.late:
+            summary += f" ({sink.late} observations came too late to be smoothed, left out)"
     if check:
         mismatches += len(pending)
         summary += f", {checked} live poses compared, {mismatches} different"

@@ -3,17 +3,16 @@
 The live estimator can only use what has already arrived. In a laser outage
 its error grows until the laser is back, and a head pose between two laser
 cycles is extrapolated from the older one. A recording also holds the
-future. `smooth_span` runs the object's estimator over the session's
+future. `SessionSmoother` runs the object's estimator over the session's
 observations in measurement order, then once more backward in time, and
 fuses the two estimates of every pose: the two-filter smoother (Fraser and
-Potter 1969). `SessionSmoother` does so a segment of the session at a time
-(`SEGMENT_S`, cut at a laser fix, each pass starting `PAD_S` outside it), so
-that a recording of any length fits in memory and its poses come out as it
-is read. In an
-outage the backward pass starts from the fix that ended it, so the error no
-longer grows until the laser is back but stays near its level at the
-outage's start; with the laser in sight every head pose lies between two
-cycles.
+Potter 1969). The forward pass runs once over the session; the backward one
+a segment at a time (`SEGMENT_S`, ending at a laser fix, starting `PAD_S`
+past it), so that a recording of any length fits in memory and its poses
+come out as it is read (`fused_segment`). In an outage the backward pass
+starts from the fix that ended it, so the error no longer grows until the
+laser is back (by how much it gains where, bench/accuracy.py and the README
+say); with the laser in sight every head pose lies between two cycles.
 This is what `hybridd replay --smooth` writes, for uses that can wait for
 the recording to end: 3-D reconstruction from camera images, motion
 analysis, ground truth for other sensors.
@@ -66,7 +65,9 @@ from hybridd.fusion.observations import SOURCE_RANK, LaserObservation, Observati
 from hybridd.fusion.tracker import LaserSpec, ObjectSpec, Tracker
 
 SEGMENT_S = 60.0  # poses are smoothed a segment at a time: memory is bounded by it
-PAD_S = 15.0  # each pass over a segment starts this far outside it, to arrive warmed up
+PAD_S = 15.0  # the backward pass over a segment starts this far past its end
+SETTLE_S = 0.25  # observations this much older than the newest have all arrived (a laser
+# cycle arrives some 15-35 ms after its epoch; the estimator itself keeps 250 ms of history)
 
 
 class ObservationLog:
@@ -79,12 +80,19 @@ class ObservationLog:
     def __init__(self, name: str, config: EstimatorConfig) -> None:
         self.name = name
         self.config = config
-        self.observations: list[Observation] = []
+        self.observations: list[Observation] = []  # for the backward pass
+        self.pending: list[Observation] = []  # not yet through the forward pass
         self.newest_ns: int | None = None
         self.fixes_ns: list[int] = []  # laser cycles with 3 PTs or more: a full fix
+        self.floor_ns = -(2**63)  # the forward pass is past this: older ones come too late
+        self.late = 0
 
     def observe(self, obs: Observation) -> list[PoseEstimate]:
+        if obs.t_ns < self.floor_ns:
+            self.late += 1
+            return []
         self.observations.append(obs)
+        self.pending.append(obs)
         if self.newest_ns is None or obs.t_ns > self.newest_ns:
             self.newest_ns = obs.t_ns
         if isinstance(obs, LaserObservation) and len(obs.pt_ids) >= 3:
@@ -104,28 +112,34 @@ class ObservationLog:
 
 
 @dataclass(slots=True)
-class _Segments:
-    """One object's progress: its segment being collected, its poses not yet given out."""
+class _Object:
+    """One object's progress through the session."""
 
     log: ObservationLog
-    start_ns: int | None = None  # the segment being collected starts here
-    done_ns: int | None = None  # every pose before this instant is in `ready`
-    ready: list[PoseEstimate] = field(default_factory=list)
+    forward: ObjectEstimator  # the forward pass: one run over the whole session
+    ahead: dict[tuple[int, str], PoseEstimate] = field(default_factory=dict)  # its poses
+    fed_ns: int = -(2**63)  # the forward pass has had every observation before this
+    start_ns: int | None = None  # the segment being collected starts here (None: idle)
+    ready: list[PoseEstimate] = field(default_factory=list)  # smoothed, not given out
 
 
 class SessionSmoother:
     """A recorded session's records in (as a `Tracker` takes them), its smoothed poses out:
     every object's, with its rigid mounts', in time-stamp order.
 
-    Each object's session is cut into segments of about `segment_s`: a cut waits
-    for the first full laser fix after it (up to a segment more), so that both
-    passes have the laser there and an outage is never split. A segment is
-    smoothed once the observations reach `pad_s` past its end, each pass starting
-    `pad_s` outside it; its poses come out of `on_record` as soon as every object
-    is that far, the rest from `finish()`. So memory holds about a segment and its
-    pads per object whatever the session's length, and a pose is smoothed from at
-    least `pad_s` of observations on either side (all of them, in a session
-    shorter than `segment_s`)."""
+    The forward pass runs once over each object's whole session, as the live
+    estimator did (but on observations in time order: it takes them `SETTLE_S`
+    after the newest). The backward pass runs a segment of about `segment_s` at
+    a time, from `pad_s` past the segment's end back to its start; a cut waits
+    for the first full laser fix after the nominal end (up to a segment more),
+    so that the backward pass starts near the laser. A segment's poses come out
+    of `on_record` once every object still being recorded is past it, the rest
+    from `finish()`; an object that has had no observation for a segment and
+    its pad (its tracker unplugged, its laser gone) is finished where its
+    observations end and holds no one back. Memory holds about a segment and
+    its pad per object, whatever the session's length. Observations that arrive
+    after the forward pass has passed them (more than `SETTLE_S` late) are
+    counted in `late` and left out."""
 
     def __init__(
         self,
@@ -134,24 +148,41 @@ class SessionSmoother:
         segment_s: float = SEGMENT_S,
         pad_s: float = PAD_S,
     ) -> None:
-        self._objects: list[_Segments] = []  # in the objects' order
+        if not segment_s > 0 or not pad_s > SETTLE_S:
+            raise ValueError(f"segments need segment_s > 0 and pad_s > {SETTLE_S} s")
+        self._objects: list[_Object] = []  # in the objects' order
 
         def log_for(name: str, config: EstimatorConfig) -> ObservationLog:
             log = ObservationLog(name, config)
-            self._objects.append(_Segments(log))
+            self._objects.append(_Object(log, ObjectEstimator(name, config)))
             return log
 
         self.tracker = Tracker(lasers, objects, estimator_factory=log_for)
         self.segment_ns = int(segment_s * 1e9)
         self.pad_ns = int(pad_s * 1e9)
+        self.settle_ns = int(SETTLE_S * 1e9)
         self._released_ns = -(2**63)  # every pose before this instant has been given out
+
+    @property
+    def late(self) -> int:
+        """Observations that came after the forward pass had passed them, left out."""
+        return sum(st.log.late for st in self._objects)
 
     def on_record(self, port: str, record: object, maybe_lost: bool = False) -> list[PoseEstimate]:
         """Keeps `record`'s observations; the poses it completes, if any."""
         self.tracker.on_record(port, record, maybe_lost)
+        newest = max((st.log.newest_ns for st in self._objects if st.log.newest_ns is not None),
+                     default=None)  # fmt: skip
+        if newest is None:
+            return []
+        idle_ns = newest - self.segment_ns - self.pad_ns
         for st in self._objects:
+            self._forward(st, st.log.newest_ns)
             while (cut := self._cut(st)) is not None:
-                self._smooth(st, cut)
+                self._segment(st, cut)
+            quiet_since = st.log.newest_ns
+            if st.start_ns is not None and quiet_since is not None and quiet_since < idle_ns:
+                self._finish(st)  # nothing from it for long: do not hold the others back
         return self._release(final=False)
 
     def reset_port(self, port: str) -> None:
@@ -160,19 +191,30 @@ class SessionSmoother:
     def finish(self) -> list[PoseEstimate]:
         """The poses not given yet: every object's last segment."""
         for st in self._objects:
-            if st.start_ns is not None:
-                self._smooth(st, None)
+            self._finish(st)
         return self._release(final=True)
 
-    def _cut(self, st: _Segments) -> int | None:
+    def _forward(self, st: _Object, newest_ns: int | None) -> None:
+        """Feed the forward pass every observation settled by `newest_ns` (None: all)."""
+        log = st.log
+        until = 2**63 - 1 if newest_ns is None else newest_ns - self.settle_ns
+        if until <= st.fed_ns or not log.pending:
+            return
+        if st.start_ns is None:
+            st.start_ns = min(o.t_ns for o in log.pending)
+        due = sorted((o for o in log.pending if o.t_ns < until), key=attrgetter("t_ns"))
+        log.pending = [o for o in log.pending if o.t_ns >= until]
+        for o in due:
+            st.ahead.update(((p.t_ns, p.component), p) for p in st.forward.observe(o))
+        st.fed_ns = log.floor_ns = until
+
+    def _cut(self, st: _Object) -> int | None:
         """Where `st`'s segment ends, if its observations reach far enough past it."""
         log = st.log
-        if log.newest_ns is None:
+        if st.start_ns is None or log.newest_ns is None:
             return None
-        if st.start_ns is None:
-            st.start_ns = min(o.t_ns for o in log.observations)
         nominal = st.start_ns + self.segment_ns
-        settled = log.newest_ns - self.pad_ns  # observations are all in up to here
+        settled = log.newest_ns - self.pad_ns  # the backward pass has its pad up to here
         if settled < nominal:
             return None
         k = bisect.bisect_left(log.fixes_ns, nominal)
@@ -180,20 +222,30 @@ class SessionSmoother:
             return log.fixes_ns[k]
         return nominal if settled >= nominal + self.segment_ns else None  # no laser for long
 
-    def _smooth(self, st: _Segments, end_ns: int | None) -> None:
-        """Smooth `st`'s segment up to `end_ns` (None: all that is left) into `st.ready`."""
+    def _segment(self, st: _Object, end_ns: int | None) -> None:
+        """Smooth `st`'s segment up to `end_ns` (None: all it has) into `st.ready`."""
         log = st.log
         assert st.start_ns is not None
         hi = 2**63 - 1 if end_ns is None else end_ns + self.pad_ns
-        obs = log.within(st.start_ns - self.pad_ns, hi)
-        st.ready.extend(self.tracker.with_mounts(smooth_span(log.name, log.config, obs,
-                                                             st.start_ns, end_ns)))  # fmt: skip
+        poses = fused_segment(log.name, log.config, st.ahead, log.within(st.start_ns, hi),
+                              st.start_ns, end_ns)  # fmt: skip
+        st.ready.extend(self.tracker.with_mounts(poses))
         if end_ns is None:
-            st.start_ns = st.done_ns = None
+            st.ahead.clear()
             log.forget_before(2**63 - 1)
+            st.start_ns = None
         else:
-            st.start_ns = st.done_ns = end_ns
-            log.forget_before(end_ns - self.pad_ns)
+            st.ahead = {k: p for k, p in st.ahead.items() if k[0] >= end_ns}
+            log.forget_before(end_ns)
+            st.start_ns = end_ns
+
+    def _finish(self, st: _Object) -> None:
+        """`st`'s last segment: what is left of its observations (it may come back)."""
+        if st.start_ns is None:
+            return
+        self._forward(st, None)
+        self._segment(st, None)
+        st.fed_ns = st.log.floor_ns = (st.log.newest_ns or st.fed_ns) + 1
 
     def _release(self, final: bool) -> list[PoseEstimate]:
         """The poses every object is done with, in time-stamp order (objects in their
@@ -201,10 +253,9 @@ class SessionSmoother:
         if final:
             until = 2**63 - 1
         else:
-            started = [st.done_ns for st in self._objects if st.log.newest_ns is not None]
-            if not started or any(d is None for d in started):
-                return []
-            until = min(started)  # type: ignore[type-var]
+            # an object in a segment has given every pose before that segment's start
+            active = [st.start_ns for st in self._objects if st.start_ns is not None]
+            until = min(active) if active else max(self._released_ns, self._newest_ready())
             if until <= self._released_ns:
                 return []
         self._released_ns = until
@@ -215,6 +266,9 @@ class SessionSmoother:
             del st.ready[:k]
         out.sort(key=attrgetter("t_ns"))  # stable
         return out
+
+    def _newest_ready(self) -> int:
+        return max((st.ready[-1].t_ns + 1 for st in self._objects if st.ready), default=-(2**63))
 
 
 def mirrored(observations: Sequence[Observation], mirror_ns: int) -> list[Observation]:
@@ -229,38 +283,36 @@ def unmirrored(p: PoseEstimate, mirror_ns: int) -> PoseEstimate:
     )
 
 
-def smooth_span(
+def fused_segment(
     name: str,
     config: EstimatorConfig,
+    ahead: Mapping[tuple[int, str], PoseEstimate],
     observations: Sequence[Observation],
-    lo_ns: int | None = None,
-    hi_ns: int | None = None,
+    lo_ns: int,
+    hi_ns: int | None,
 ) -> list[PoseEstimate]:
-    """Object `name`'s smoothed poses with `lo_ns <= t_ns < hi_ns` (None: no bound), from
-    both passes over `observations` (in time-stamp order), ordered by time stamp: where
-    both passes have a pose they are fused, where one has (it had not yet seen the laser
-    at a pass's start), its pose is kept."""
-    if not observations:
-        return []
-    lo = -(2**63) if lo_ns is None else lo_ns
+    """Object `name`'s smoothed poses with `lo_ns <= t_ns < hi_ns` (None: no end), in
+    time-stamp order: the forward pass's (`ahead`, by (t_ns, component)) fused with a backward pass
+    over `observations` (in time-stamp order, from `lo_ns` to past `hi_ns`); where only
+    one pass has a pose (the other had not yet seen the laser), that pose is kept."""
     hi = 2**63 - 1 if hi_ns is None else hi_ns
-    forward = ObjectEstimator(name, config)
-    ahead = {(p.t_ns, p.component): p for o in observations for p in forward.observe(o)}
-    mirror_ns = observations[0].t_ns + observations[-1].t_ns
-    backward = ObjectEstimator(name, config)
     head, ref = config.head_name, config.reference_address
     prior: dict[tuple[int, str], PoseEstimate] = {}  # the head's, from the backward pass
     behind: dict[tuple[int, str], PoseEstimate] = {}  # every pose of the backward pass
-    for o in mirrored(observations, mirror_ns):
-        if isinstance(o, LaserObservation) or o.address == ref:
-            # the head: the backward pass's prior, what the observations after this one say
-            p = backward.predicted_head(o.t_ns)
-            if p is not None:
-                prior[(mirror_ns - o.t_ns, head)] = p
-        for p in backward.observe(o):
-            behind[(mirror_ns - p.t_ns, p.component)] = p
-    keys = sorted(k for k in ahead.keys() | behind.keys() if lo <= k[0] < hi)
-    pairs = []
+    mirror_ns = 0
+    if observations:
+        mirror_ns = observations[0].t_ns + observations[-1].t_ns
+        backward = ObjectEstimator(name, config)
+        for o in mirrored(observations, mirror_ns):
+            if isinstance(o, LaserObservation) or o.address == ref:
+                # the head: the backward pass's prior, what the observations after this say
+                p = backward.predicted_head(o.t_ns)
+                if p is not None:
+                    prior[(mirror_ns - o.t_ns, head)] = p
+            for p in backward.observe(o):
+                behind[(mirror_ns - p.t_ns, p.component)] = p
+    keys = sorted(k for k in ahead.keys() | behind.keys() if lo_ns <= k[0] < hi)
+    pairs: list[tuple[PoseEstimate, PoseEstimate | None]] = []
     for k in keys:
         f = ahead.get(k)
         b = (prior if k[1] == head else behind).get(k)
@@ -269,7 +321,7 @@ def smooth_span(
         else:
             pairs.append((f, b))
     both = [(f, b) for f, b in pairs if b is not None]
-    it = iter(fuse([f for f, _ in both], [b for _, b in both], config.limits))
+    it = iter(fuse([f for f, _ in both], [b for _, b in both], config.limits))  # type: ignore[misc]
     return [f if b is None else next(it) for f, b in pairs]
 
 

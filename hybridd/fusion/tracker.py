@@ -73,6 +73,8 @@ class RecordSink(Protocol):
         self, port: str, record: object, maybe_lost: bool = False
     ) -> list[PoseEstimate]: ...
 
+    def reset_port(self, port: str) -> None: ...
+
 
 @dataclass(slots=True)
 class TrackerStats:

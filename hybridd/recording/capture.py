@@ -153,7 +153,10 @@ class CaptureConfigError(ValueError):
 def plan_of(header: dict, where: str) -> tuple[HybriddConfig, Plan]:
     """The configuration a capture was recorded with, and its plan (ports, objects), with
     the calibration files as they were then; `where` names the capture in errors."""
-    cfg, problems = parse_config(header["config"])
+    text = header.get("config")
+    if not isinstance(text, str):
+        raise CaptureConfigError([f"{where}: the header holds no configuration"])
+    cfg, problems = parse_config(text)
     if cfg is None:
         raise CaptureConfigError([p.line(f"{where} (configuration)") for p in problems])
     with tempfile.TemporaryDirectory(prefix="hybridd-capture-") as tmp:
@@ -231,11 +234,10 @@ def read_capture(path: str | Path) -> tuple[dict, Iterator[dict]]:
     """The header and an iterator over the rest of a capture. A last line cut short (the
     daemon was killed while its buffer was being written) ends the capture there, with a
     warning; any other line that is not JSON raises `CaptureError` naming it."""
-    fh = open(path)  # noqa: SIM115
-    first = fh.readline()
+    fh = open(path, "rb")  # noqa: SIM115 (closed by the iterator; lines decoded one by one)
     try:
-        header = json.loads(first) if first.strip() else {}
-    except json.JSONDecodeError:
+        header = json.loads(fh.readline().decode("utf-8") or "{}")
+    except (UnicodeDecodeError, json.JSONDecodeError):
         header = {}
     if not isinstance(header, dict) or header.get("format") != FORMAT:
         fh.close()
@@ -243,15 +245,23 @@ def read_capture(path: str | Path) -> tuple[dict, Iterator[dict]]:
 
     def events() -> Iterator[dict]:
         with fh:
-            for lineno, line in enumerate(fh, 2):
+            for lineno, raw in enumerate(fh, 2):
+                try:
+                    line = raw.decode("utf-8")
+                except UnicodeDecodeError:
+                    raise CaptureError(f"{path}:{lineno}: not UTF-8 text") from None
                 if not line.strip():
                     continue
                 try:
-                    yield json.loads(line)
+                    event = json.loads(line)
                 except json.JSONDecodeError:
                     if not line.endswith("\n") and not fh.read(1):
                         log.warning("%s:%d: the capture ends in a line cut short", path, lineno)
                         return
                     raise CaptureError(f"{path}:{lineno}: not a JSON line") from None
+                if not isinstance(event, dict) or not isinstance(event.get("type"), str):
+                    raise CaptureError(f"{path}:{lineno}: not an event (a JSON object "
+                                       "with a type)")  # fmt: skip
+                yield event
 
     return header, events()

@@ -10,7 +10,10 @@ waits for, and sets the position scale the device reports). So each
 in `hybridd.transport.serial_port`), against the recorded bytes: a `Send`
 is the next written chunk, a `FlushInput` the next flush (the decoder is
 reset there, as it was live), an `Await` is answered by the first decoded
-event it matches, or times out when the next write or flush comes first.
+event it matches, or times out when the next write, flush or restart comes
+first, or bytes that came after its time-out. What was decoded outside
+streaming (start-up replies, a record after the stop command) is marked as
+not fed to the tracker, as the daemon did not feed it.
 
 Pure: events in, events out, with the decoder's counters at the end.
 """
@@ -22,7 +25,8 @@ from collections.abc import Iterator
 from dataclasses import dataclass
 
 from hybridd.drivers import DriverOptions, make_driver
-from hybridd.protocols.actions import Await, FlushInput, Send, Sleep, Startup
+from hybridd.protocols.actions import Await, FlushInput, Send, Sleep, Startup, StartupResult
+from hybridd.transport.serial_port import source_of
 
 
 @dataclass(frozen=True, slots=True)
@@ -34,43 +38,56 @@ class Sent:
 
 
 class WireDecoder:
-    """Feed it a port's capture events in order; it yields what the daemon decoded."""
+    """Feed it a port's capture events in order; it yields what the daemon decoded, each
+    with whether the daemon fed it to its tracker (a record while the port streamed)."""
 
     def __init__(self, options: DriverOptions) -> None:
         self._driver = make_driver(options)
         self.decoder = self._driver.decoder
         self._startup: Startup | None = None
         self._action: object | None = None
+        self._deadline_ns = 0  # an open Await times out here
+        self._now_ns = 0  # the latest event's time
+        self.streaming = False
+        self.results: list[StartupResult] = []  # each start-up's, as it ended
         self.chunks = 0
-        self.startups = 0
 
-    def feed(self, event: dict) -> Iterator[object]:
+    def feed(self, event: dict) -> Iterator[tuple[object, bool]]:
         """One capture event of this port (`bytes` or `reset`): the records, replies and
-        `Sent` commands it gives."""
-        if event["type"] == "reset":
+        `Sent` commands it gives, each with whether the tracker got it."""
+        if event["type"] == "reset":  # the device is (re)started
+            if isinstance(self._action, Await):
+                self._advance(None)  # the old start-up's wait ends as the port did
             self._startup = self._driver.startup(self.decoder)
             self._action = None
-            self.startups += 1
+            self.streaming = False
             self._advance(None)
             return
         if event["type"] != "bytes":
             return
         self.chunks += 1
-        data = base64.b64decode(event["data"])
+        data = base64.b64decode(event["data"], validate=True)
+        t_ns = int(event["t_ns"])
+        self._now_ns = max(self._now_ns, t_ns)
         direction = event["dir"]
         if direction == "rx":
-            self.decoder.receive_data(data, event["t_ns"])
+            if isinstance(self._action, Await) and t_ns > self._deadline_ns:
+                self._advance(None)  # it had timed out before these bytes came
+            self.decoder.receive_data(data, t_ns)
             for ev in self.decoder.drain():
-                yield ev
                 action = self._action
                 if isinstance(action, Await) and action.match(ev):
+                    yield ev, False
                     self._advance(ev)
+                else:
+                    yield ev, self.streaming and source_of(ev) is not None
             return
         # a write or a flush: what the start-up did next; an Await still open timed out
         if isinstance(self._action, Await):
             self._advance(None)
         if direction == "tx":
-            yield Sent(event["t_ns"], data)
+            self.streaming = False  # written while streaming: the stop command on closing
+            yield Sent(t_ns, data), False
             if isinstance(self._action, Send):
                 self._advance(None)
         elif direction == "flush":
@@ -87,8 +104,13 @@ class WireDecoder:
             action = self._startup.send(reply) if self._action is not None else next(self._startup)
             while isinstance(action, Sleep):
                 action = self._startup.send(None)
-        except StopIteration:
+        except StopIteration as stop:
+            result = stop.value
+            self.results.append(result)
+            self.streaming = bool(getattr(result, "ok", False))
             self._startup = None
             self._action = None
             return
         self._action = action
+        if isinstance(action, Await):
+            self._deadline_ns = self._now_ns + int(action.timeout_s * 1e9)
