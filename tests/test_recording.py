@@ -26,6 +26,21 @@ def _records_in(path) -> int:
         return sum(1 for line in fh if '"type":"magnetic"' in line)
 
 
+def _empty_capture(tmp_path) -> Path:
+    """A capture of the emulated site's configuration that holds no records yet."""
+    capture = tmp_path / "session.jsonl"
+    doc = emulated_config({"laser": "/dev/null", "magnetic": "/dev/null"})
+    CaptureWriter(capture, dumps(doc), tmp_path).close()
+    return capture
+
+
+def _hybridd(*args: object) -> subprocess.CompletedProcess:
+    return subprocess.run(
+        [sys.executable, "-m", "hybridd", *map(str, args)], capture_output=True, text=True,
+        timeout=60,
+    )  # fmt: skip
+
+
 def test_replay_of_a_recorded_session_gives_the_live_poses(tmp_path):
     capture = tmp_path / "session.jsonl"
 
@@ -131,13 +146,8 @@ def test_replay_of_a_recorded_session_gives_the_live_poses(tmp_path):
 
 
 def test_smooth_refuses_to_be_checked_against_the_live_poses(tmp_path):
-    capture = tmp_path / "session.jsonl"
-    doc = emulated_config({"laser": "/dev/null", "magnetic": "/dev/null"})
-    CaptureWriter(capture, dumps(doc), tmp_path).close()
-    out = subprocess.run(
-        [sys.executable, "-m", "hybridd", "replay", str(capture), "--smooth", "--check"],
-        capture_output=True, text=True, timeout=60,
-    )  # fmt: skip
+    capture = _empty_capture(tmp_path)
+    out = _hybridd("replay", capture, "--smooth", "--check")
     assert out.returncode == 2
     assert "--smooth" in out.stderr
 
@@ -193,15 +203,10 @@ def test_replay_uses_the_calibration_recorded_in_the_capture(tmp_path):
 
 
 def test_at_names_the_line_of_an_image_without_a_time_stamp(tmp_path):
-    capture = tmp_path / "session.jsonl"
-    doc = emulated_config({"laser": "/dev/null", "magnetic": "/dev/null"})
-    CaptureWriter(capture, dumps(doc), tmp_path).close()
+    capture = _empty_capture(tmp_path)
     images = tmp_path / "images.jsonl"
     images.write_text('{"image": "a.png", "t_ns": 5}\n{"image": "b.png"}\n')
-    out = subprocess.run(
-        [sys.executable, "-m", "hybridd", "replay", str(capture), "--at", str(images)],
-        capture_output=True, text=True, timeout=60,
-    )  # fmt: skip
+    out = _hybridd("replay", capture, "--at", images)
     assert out.returncode == 2
     assert f"{images}:2: image 'b.png' has no time stamp" in out.stderr
 
@@ -209,43 +214,27 @@ def test_at_names_the_line_of_an_image_without_a_time_stamp(tmp_path):
 def test_a_capture_cut_short_is_read_to_its_last_whole_line(tmp_path):
     """A daemon killed mid-write leaves half a line: a replay reads up to it and warns; a
     line that is not JSON before the end is an exit-2 error naming it."""
-    capture = tmp_path / "session.jsonl"
-    doc = emulated_config({"laser": "/dev/null", "magnetic": "/dev/null"})
-    CaptureWriter(capture, dumps(doc), tmp_path).close()
+    capture = _empty_capture(tmp_path)
     whole = capture.read_text()
     capture.write_text(whole + '{"type":"reset","port":"laser"}\n{"type":"lase')
-    out = subprocess.run(
-        [sys.executable, "-m", "hybridd", "replay", str(capture), "--smooth"],
-        capture_output=True, text=True, timeout=60,
-    )  # fmt: skip
+    out = _hybridd("replay", capture, "--smooth")
     assert out.returncode == 0, out.stderr
     assert "cut short" in out.stderr and "Traceback" not in out.stderr
     capture.write_text(whole + '{"type":"lase\n{"type":"reset","port":"laser"}\n')
-    out = subprocess.run(
-        [sys.executable, "-m", "hybridd", "replay", str(capture)],
-        capture_output=True, text=True, timeout=60,
-    )  # fmt: skip
+    out = _hybridd("replay", capture)
     assert out.returncode == 2
     assert f"{capture}:2: not a JSON line" in out.stderr and "Traceback" not in out.stderr
     for bad, why in ((b"[1, 2]\n", "not an event"), (b'{"type": "reset"}\xff\n', "not UTF-8")):
         capture.write_bytes(whole.encode() + bad + b'{"type":"reset","port":"laser"}\n')
-        out = subprocess.run(
-            [sys.executable, "-m", "hybridd", "replay", str(capture)],
-            capture_output=True, text=True, timeout=60,
-        )  # fmt: skip
+        out = _hybridd("replay", capture)
         assert out.returncode == 2 and f"{capture}:2: {why}" in out.stderr, out.stderr
 
 
 def test_at_refuses_an_image_twice_and_its_options_alone(tmp_path):
-    capture = tmp_path / "session.jsonl"
-    doc = emulated_config({"laser": "/dev/null", "magnetic": "/dev/null"})
-    CaptureWriter(capture, dumps(doc), tmp_path).close()
+    capture = _empty_capture(tmp_path)
     images = tmp_path / "images.jsonl"
     images.write_text('{"image": "a.png", "t_ns": 5}\n{"image": "a.png", "t_ns": 9}\n')
-    replay = [sys.executable, "-m", "hybridd", "replay", str(capture)]
-    twice = subprocess.run([*replay, "--at", str(images)], capture_output=True, text=True,
-                           timeout=60)  # fmt: skip
+    twice = _hybridd("replay", capture, "--at", images)
     assert twice.returncode == 2 and f"{images}:2: image 'a.png' appears twice" in twice.stderr
-    alone = subprocess.run([*replay, "--object", "worker1"], capture_output=True, text=True,
-                           timeout=60)  # fmt: skip
+    alone = _hybridd("replay", capture, "--object", "worker1")
     assert alone.returncode == 2 and "go with --at" in alone.stderr
