@@ -306,3 +306,22 @@ def test_an_object_that_falls_silent_holds_no_one_back(session):
     assert [p.t_ns for p in out] == sorted(p.t_ns for p in out)
     twin_t = [p.t_ns for p in out if p.object == "twin"]
     assert twin_t and max(twin_t) < t_cut and smoother.late == 0
+
+
+def test_readings_that_arrive_late_are_smoothed_as_the_live_run_applied_them(session):
+    """The tracker's bytes held up for 0.4 s (a stalled port) while the laser's keep
+    coming: the live run applies the late hand readings; so does the smoother."""
+    t0 = session.capture.chunks["magnetic"][0][0]
+    lo, hi = t0 + 10_000_000_000, t0 + 10_400_000_000
+    chunks = dict(session.capture.chunks)
+    chunks["magnetic"] = [(hi if lo <= t < hi else t, d) for t, d in chunks["magnetic"]]
+    stalled = replace(session, capture=replace(session.capture, chunks=chunks))
+    config = estimator_config_for_truth(session.header)
+    laser, obj = specs_for_truth(session.header, config)
+    live = replay(stalled, tracker_for_truth(session.header, config))
+    smoother = SessionSmoother([laser], [obj], segment_s=5.0, pad_s=2.0)
+    out = replay(stalled, smoother) + smoother.finish()
+    late_live = [p for p in live if lo - t0 < p.t_ns - t0 < hi - t0 - 300_000_000]
+    assert late_live  # poses the live run gave from the held-up readings
+    assert {(p.t_ns, p.component) for p in live} <= {(p.t_ns, p.component) for p in out}
+    assert smoother.late == 0

@@ -207,22 +207,29 @@ def _feed(
     the last at the end); with `check`, its poses against the live run's."""
     pending: deque = deque()
     n_records = n_poses = checked = mismatches = 0
-    for ev in events:
+    for n_events, ev in enumerate(events, 1):
         kind = ev["type"]
+        try:
+            if kind in ("laser", "magnetic"):
+                n_records += 1
+                lost = ev["lost"]
+                if not isinstance(lost, bool):
+                    raise TypeError(f"lost is {lost!r}, not true or false")
+                poses = sink.on_record(ev["port"], record_from_json(ev), maybe_lost=lost)
+            elif kind == "reset":
+                sink.reset_port(ev["port"])
+                continue
+            else:
+                poses = []
+        except (KeyError, TypeError, ValueError, IndexError) as exc:
+            # a record whose fields are missing or of the wrong type (the tracker checks none)
+            raise CaptureError(f"event {n_events} ({kind}): malformed, {exc!r}") from None
         if kind in ("laser", "magnetic"):
-            n_records += 1
-            try:
-                port, record, lost = ev["port"], record_from_json(ev), bool(ev["lost"])
-            except (KeyError, TypeError, ValueError, IndexError) as exc:
-                raise CaptureError(f"{kind} record {n_records}: malformed ({exc!r})") from None
-            poses = sink.on_record(port, record, maybe_lost=lost)
             for p in poses:
                 emit(p)
             n_poses += len(poses)
             if check:
                 pending.extend(poses)
-        elif kind == "reset":
-            sink.reset_port(ev["port"])
         elif kind == "pose" and check:
             checked += 1
             if not pending or not same_pose(pending.popleft(), ev):

@@ -90,11 +90,13 @@ class ProcessNoise:
     # ... and to drift, in an outage, within bounds (a bending worker's lower back moves
     # up to ~15 mm and 3 degrees, over the bend): the uncertainty grows over a couple of
     # seconds, then saturates; in an outage this is the transmitter's only uncertainty
-    # growth (its process noise is not applied there, see `_bounded_drift`). It widens the
-    # published covariances only, never the estimates: 1.3 deg and 2 s (were 1.0 and 1 s)
-    # leave every pose as it was and bring the head's NEES in outages closer to its band
-    # (in band 86.3 -> 87.6 %, held-out seeds 88.4 -> 89.1 %), the flags as they were, and
-    # the offline smoother, which weighs the two passes by them, 8-17 % closer in outages
+    # growth (its process noise is not applied there, see `_bounded_drift`). It changes
+    # the published covariances (and the accuracy flags) only, never the estimates: 1.3
+    # deg over 2 s (were 1.0 over 1 s; the first ~0.4 s of an outage it is now narrower,
+    # then wider) leave every pose as it was and bring the head's NEES in outages closer
+    # to its band (in band 86.3 -> 87.6 %, held-out seeds 88.4 -> 89.1 %), the flag goal
+    # still met in every outage, and the offline smoother, which weighs its two passes by
+    # them, 8-17 % closer in outages
     tx_drift_pos_m: float = 0.005  # per axis
     tx_drift_rot_rad: float = math.radians(1.3)  # per axis
     tx_drift_tau_s: float = 2.0

@@ -84,7 +84,10 @@ class ObservationLog:
         self.pending: list[Observation] = []  # not yet through the forward pass
         self.newest_ns: int | None = None
         self.fixes_ns: list[int] = []  # laser cycles with 3 PTs or more: a full fix
-        self.floor_ns = -(2**63)  # the forward pass is past this: older ones come too late
+        # the segment being smoothed starts here: an observation older than that comes too
+        # late to be smoothed (one older than the forward pass's progress only is applied
+        # late, as the live estimator applies it)
+        self.floor_ns = -(2**63)
         self.late = 0
 
     def observe(self, obs: Observation) -> list[PoseEstimate]:
@@ -96,7 +99,7 @@ class ObservationLog:
         if self.newest_ns is None or obs.t_ns > self.newest_ns:
             self.newest_ns = obs.t_ns
         if isinstance(obs, LaserObservation) and len(obs.pt_ids) >= 3:
-            self.fixes_ns.append(obs.t_ns)
+            bisect.insort(self.fixes_ns, obs.t_ns)  # several lasers: arrival is not time
         return []
 
     def within(self, lo_ns: int, hi_ns: int) -> list[Observation]:
@@ -137,9 +140,10 @@ class SessionSmoother:
     from `finish()`; an object that has had no observation for a segment and
     its pad (its tracker unplugged, its laser gone) is finished where its
     observations end and holds no one back. Memory holds about a segment and
-    its pad per object, whatever the session's length. Observations that arrive
-    after the forward pass has passed them (more than `SETTLE_S` late) are
-    counted in `late` and left out."""
+    its pad per object, whatever the session's length. An observation that
+    arrives after the forward pass has passed it (more than `SETTLE_S` late) is
+    applied late, as the live estimator applied it; one older than the segment
+    being smoothed is counted in `late` and left out."""
 
     def __init__(
         self,
@@ -165,7 +169,7 @@ class SessionSmoother:
 
     @property
     def late(self) -> int:
-        """Observations that came after the forward pass had passed them, left out."""
+        """Observations that came after their segment had been smoothed, left out."""
         return sum(st.log.late for st in self._objects)
 
     def on_record(self, port: str, record: object, maybe_lost: bool = False) -> list[PoseEstimate]:
@@ -197,16 +201,18 @@ class SessionSmoother:
     def _forward(self, st: _Object, newest_ns: int | None) -> None:
         """Feed the forward pass every observation settled by `newest_ns` (None: all)."""
         log = st.log
-        until = 2**63 - 1 if newest_ns is None else newest_ns - self.settle_ns
-        if until <= st.fed_ns or not log.pending:
+        if not log.pending:
             return
-        if st.start_ns is None:
-            st.start_ns = min(o.t_ns for o in log.pending)
+        if st.start_ns is None:  # its first observations, or the first after a silence
+            st.start_ns = log.floor_ns = min(o.t_ns for o in log.pending)
+        until = 2**63 - 1 if newest_ns is None else newest_ns - self.settle_ns
+        if until <= st.fed_ns:
+            return
         due = sorted((o for o in log.pending if o.t_ns < until), key=attrgetter("t_ns"))
         log.pending = [o for o in log.pending if o.t_ns >= until]
-        for o in due:
+        for o in due:  # one older than fed_ns (it came late) goes in late, as it did live
             st.ahead.update(((p.t_ns, p.component), p) for p in st.forward.observe(o))
-        st.fed_ns = log.floor_ns = until
+        st.fed_ns = until
 
     def _cut(self, st: _Object) -> int | None:
         """Where `st`'s segment ends, if its observations reach far enough past it."""
@@ -237,14 +243,15 @@ class SessionSmoother:
         else:
             st.ahead = {k: p for k, p in st.ahead.items() if k[0] >= end_ns}
             log.forget_before(end_ns)
-            st.start_ns = end_ns
+            st.start_ns = log.floor_ns = end_ns
 
     def _finish(self, st: _Object) -> None:
         """`st`'s last segment: what is left of its observations (it may come back)."""
-        if st.start_ns is None:
+        if st.start_ns is None and not st.log.pending:
             return
         self._forward(st, None)
-        self._segment(st, None)
+        if st.start_ns is not None:
+            self._segment(st, None)
         st.fed_ns = st.log.floor_ns = (st.log.newest_ns or st.fed_ns) + 1
 
     def _release(self, final: bool) -> list[PoseEstimate]:

@@ -74,13 +74,20 @@ class WireDecoder:
             if isinstance(self._action, Await) and t_ns > self._deadline_ns:
                 self._advance(None)  # it had timed out before these bytes came
             self.decoder.receive_data(data, t_ns)
+            # as `SerialPort._on_chunk`: while the start-up waits, a chunk's events go to it
+            # (the first that matches answers it; the rest are dropped), and it moves on only
+            # once the chunk has been handled
+            waiting = isinstance(self._action, Await)
+            reply = None
             for ev in self.decoder.drain():
-                action = self._action
-                if isinstance(action, Await) and action.match(ev):
+                if waiting:
+                    if reply is None and self._action.match(ev):  # type: ignore[union-attr]
+                        reply = ev
                     yield ev, False
-                    self._advance(ev)
                 else:
                     yield ev, self.streaming and source_of(ev) is not None
+            if reply is not None:
+                self._advance(reply)
             return
         # a write or a flush: what the start-up did next; an Await still open timed out
         if isinstance(self._action, Await):
