@@ -185,12 +185,11 @@ def run(args: argparse.Namespace) -> int:
         out.write(json.dumps(pose_json(p), separators=(",", ":")) + "\n")
 
     try:
-        status = _feed(events, sink, write if at is None else at.add, args.check)
+        status = _feed(events, sink, write if at is None else at.add, args.check, str(args.capture))
         if at is not None and at.write(out):
             status = max(status, 1)
     except CaptureError as exc:
-        status = _refuse(f"{args.capture}: {exc}" if not str(exc).startswith(str(args.capture))
-                         else str(exc))  # fmt: skip
+        status = _refuse(str(exc))
     finally:
         if out is not sys.stdout:
             out.close()
@@ -202,9 +201,11 @@ def _feed(
     sink: RecordSink,
     emit: Callable[[PoseEstimate], None],
     check: bool,
+    where: str,
 ) -> int:
     """The capture's records through `sink` (a smoother's poses come a segment at a time,
-    the last at the end); with `check`, its poses against the live run's."""
+    the last at the end); with `check`, its poses against the live run's; `where` names
+    the capture in errors."""
     pending: deque = deque()
     n_records = n_poses = checked = mismatches = 0
     for n_events, ev in enumerate(events, 1):
@@ -216,24 +217,20 @@ def _feed(
                 if not isinstance(lost, bool):
                     raise TypeError(f"lost is {lost!r}, not true or false")
                 poses = sink.on_record(ev["port"], record_from_json(ev), maybe_lost=lost)
+                for p in poses:
+                    emit(p)
+                n_poses += len(poses)
+                if check:
+                    pending.extend(poses)
             elif kind == "reset":
                 sink.reset_port(ev["port"])
-                continue
-            else:
-                poses = []
+            elif kind == "pose" and check:
+                checked += 1
+                if not pending or not same_pose(pending.popleft(), ev):
+                    mismatches += 1
         except (KeyError, TypeError, ValueError, IndexError) as exc:
-            # a record whose fields are missing or of the wrong type (the tracker checks none)
-            raise CaptureError(f"event {n_events} ({kind}): malformed, {exc!r}") from None
-        if kind in ("laser", "magnetic"):
-            for p in poses:
-                emit(p)
-            n_poses += len(poses)
-            if check:
-                pending.extend(poses)
-        elif kind == "pose" and check:
-            checked += 1
-            if not pending or not same_pose(pending.popleft(), ev):
-                mismatches += 1
+            # an event whose fields are missing or of the wrong type (the tracker checks none)
+            raise CaptureError(f"{where}: event {n_events} ({kind}): malformed, {exc!r}") from None
     if isinstance(sink, SessionSmoother):
         poses = sink.finish()
         for p in poses:

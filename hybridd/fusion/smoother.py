@@ -66,6 +66,8 @@ from hybridd.fusion.tracker import LaserSpec, ObjectSpec, Tracker
 
 SEGMENT_S = 60.0  # poses are smoothed a segment at a time: memory is bounded by it
 PAD_S = 15.0  # the backward pass over a segment starts this far past its end
+_FIRST_NS = -(2**63)  # before any instant
+_LAST_NS = 2**63 - 1  # after any instant
 SETTLE_S = 0.25  # observations this much older than the newest have all arrived (a laser
 # cycle arrives some 15-35 ms after its epoch; the estimator itself keeps 250 ms of history)
 
@@ -87,13 +89,15 @@ class ObservationLog:
         # the segment being smoothed starts here: an observation older than that comes too
         # late to be smoothed (one older than the forward pass's progress only is applied
         # late, as the live estimator applies it)
-        self.floor_ns = -(2**63)
+        self.floor_ns = _FIRST_NS
         self.late = 0
+        self.fresh = False  # observations came since the smoother last looked
 
     def observe(self, obs: Observation) -> list[PoseEstimate]:
         if obs.t_ns < self.floor_ns:
             self.late += 1
             return []
+        self.fresh = True
         self.observations.append(obs)
         self.pending.append(obs)
         if self.newest_ns is None or obs.t_ns > self.newest_ns:
@@ -121,7 +125,7 @@ class _Object:
     log: ObservationLog
     forward: ObjectEstimator  # the forward pass: one run over the whole session
     ahead: dict[tuple[int, str], PoseEstimate] = field(default_factory=dict)  # its poses
-    fed_ns: int = -(2**63)  # the forward pass has had every observation before this
+    fed_ns: int = _FIRST_NS  # the forward pass has had every observation before this
     start_ns: int | None = None  # the segment being collected starts here (None: idle)
     ready: list[PoseEstimate] = field(default_factory=list)  # smoothed, not given out
 
@@ -165,7 +169,7 @@ class SessionSmoother:
         self.segment_ns = int(segment_s * 1e9)
         self.pad_ns = int(pad_s * 1e9)
         self.settle_ns = int(SETTLE_S * 1e9)
-        self._released_ns = -(2**63)  # every pose before this instant has been given out
+        self._released_ns = _FIRST_NS  # every pose before this instant has been given out
 
     @property
     def late(self) -> int:
@@ -181,9 +185,11 @@ class SessionSmoother:
             return []
         idle_ns = newest - self.segment_ns - self.pad_ns
         for st in self._objects:
-            self._forward(st, st.log.newest_ns)
-            while (cut := self._cut(st)) is not None:
-                self._segment(st, cut)
+            if st.log.fresh:  # only the objects this record was about have anything new
+                st.log.fresh = False
+                self._forward(st, st.log.newest_ns)
+                while (cut := self._cut(st)) is not None:
+                    self._segment(st, cut)
             quiet_since = st.log.newest_ns
             if st.start_ns is not None and quiet_since is not None and quiet_since < idle_ns:
                 self._finish(st)  # nothing from it for long: do not hold the others back
@@ -205,7 +211,7 @@ class SessionSmoother:
             return
         if st.start_ns is None:  # its first observations, or the first after a silence
             st.start_ns = log.floor_ns = min(o.t_ns for o in log.pending)
-        until = 2**63 - 1 if newest_ns is None else newest_ns - self.settle_ns
+        until = _LAST_NS if newest_ns is None else newest_ns - self.settle_ns
         if until <= st.fed_ns:
             return
         due = sorted((o for o in log.pending if o.t_ns < until), key=attrgetter("t_ns"))
@@ -232,13 +238,13 @@ class SessionSmoother:
         """Smooth `st`'s segment up to `end_ns` (None: all it has) into `st.ready`."""
         log = st.log
         assert st.start_ns is not None
-        hi = 2**63 - 1 if end_ns is None else end_ns + self.pad_ns
+        hi = _LAST_NS if end_ns is None else end_ns + self.pad_ns
         poses = fused_segment(log.name, log.config, st.ahead, log.within(st.start_ns, hi),
                               st.start_ns, end_ns)  # fmt: skip
         st.ready.extend(self.tracker.with_mounts(poses))
         if end_ns is None:
             st.ahead.clear()
-            log.forget_before(2**63 - 1)
+            log.forget_before(_LAST_NS)
             st.start_ns = None
         else:
             st.ahead = {k: p for k, p in st.ahead.items() if k[0] >= end_ns}
@@ -258,7 +264,7 @@ class SessionSmoother:
         """The poses every object is done with, in time-stamp order (objects in their
         configured order at equal stamps, a mount after its parent)."""
         if final:
-            until = 2**63 - 1
+            until = _LAST_NS
         else:
             # an object in a segment has given every pose before that segment's start
             active = [st.start_ns for st in self._objects if st.start_ns is not None]
@@ -268,14 +274,14 @@ class SessionSmoother:
         self._released_ns = until
         out: list[PoseEstimate] = []
         for st in self._objects:
-            k = bisect.bisect_left([p.t_ns for p in st.ready], until)
+            k = bisect.bisect_left(st.ready, until, key=attrgetter("t_ns"))
             out.extend(st.ready[:k])
             del st.ready[:k]
         out.sort(key=attrgetter("t_ns"))  # stable
         return out
 
     def _newest_ready(self) -> int:
-        return max((st.ready[-1].t_ns + 1 for st in self._objects if st.ready), default=-(2**63))
+        return max((st.ready[-1].t_ns + 1 for st in self._objects if st.ready), default=_FIRST_NS)
 
 
 def mirrored(observations: Sequence[Observation], mirror_ns: int) -> list[Observation]:
@@ -302,7 +308,7 @@ def fused_segment(
     time-stamp order: the forward pass's (`ahead`, by (t_ns, component)) fused with a backward pass
     over `observations` (in time-stamp order, from `lo_ns` to past `hi_ns`); where only
     one pass has a pose (the other had not yet seen the laser), that pose is kept."""
-    hi = 2**63 - 1 if hi_ns is None else hi_ns
+    hi = _LAST_NS if hi_ns is None else hi_ns
     head, ref = config.head_name, config.reference_address
     prior: dict[tuple[int, str], PoseEstimate] = {}  # the head's, from the backward pass
     behind: dict[tuple[int, str], PoseEstimate] = {}  # every pose of the backward pass

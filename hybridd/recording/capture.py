@@ -227,7 +227,8 @@ class CaptureWriter:
 
 
 class CaptureError(ValueError):
-    """A line of a capture that is not JSON (other than a last one cut short)."""
+    """A capture that cannot be read on: a line that is not an event (other than a last
+    one cut short), or an event whose fields are missing or wrong; says where."""
 
 
 def read_capture(path: str | Path) -> tuple[dict, Iterator[dict]]:
