@@ -266,8 +266,8 @@ def print_smoother(runs: Sequence[SeedRun]) -> None:
         "\noffline smoother (hybridd replay --smooth: forward and backward passes fused), "
         "the same sessions; RMS, live -> smoothed:"
     )
-    rows = [(p, lambda m, g, p=p: phase_stats(runs, m, g, p)) for p in ("visible", "partial")]
-    rows.append(("outage", lambda m, g: phase_stats(runs, m, g, "outage")))
+    phases = ("visible", "partial", "outage")
+    rows = [(p, lambda m, g, p=p: phase_stats(runs, m, g, p)) for p in phases]
     rows += [(f"end {L:g} s", lambda m, g, L=L: end_stats(runs, m, g, L)) for L in (1.0, 10.0)]
     for label, fn in rows:
         cells = []
