@@ -22,6 +22,7 @@ from hybridd.cli import (
     decode,
     demo,
     echo,
+    evaluate,
     probe,
     reconstruct,
     replay,
@@ -42,6 +43,7 @@ COMMANDS = (
     calibrate_camera,
     reconstruct,
     replay,
+    evaluate,
 )
 
 

@@ -1,0 +1,317 @@
+"""How far a session's published poses were from a reference's truth, by where they came from.
+
+What a user holding a recording against a reference system asks: per
+component, how large the error was while the laser saw the object and
+after each length of outage the magnetic trackers bridged; whether the
+published covariance told the truth about it (NEES, 6 degrees of freedom,
+against chi-square's two-sided 95 % band); and whether the accuracy flag
+was down when the error was over the component's limit (the missed
+flag: a pose a consumer trusted and should not have).
+
+Each pose is compared with the truth interpolated at its own time stamp
+(`truth_file`): a pose stamped t claims to be the pose at t, so time-stamp
+errors count, as a consumer feels them. The error vector is the
+covariance's layout (`observations.COV_LAYOUT`): `[Log(R_true R_est^T),
+p_true - p_est]`, world frame, as in `hybridd.evaluation.metrics`.
+
+A reference system has a clock and a frame of its own. `Alignment` shifts
+the truth's time stamps onto the host clock (`time_offset_ns`: the truth
+stamp of the instant a pose stamps t is t + offset) and maps hybridd's
+world into the truth's frame (`T_truth_world`). Both can be given or fitted
+(`fit_alignment`) on the poses the laser constrained: the offset by a grid
+then a bounded scalar search of the position RMS (scipy's
+`minimize_scalar`), the frame by a weighted Kabsch fit (scipy's
+`Rotation.align_vectors`, each pose weighed by its predicted position
+variance). The emulator's truth needs neither: it is on the host clock, in
+the world frame.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.optimize import minimize_scalar
+from scipy.spatial.transform import Rotation
+
+from hybridd.evaluation.metrics import NEES_BAND_6, in_band
+from hybridd.evaluation.poses_file import PosesFile, PoseTrack
+from hybridd.evaluation.truth_file import Truth, TruthTrack
+from hybridd.fusion.estimator import AccuracyLimit
+
+FIXTURE_BODY = "fixture"  # the emulator's name for the laser-tracked fixture
+# the bridged poses' bins, by how long the laser had been out (upper bounds, s)
+BRIDGED_BINS_S = (0.5, 1.0, 2.0, 5.0, 10.0)
+
+
+def group_labels() -> list[str]:
+    """Every group a pose can fall in, in the order reports list them."""
+    lows = (0.0, *BRIDGED_BINS_S[:-1])
+    bins = [f"bridged {a:g}-{b:g} s" for a, b in zip(lows, BRIDGED_BINS_S, strict=True)]
+    return ["laser", *bins, f"bridged > {BRIDGED_BINS_S[-1]:g} s", "magnetic-only", "stale"]
+
+
+def groups_of(source: np.ndarray, bridged_ms: np.ndarray) -> np.ndarray:
+    """Each pose's group: its source, a bridged one by the outage's length so far."""
+    labels = group_labels()
+    out = np.array(source, dtype=object)
+    bridged = out == "bridged"
+    k = np.searchsorted(np.array(BRIDGED_BINS_S) * 1e3, bridged_ms[bridged], side="left")
+    out[bridged] = np.array(labels[1 : len(BRIDGED_BINS_S) + 2], dtype=object)[k]
+    return out
+
+
+@dataclass(frozen=True)
+class Alignment:
+    """The truth's clock and frame against hybridd's (see the module docstring)."""
+
+    time_offset_ns: int = 0
+    T_truth_world: np.ndarray = field(default_factory=lambda: np.eye(4))
+    fitted_time: bool = False
+    fitted_frame: bool = False
+    fit_rms_mm: float | None = None  # the fit's residual position RMS (laser poses)
+    fit_poses: int = 0
+
+    def truth_in_world(self, T_truth_body: np.ndarray) -> np.ndarray:
+        """Truth poses (N, 4, 4) in the truth's frame -> hybridd's world."""
+        return np.linalg.inv(self.T_truth_world) @ T_truth_body
+
+
+def bodies_for(
+    poses: PosesFile,
+    truth: Truth,
+    overrides: Mapping[str, str],
+    fixture_components: Mapping[str, str],
+    receivers: Mapping[str, Mapping[int, str]],
+) -> dict[tuple[str, str], str]:
+    """Which truth body each (object, component) is compared with.
+
+    In order: `overrides` (`COMPONENT=BODY` or `OBJECT/COMPONENT=BODY`), a body
+    named `OBJECT/COMPONENT`, one named as the component, the object's fixture
+    component (`fixture_components`: object -> component) as the emulator's
+    `fixture`, and a receiver's component (`receivers`: object -> address ->
+    component; else the truth header's names) as the emulator's `rx<address>`.
+    A component with none of them is left out (`unmatched`).
+    """
+    out = {}
+    for obj, comp in poses.tracks:
+        body = overrides.get(f"{obj}/{comp}") or overrides.get(comp)
+        if body is None:
+            rx = receivers.get(obj) or truth.receivers
+            by_rx = {name: f"rx{a}" for a, name in rx.items()}
+            candidates = [f"{obj}/{comp}", comp]
+            if fixture_components.get(obj, "head") == comp:
+                candidates.append(FIXTURE_BODY)
+            if comp in by_rx:
+                candidates.append(by_rx[comp])
+            body = next((b for b in candidates if b in truth.tracks), None)
+        if body is not None:
+            out[(obj, comp)] = body
+    return out
+
+
+@dataclass(frozen=True)
+class ComponentErrors:
+    """One component's poses that have truth, and their errors."""
+
+    object: str
+    component: str
+    body: str
+    t_ns: np.ndarray
+    err_rot_rad: np.ndarray  # (N, 3)
+    err_pos_m: np.ndarray  # (N, 3)
+    cov: np.ndarray  # (N, 6, 6)
+    group: np.ndarray  # (N,) `groups_of`
+    accuracy_ok: np.ndarray  # (N,) bool
+    without_truth: int  # poses at instants the truth does not cover
+
+    @property
+    def pos_mm(self) -> np.ndarray:
+        return 1e3 * np.linalg.norm(self.err_pos_m, axis=1)
+
+    @property
+    def rot_deg(self) -> np.ndarray:
+        return np.degrees(np.linalg.norm(self.err_rot_rad, axis=1))
+
+    @property
+    def predicted_pos_mm(self) -> np.ndarray:
+        """sqrt(trace) of each pose's position covariance: its predicted RMS error."""
+        return 1e3 * np.sqrt(np.maximum(np.trace(self.cov[:, 3:, 3:], axis1=1, axis2=2), 0.0))
+
+    def nees(self) -> np.ndarray:
+        e = np.concatenate([self.err_rot_rad, self.err_pos_m], axis=1)
+        if not len(e):
+            return np.zeros(0)
+        try:
+            sol = np.linalg.solve(self.cov, e[:, :, None])[:, :, 0]
+        except np.linalg.LinAlgError:  # a singular covariance (never from the estimator)
+            sol = np.einsum("nij,nj->ni", np.linalg.pinv(self.cov), e)
+        return np.einsum("ni,ni->n", e, sol)
+
+
+def errors_of(
+    track: PoseTrack, truth: TruthTrack, alignment: Alignment, max_gap_ns: int
+) -> ComponentErrors:
+    """A component's errors against its truth body, at every pose the truth covers."""
+    T_truth, known = truth.at(track.t_ns + alignment.time_offset_ns, max_gap_ns)
+    T_true = alignment.truth_in_world(T_truth[known])
+    R_est, p_est = track.R_world[known], track.p_world_m[known]
+    R_err = T_true[:, :3, :3] @ np.transpose(R_est, (0, 2, 1))
+    err_rot = Rotation.from_matrix(R_err).as_rotvec() if len(R_err) else np.zeros((0, 3))
+    return ComponentErrors(
+        track.object,
+        track.component,
+        truth.body,
+        track.t_ns[known],
+        err_rot,
+        T_true[:, :3, 3] - p_est,
+        track.cov[known],
+        groups_of(track.source[known], track.bridged_ms[known]),
+        track.accuracy_ok[known],
+        int((~known).sum()),
+    )
+
+
+# ------------------------------------------------------------ alignment
+
+
+def fit_alignment(
+    pairs: list[tuple[PoseTrack, TruthTrack]],
+    time_offset_ns: int = 0,
+    T_truth_world: np.ndarray | None = None,
+    fit_time: bool = False,
+    fit_frame: bool = False,
+    search_ns: int = 200_000_000,
+    max_gap_ns: int = 50_000_000,
+) -> Alignment:
+    """The alignment, with the asked-for parts fitted on the poses the laser constrained
+    (every pose if none was), starting from the given ones; `search_ns`: the offset is
+    looked for within +- this of `time_offset_ns`."""
+    T0 = np.eye(4) if T_truth_world is None else np.asarray(T_truth_world, float)
+    fixed = Alignment(time_offset_ns, T0)
+    if not (fit_time or fit_frame):
+        return fixed
+    sel = [_laser_subset(tr) for tr, _ in pairs]
+
+    def residual(offset_ns: int, frame: bool) -> tuple[float, np.ndarray, int]:
+        """(position RMS m, T_truth_world, poses) at an offset, the frame fitted or kept."""
+        est, true, w = [], [], []
+        for (t_ns, p, var), (_, truth) in zip(sel, pairs, strict=True):
+            T, known = truth.at(t_ns + offset_ns, max_gap_ns)
+            est.append(p[known])
+            true.append(T[known, :3, 3])
+            w.append(1.0 / np.maximum(var[known], 1e-12))
+        a, b, wt = np.concatenate(true), np.concatenate(est), np.concatenate(w)
+        if len(a) < 3:
+            return math.inf, T0, len(a)
+        T = _kabsch(a, b, wt) if frame else T0
+        d = a - (b @ T[:3, :3].T + T[:3, 3])
+        return float(np.sqrt(np.mean(np.sum(d * d, axis=1)))), T, len(a)
+
+    offset = time_offset_ns
+    if fit_time:
+        # a grid of 1 ms steps finds the basin (a walking worker's motion repeats only at
+        # the step period, ~0.5 s, well outside it), then a bounded search its bottom
+        grid = np.arange(-search_ns, search_ns + 1, 1_000_000) + time_offset_ns
+        coarse = [residual(int(o), fit_frame)[0] for o in grid]
+        best = int(grid[int(np.argmin(coarse))])
+        res = minimize_scalar(
+            lambda o_ms: residual(best + round(o_ms * 1e6), fit_frame)[0],
+            bounds=(-1.5, 1.5),
+            method="bounded",
+            options={"xatol": 1e-3},  # 1 us
+        )
+        offset = best + round(float(res.x) * 1e6)
+    rms, T, n = residual(offset, fit_frame)
+    if n < 3:
+        raise ValueError("too few poses with truth to fit the alignment (3 or more needed)")
+    return Alignment(offset, T, fit_time, fit_frame, 1e3 * rms, n)
+
+
+def _laser_subset(track: PoseTrack) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(t_ns, positions, predicted position variance) of the laser-constrained poses."""
+    m = track.source == "laser"
+    if not m.any():
+        m = np.ones(len(track.t_ns), dtype=bool)
+    var = np.trace(track.cov[m, 3:, 3:], axis1=1, axis2=2)
+    return track.t_ns[m], track.p_world_m[m], var
+
+
+def _kabsch(a: np.ndarray, b: np.ndarray, w: np.ndarray) -> np.ndarray:
+    """T minimising sum w |a - (R b + t)|^2 (weighted Kabsch)."""
+    wn = w / w.sum()
+    ca, cb = wn @ a, wn @ b
+    R, _ = Rotation.align_vectors(a - ca, b - cb, weights=wn)
+    T = np.eye(4)
+    T[:3, :3] = R.as_matrix()
+    T[:3, 3] = ca - T[:3, :3] @ cb
+    return T
+
+
+# ------------------------------------------------------------ summaries
+
+
+@dataclass(frozen=True)
+class GroupStats:
+    """One component's errors over one group of its poses."""
+
+    object: str
+    component: str
+    group: str
+    n: int
+    pos_rms_mm: float
+    pos_p95_mm: float
+    pos_max_mm: float
+    rot_rms_deg: float
+    rot_p95_deg: float
+    rot_max_deg: float
+    predicted_pos_rms_mm: float  # what the covariances said, RMS over the group
+    nees_in_band: float  # fraction inside chi-square(6)'s two-sided 95 % band
+    nees_median: float  # chi-square(6)'s median is 5.35
+    over_limit: int  # poses whose true error was over the component's limit
+    missed_flags: int  # ... and were published as within it
+    false_flags: int  # within the limit, published as over it
+
+    def to_dict(self) -> dict[str, object]:
+        return {k: _json_number(getattr(self, k)) for k in self.__dataclass_fields__}
+
+
+def summarise(e: ComponentErrors, limit: AccuracyLimit) -> list[GroupStats]:
+    """`e`'s statistics over all its poses, then per group (those with poses)."""
+    pos, rot, nees = e.pos_mm, e.rot_deg, e.nees()
+    pred = e.predicted_pos_mm
+    over = (pos > limit.pos_m * 1e3) | (rot > math.degrees(limit.rot_rad))
+    out = []
+    for group in ["all", *group_labels()]:
+        m = np.ones(len(pos), dtype=bool) if group == "all" else e.group == group
+        if not m.any():
+            continue
+        out.append(
+            GroupStats(
+                e.object,
+                e.component,
+                group,
+                int(m.sum()),
+                *_rms_p95_max(pos[m]),
+                *_rms_p95_max(rot[m]),
+                float(np.sqrt(np.mean(pred[m] ** 2))),
+                in_band(nees[m], NEES_BAND_6),
+                float(np.median(nees[m])),
+                int(over[m].sum()),
+                int((over & e.accuracy_ok)[m].sum()),
+                int((~over & ~e.accuracy_ok)[m].sum()),
+            )
+        )
+    return out
+
+
+def _rms_p95_max(v: np.ndarray) -> tuple[float, float, float]:
+    return float(np.sqrt(np.mean(v * v))), float(np.percentile(v, 95)), float(np.max(v))
+
+
+def _json_number(v: object) -> object:
+    if isinstance(v, float) and not math.isfinite(v):
+        return None
+    return v
