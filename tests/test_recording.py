@@ -44,7 +44,7 @@ def _hybridd(*args: object) -> subprocess.CompletedProcess:
 def test_replay_of_a_recorded_session_gives_the_live_poses(tmp_path):
     capture = tmp_path / "session.jsonl"
 
-    async def main() -> int:
+    async def main() -> tuple[int, Path]:
         sim = await start_simulator(tmp_path / "sim", "--seconds", "40", "--seed", "12")
         cfg = tmp_path / "hybridd.toml"
         endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
@@ -66,9 +66,10 @@ def test_replay_of_a_recorded_session_gives_the_live_poses(tmp_path):
         daemon.send_signal(signal.SIGTERM)
         rc = await asyncio.wait_for(daemon.wait(), 10.0)
         await sim.stop()
-        return rc
+        return rc, sim.truth_path
 
-    assert uvloop.run(main()) == 0
+    rc, truth = uvloop.run(main())
+    assert rc == 0
     header, events = read_capture(capture)
     assert "[site]" in header["config"]
     kinds = [e["type"] for e in events]
@@ -143,6 +144,20 @@ def test_replay_of_a_recorded_session_gives_the_live_poses(tmp_path):
     a, b = (np.array(head[k]["p_m"]) for k in (10, 11))
     between = got["between"].T_frame_fixture[:3, 3]
     assert np.linalg.norm(between - (a + b) / 2) < 1e-3
+    # the live poses and the smoothed ones against the emulator's ground truth
+    figures = {}
+    for name, poses_file in (("live", capture), ("smoothed", tmp_path / "smooth.jsonl")):
+        ev = _hybridd("evaluate", poses_file, "--truth", truth, "--json", "-")
+        assert ev.returncode == 0, ev.stderr
+        doc = json.loads(ev.stdout)
+        if name == "live":  # the capture's configuration says which receiver is which
+            assert doc["bodies"] == {"worker1/head": "fixture", "worker1/left_hand": "rx2",
+                                     "worker1/right_hand": "rx3"}  # fmt: skip
+        figures[name] = {(g["component"], g["group"]): g for g in doc["groups"]}
+    live, smoothed = figures["live"], figures["smoothed"]
+    assert live[("head", "laser")]["pos_rms_mm"] < 5.0
+    assert live[("left_hand", "all")]["pos_rms_mm"] < 30.0
+    assert smoothed[("head", "laser")]["pos_rms_mm"] < live[("head", "laser")]["pos_rms_mm"]
 
 
 def test_smooth_refuses_to_be_checked_against_the_live_poses(tmp_path):

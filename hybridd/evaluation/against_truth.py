@@ -187,13 +187,15 @@ def fit_alignment(
     max_gap_ns: int = 50_000_000,
 ) -> Alignment:
     """The alignment, with the asked-for parts fitted on the poses the laser constrained
-    (every pose if none was), starting from the given ones; `search_ns`: the offset is
-    looked for within +- this of `time_offset_ns`."""
+    (on every pose only if none was: a bridged pose's error would be fitted away),
+    starting from the given ones; `search_ns`: the offset is looked for within +- this
+    of `time_offset_ns`."""
     T0 = np.eye(4) if T_truth_world is None else np.asarray(T_truth_world, float)
     fixed = Alignment(time_offset_ns, T0)
     if not (fit_time or fit_frame):
         return fixed
-    sel = [_laser_subset(tr) for tr, _ in pairs]
+    any_laser = any((tr.source == "laser").any() for tr, _ in pairs)
+    sel = [_fit_subset(tr, any_laser) for tr, _ in pairs]
 
     def residual(offset_ns: int, frame: bool) -> tuple[float, np.ndarray, int]:
         """(position RMS m, T_truth_world, poses) at an offset, the frame fitted or kept."""
@@ -230,11 +232,10 @@ def fit_alignment(
     return Alignment(offset, T, fit_time, fit_frame, 1e3 * rms, n)
 
 
-def _laser_subset(track: PoseTrack) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(t_ns, positions, predicted position variance) of the laser-constrained poses."""
-    m = track.source == "laser"
-    if not m.any():
-        m = np.ones(len(track.t_ns), dtype=bool)
+def _fit_subset(track: PoseTrack, laser_only: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(t_ns, positions, predicted position variance) of the poses to fit on: those the laser
+    constrained, or all (`laser_only` False: no track has one)."""
+    m = track.source == "laser" if laser_only else np.ones(len(track.t_ns), dtype=bool)
     var = np.trace(track.cov[m, 3:, 3:], axis1=1, axis2=2)
     return track.t_ns[m], track.p_world_m[m], var
 

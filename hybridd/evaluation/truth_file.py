@@ -17,8 +17,9 @@ Truth is sampled (100 Hz from the emulator) and estimates are not stamped
 on its samples, so it is interpolated at each estimate's instant: position
 by a cubic spline (scipy's `CubicSpline`), orientation by scipy's
 `RotationSpline` (continuous angular rate and acceleration). For the
-emulator's walking, turning worker at 100 Hz that is within a micrometre
-and a thousandth of a degree of its analytic truth (tests). An instant
+emulator's walking, turning worker sampled at 100 Hz that is 2 um RMS and
+0.0003 deg RMS from its analytic truth, 0.07 mm and 0.01 deg at worst
+(where its tabulated timeline has corners; tests). An instant
 with no sample within `max_gap_ns` on either side is refused, never
 extrapolated: where the reference lost a body there is no truth.
 """
