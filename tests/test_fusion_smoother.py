@@ -139,8 +139,8 @@ def test_predicting_the_head_changes_nothing(session):
     config = estimator_config_for_truth(header)
     est = ObjectEstimator("worker", config)
     log = ObservationLog("worker", config)
-    laser, obj = specs_for_truth(header, config)
-    tracker = Tracker([laser], [obj], estimator_factory=lambda n, c: log)
+    lasers, obj = specs_for_truth(header, config)
+    tracker = Tracker(lasers, [obj], estimator_factory=lambda n, c: log)
     replay(session, tracker)
     obs = sorted(log.observations[:400], key=lambda o: o.t_ns)
     # the last reference reading: applying it publishes a head pose
@@ -180,8 +180,8 @@ def test_a_session_is_smoothed_a_segment_at_a_time_in_bounded_memory(session):
     result is the whole-session smoothing's, but near the segments' edges."""
     header = session.header
     config = estimator_config_for_truth(header)
-    laser, obj = specs_for_truth(header, config)
-    smoother = SessionSmoother([laser], [obj], segment_s=8.0, pad_s=4.0)
+    lasers, obj = specs_for_truth(header, config)
+    smoother = SessionSmoother(lasers, [obj], segment_s=8.0, pad_s=4.0)
     (log,) = smoother.tracker.estimators.values()
     kept = []
 
@@ -213,10 +213,10 @@ def test_a_segment_is_not_cut_inside_an_outage(session):
     the cut waits for the laser's return, so both passes still bridge the whole outage."""
     header = session.header
     config = estimator_config_for_truth(header)
-    laser, obj = specs_for_truth(header, config)
+    lasers, obj = specs_for_truth(header, config)
     scenario = scenario_for(header)
     (outage,) = [o for o in scenario.outages if math.isclose(o.seconds, 1.0)]
-    smoother = SessionSmoother([laser], [obj], segment_s=23.6, pad_s=0.3)
+    smoother = SessionSmoother(lasers, [obj], segment_s=23.6, pad_s=0.3)
     seg = replay(session, smoother) + smoother.finish()
     whole = smoothed(session, config)
     a = errors_against_truth(seg, scenario, header, config)["head"]
@@ -232,17 +232,17 @@ def test_several_objects_come_out_merged_in_time_order(session):
     object's poses are what smoothing it alone gives, the two merged by time stamp."""
     header = session.header
     config = estimator_config_for_truth(header)
-    laser, obj = specs_for_truth(header, config)
+    lasers, obj = specs_for_truth(header, config)
     twin = replace(obj, name="twin", magnetic_port="magnetic2")
     chunks = {**session.capture.chunks, "magnetic2": session.capture.chunks["magnetic"]}
     options = {**session.driver_options, "magnetic2": session.driver_options["magnetic"]}
     both = replace(session, capture=replace(session.capture, chunks=chunks),
                    driver_options=options)  # fmt: skip
-    smoother = SessionSmoother([laser], [obj, twin], segment_s=8.0, pad_s=4.0)
+    smoother = SessionSmoother(lasers, [obj, twin], segment_s=8.0, pad_s=4.0)
     streamed = replay(both, smoother)
     out = streamed + smoother.finish()
     assert streamed and [p.t_ns for p in out] == sorted(p.t_ns for p in out)
-    alone = SessionSmoother([laser], [obj], segment_s=8.0, pad_s=4.0)
+    alone = SessionSmoother(lasers, [obj], segment_s=8.0, pad_s=4.0)
     single = replay(session, alone) + alone.finish()
     for name in ("worker", "twin"):
         mine = [p for p in out if p.object == name]
@@ -265,10 +265,10 @@ def test_an_outage_longer_than_segments_is_bridged_throughout(session):
     the live run does (no segment of the outage is left without poses)."""
     cut = _without_laser(session, 6.0, 24.0)
     config = estimator_config_for_truth(session.header)
-    laser, obj = specs_for_truth(session.header, config)
+    lasers, obj = specs_for_truth(session.header, config)
     t0 = cut.capture.chunks["magnetic"][0][0]
     live = replay(cut, tracker_for_truth(session.header, config))
-    smoother = SessionSmoother([laser], [obj], segment_s=4.0, pad_s=2.0)
+    smoother = SessionSmoother(lasers, [obj], segment_s=4.0, pad_s=2.0)
     seg = replay(cut, smoother) + smoother.finish()
     bins = np.arange(0.0, 31.0, 2.0)
 
@@ -284,7 +284,7 @@ def test_an_object_that_falls_silent_holds_no_one_back(session):
     """A second object whose laser and tracker are unplugged at 10 s: the first object's
     poses still come out as the capture is read; the silent one's up to its last reading."""
     config = estimator_config_for_truth(session.header)
-    laser, obj = specs_for_truth(session.header, config)
+    lasers, obj = specs_for_truth(session.header, config)
     obj = replace(obj, lasers=("laser",))
     twin = replace(obj, name="twin", magnetic_port="magnetic2", lasers=("laser2",))
     t_cut = session.capture.chunks["laser"][0][0] + 10_000_000_000
@@ -295,9 +295,9 @@ def test_an_object_that_falls_silent_holds_no_one_back(session):
                "magnetic2": session.driver_options["magnetic"]}  # fmt: skip
     both = replace(session, capture=replace(session.capture, chunks=chunks),
                    driver_options=options)  # fmt: skip
-    alone = SessionSmoother([laser], [obj], segment_s=8.0, pad_s=4.0)
+    alone = SessionSmoother(lasers, [obj], segment_s=8.0, pad_s=4.0)
     streamed_alone = replay(session, alone)
-    smoother = SessionSmoother([laser, replace(laser, port="laser2")], [obj, twin],
+    smoother = SessionSmoother([*lasers, replace(lasers[0], port="laser2")], [obj, twin],
                                segment_s=8.0, pad_s=4.0)  # fmt: skip
     streamed = replay(both, smoother)
     first = [p for p in streamed if p.object == "worker"]
@@ -317,9 +317,9 @@ def test_readings_that_arrive_late_are_smoothed_as_the_live_run_applied_them(ses
     chunks["magnetic"] = [(hi if lo <= t < hi else t, d) for t, d in chunks["magnetic"]]
     stalled = replace(session, capture=replace(session.capture, chunks=chunks))
     config = estimator_config_for_truth(session.header)
-    laser, obj = specs_for_truth(session.header, config)
+    lasers, obj = specs_for_truth(session.header, config)
     live = replay(stalled, tracker_for_truth(session.header, config))
-    smoother = SessionSmoother([laser], [obj], segment_s=5.0, pad_s=2.0)
+    smoother = SessionSmoother(lasers, [obj], segment_s=5.0, pad_s=2.0)
     out = replay(stalled, smoother) + smoother.finish()
     late_live = [p for p in live if lo - t0 < p.t_ns - t0 < hi - t0 - 300_000_000]
     assert late_live  # poses the live run gave from the held-up readings

@@ -61,6 +61,14 @@ def add_scenario_arguments(p: argparse.ArgumentParser) -> None:
         default=3,
         help="magnetic receivers, reference receiver included (1-30, default 3)",
     )
+    p.add_argument(
+        "--beacon-pairs",
+        type=int,
+        choices=[1, 2],
+        default=1,
+        help="laser controllers along the floor: 1 sees it all; 2 split it, each its own "
+        "stretch and T_world_beacon, ports laser and laser2 (default 1)",
+    )
     p.add_argument("--laser-baud", type=int, default=115200)
     p.add_argument("--magnetic-baud", type=int, default=115200)
     p.add_argument(
@@ -81,6 +89,7 @@ def options_from_args(args: argparse.Namespace, directory: Path) -> ShopFloorOpt
         seconds=args.seconds,
         seed=args.seed,
         receivers=args.receivers,
+        beacon_pairs=args.beacon_pairs,
         laser_baud=args.laser_baud,
         magnetic_baud=args.magnetic_baud,
         line_noise=LineNoise(insert=p, drop=p, flip=p),

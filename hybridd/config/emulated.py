@@ -4,7 +4,9 @@ The demo, the end-to-end tests and the benchmarks run the daemon against the
 emulator; this builds their configuration from the emulator's own site (the
 survey, the fixture, the true X as if calibrated) so it always matches the
 scenario. It is the example file (`config/hybridd.example.toml`) with the
-ports, the Zenoh endpoints and the receivers of the session. Optionally a
+ports, the Zenoh endpoints and the receivers of the session (and a second
+laser, `laser2` with its own survey, when the ports have one: the floor of
+`--beacon-pairs 2`). Optionally a
 camera on the fixture (`camera_calibration`): `write_camera_calibration`
 writes the emulated camera's true mounting in the camera calibration file's
 layout (the mounting only, what the daemon reads), so the camera's truth is
@@ -18,6 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from hybridd.calibration.calfile import transform_tables
+from hybridd.emulator.beacons import beacon_pairs
 from hybridd.emulator.scenario import component_name, default_site, fixture_points_m
 from hybridd.geometry.se3 import pose_from_T
 from hybridd.tomltext import table
@@ -69,13 +72,14 @@ def emulated_config(
         "site": {"name": site},
         "laser": [
             {
-                "name": "laser",
-                "port": ports["laser"],
+                "name": pair.name,
+                "port": ports[pair.name],
                 "baud": laser_baud,
                 "latency_ms": 2.0,
                 "silence_timeout_s": 1.0,
-                "T_world_beacon": _transform(s.T_world_beacon),
+                "T_world_beacon": _transform(pair.T_world_beacon),
             }
+            for pair in beacon_pairs(s, 2 if "laser2" in ports else 1)
         ],
         "object": [
             {

@@ -19,6 +19,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from hybridd.emulator.beacons import BeaconView
 from hybridd.emulator.device import EmulatedDevice, Output
 from hybridd.emulator.line import LineNoise
 from hybridd.emulator.measurements import LaserBlock, sample_laser
@@ -40,11 +41,12 @@ class LaserTiming:
 
 
 class EmulatedLaserController(EmulatedDevice):
-    """One controller with its beacon pair, seeing the scenario's fixture PTs."""
+    """One controller with its beacon pair, seeing the scenario's fixture PTs (through a
+    `BeaconView`, one of several pairs along the floor)."""
 
     def __init__(
         self,
-        scenario: Scenario,
+        scenario: Scenario | BeaconView,
         *,
         t0_ns: int,
         rng: np.random.Generator,

@@ -489,10 +489,12 @@ class Scenario:
                 st[m, i] = p.status
         return st
 
-    def pts_beacon_m(self, t_s: np.ndarray) -> np.ndarray:
-        """True PT positions in the beacon-A frame, (N, n_pts, 3)."""
+    def pts_beacon_m(self, t_s: np.ndarray, T_world_beacon: np.ndarray | None = None) -> np.ndarray:
+        """True PT positions in the beacon-A frame (the site's, or that of `T_world_beacon`),
+        (N, n_pts, 3)."""
         T_world_fixture = self.body(t_s)["fixture"]
-        T_beacon_fixture = np.linalg.inv(self.site.T_world_beacon) @ T_world_fixture
+        T_wb = self.site.T_world_beacon if T_world_beacon is None else T_world_beacon
+        T_beacon_fixture = np.linalg.inv(T_wb) @ T_world_fixture
         pts = self.fixture_pts_m
         return (
             np.einsum("nij,kj->nki", T_beacon_fixture[:, :3, :3], pts)

@@ -1,7 +1,8 @@
 """The emulated shop floor: a scenario, its devices, their ports and the ground truth.
 
-One laser controller and one magnetic tracker per worker (this release
-emulates one worker), each on its own pseudo-terminal, driven in real time on
+A laser controller per beacon pair (one, or two along a longer floor:
+`hybridd.emulator.beacons`) and one magnetic tracker per worker (this
+release emulates one worker), each on its own pseudo-terminal, driven in real time on
 the host's monotonic clock. `hybridd simulate` runs this; tests and the demo
 run it in-process or as a subprocess. Offline (virtual-time) captures of the
 same devices come from `hybridd.emulator.offline`.
@@ -13,6 +14,7 @@ import asyncio
 import contextlib
 import heapq
 import itertools
+import math
 import sys
 import time
 from concurrent.futures import Executor, ThreadPoolExecutor
@@ -21,6 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
+from hybridd.emulator.beacons import BeaconView, beacon_pairs
 from hybridd.emulator.device import Output
 from hybridd.emulator.laser import EmulatedLaserController
 from hybridd.emulator.line import LineNoise
@@ -38,6 +41,7 @@ class ShopFloorOptions:
     seconds: float = 120.0
     seed: int = 1
     receivers: int = 3
+    beacon_pairs: int = 1  # laser controllers along the floor (`hybridd.emulator.beacons`)
     laser_baud: int = 115200
     magnetic_baud: int = 115200
     line_noise: LineNoise = field(default_factory=LineNoise)
@@ -55,18 +59,22 @@ def build_devices(
     scenario = Scenario(
         opts.scenario, seconds=opts.seconds, seed=opts.seed, receivers=opts.receivers
     )
-    seeds = np.random.SeedSequence(opts.seed).spawn(2)
-    laser = EmulatedLaserController(
-        scenario,
-        t0_ns=t0_ns,
-        rng=np.random.default_rng(seeds[0]),
-        baudrate=opts.laser_baud,
-        noise=opts.line_noise,
-        truth=truth,
-        name="laser",
-        executor=executor,
-    )
-    magnetic = EmulatedMagneticTracker(
+    pairs = beacon_pairs(scenario.site, opts.beacon_pairs)
+    # one stream per device: the first laser's and the magnetic tracker's as with one pair
+    seeds = np.random.SeedSequence(opts.seed).spawn(1 + len(pairs))
+    devices: dict[str, Device] = {}
+    for k, pair in enumerate(pairs):
+        devices[pair.name] = EmulatedLaserController(
+            scenario if len(pairs) == 1 else BeaconView(scenario, pair),
+            t0_ns=t0_ns,
+            rng=np.random.default_rng(seeds[0 if k == 0 else 1 + k]),
+            baudrate=opts.laser_baud,
+            noise=opts.line_noise,
+            truth=truth,
+            name=pair.name,
+            executor=executor,
+        )
+    devices["magnetic"] = EmulatedMagneticTracker(
         scenario,
         t0_ns=t0_ns,
         rng=np.random.default_rng(seeds[1]),
@@ -76,7 +84,7 @@ def build_devices(
         name="magnetic",
         executor=executor,
     )
-    return scenario, {"laser": laser, "magnetic": magnetic}
+    return scenario, devices
 
 
 def header_event(
@@ -116,6 +124,14 @@ def header_event(
             "crystal_ppm": magnetic.timing.crystal_ppm,
             "measure_to_slot_end_ns": magnetic.timing.measure_to_slot_end_ns,
         },
+        "beacon_pairs": [
+            {
+                "name": p.name,
+                "T_world_beacon": matrix(p.T_world_beacon),
+                "x_range_m": [x if math.isfinite(x) else None for x in p.x_range_m],
+            }
+            for p in beacon_pairs(site, opts.beacon_pairs)
+        ],
         "outages": [[o.start_s, o.end_s] for o in scenario.outages],
         "partials": [[p.start_s, p.end_s, list(p.hidden), p.status] for p in scenario.partials],
         "stations": [list(w) for w in scenario.station_windows_s],

@@ -49,18 +49,23 @@ def emulated_session(
     scenario: str = "default",
     laser_baud: int = 115200,
     magnetic_baud: int = 115200,
+    beacon_pairs: int = 1,
 ) -> Session:
+    """`beacon_pairs` 2: the floor split between two laser controllers (ports `laser` and
+    `laser2`, `hybridd.emulator.beacons`)."""
     opts = ShopFloorOptions(
         scenario=scenario,
         seconds=seconds,
         seed=seed,  # type: ignore[arg-type]
         receivers=receivers,
+        beacon_pairs=beacon_pairs,
         laser_baud=laser_baud,
         magnetic_baud=magnetic_baud,
     )
     addresses = tuple(range(1, receivers + 1))
+    lasers = ["laser", "laser2"][:beacon_pairs]
     options = {
-        "laser": DriverOptions("lbt1", baudrate=laser_baud),
+        **{name: DriverOptions("lbt1", baudrate=laser_baud) for name in lasers},
         "magnetic": DriverOptions(
             "ascension", baudrate=magnetic_baud, addresses=addresses, settle_s=0.0
         ),
@@ -95,15 +100,22 @@ def estimator_config_for_truth(
 
 def specs_for_truth(
     header: dict, config: EstimatorConfig | None = None
-) -> tuple[LaserSpec, ObjectSpec]:
-    """The emulated site's laser controller and its one object, as the daemon would plan them."""
+) -> tuple[list[LaserSpec], ObjectSpec]:
+    """The emulated site's laser controllers (one per beacon pair) and its one object, as
+    the daemon would plan them."""
     addresses = tuple(int(a) for a in header["receivers"])
-    laser = LaserSpec(
-        port="laser",
-        T_world_beacon=np.array(header["T_world_beacon"]),
-        latency_ns=int(header["laser"]["latency_ns"]),
-        byte_ns=byte_ns(int(header["laser"]["baud"])),
-    )
+    pairs = header.get("beacon_pairs") or [
+        {"name": "laser", "T_world_beacon": header["T_world_beacon"]}
+    ]  # a truth file of before the beacon pairs: the one laser
+    lasers = [
+        LaserSpec(
+            port=p["name"],
+            T_world_beacon=np.array(p["T_world_beacon"]),
+            latency_ns=int(header["laser"]["latency_ns"]),
+            byte_ns=byte_ns(int(header["laser"]["baud"])),
+        )
+        for p in pairs
+    ]
     obj = ObjectSpec(
         name=OBJECT,
         magnetic_port="magnetic",
@@ -114,7 +126,7 @@ def specs_for_truth(
         latency_ns=int(header["magnetic"]["measure_to_slot_end_ns"]),
         byte_ns=byte_ns(int(header["magnetic"]["baud"])),
     )
-    return laser, obj
+    return lasers, obj
 
 
 def tracker_for_truth(
@@ -125,16 +137,16 @@ def tracker_for_truth(
 ) -> Tracker:
     """The emulated site's tracker; `mode` picks the estimator ("hybridd", "paper", "hold"),
     `options` a baseline's settings."""
-    laser, obj = specs_for_truth(header, config)
+    lasers, obj = specs_for_truth(header, config)
     if mode == "hybridd" and options is None:
-        return Tracker([laser], [obj])
-    return ModeTracker([laser], [obj], mode, options)
+        return Tracker(lasers, [obj])
+    return ModeTracker(lasers, [obj], mode, options)
 
 
 def smoothed(session: Session, config: EstimatorConfig | None = None) -> list[PoseEstimate]:
     """The session's poses from the offline smoother (`hybridd replay --smooth`)."""
-    laser, obj = specs_for_truth(session.header, config)
-    smoother = SessionSmoother([laser], [obj])
+    lasers, obj = specs_for_truth(session.header, config)
+    smoother = SessionSmoother(lasers, [obj])
     return replay(session, smoother) + smoother.finish()
 
 

@@ -1,0 +1,103 @@
+"""Two beacon pairs along the floor: the worker walks out of one's reach into the other's."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from hybridd.config.emulated import emulated_config
+from hybridd.config.model import HybriddConfig
+from hybridd.config.specs import plan
+from hybridd.emulator.beacons import OVERLAP_M, SPLIT_X_M, BeaconView, beacon_pairs
+from hybridd.emulator.scenario import Scenario, default_site
+from hybridd.evaluation.metrics import errors_against_truth
+from hybridd.evaluation.replay import (
+    emulated_session,
+    estimator_config_for_truth,
+    replay,
+    tracker_for_truth,
+)
+from hybridd.evaluation.truth import scenario_for
+
+LO_X, HI_X = SPLIT_X_M - OVERLAP_M / 2, SPLIT_X_M + OVERLAP_M / 2
+
+
+@pytest.fixture(scope="module")
+def session():
+    return emulated_session(seconds=45.0, seed=1, beacon_pairs=2)  # x 28 -> 60 m
+
+
+def _head(session, chunks=None):
+    """The head's errors (visible phase) and sources, by stretch of floor."""
+    if chunks is not None:
+        session = replace(session, capture=replace(session.capture, chunks=chunks))
+    header = session.header
+    cfg = estimator_config_for_truth(header)
+    poses = replay(session, tracker_for_truth(header, cfg))
+    scenario = scenario_for(header)
+    head = errors_against_truth(poses, scenario, header, cfg)["head"]
+    x = scenario.body(head.t_s)["fixture"][:, 0, 3]
+    by_t = sorted((p for p in poses if p.component == "head"), key=lambda p: p.t_ns)
+    source = np.array([p.source for p in by_t])
+    ok = np.array([p.accuracy_ok for p in by_t])
+    visible = head.phase == "visible"
+    stretches = {"first": x < LO_X, "both": (x >= LO_X) & (x <= HI_X), "second": x > HI_X}
+    return {k: (head.pos_mm[m & visible], source[m & visible], ok[m & visible])
+            for k, m in stretches.items()}  # fmt: skip
+
+
+def test_each_pair_sees_only_its_stretch_in_its_own_frame():
+    scenario = Scenario("default", seconds=45.0, seed=1)
+    first, second = (BeaconView(scenario, p) for p in beacon_pairs(scenario.site, 2))
+    t = np.arange(0.0, 45.0, 0.1)
+    x = scenario.body(t)["fixture"][:, 0, 3]
+    assert (x < LO_X).any() and (x > HI_X).any()  # the walk crosses from one to the other
+    plain = scenario.pt_status(t)
+    assert (first.pt_status(t)[x > HI_X] == "N").all()
+    assert (second.pt_status(t)[x < LO_X] == "N").all()
+    both = (x >= LO_X) & (x <= HI_X)
+    assert (first.pt_status(t)[both] == plain[both]).all()
+    assert (second.pt_status(t)[both] == plain[both]).all()
+    # the same PTs in each pair's beacon frame: one world point
+    for view in (first, second):
+        T_wb = view.pair.T_world_beacon
+        pts_world = view.pts_beacon_m(t) @ T_wb[:3, :3].T + T_wb[:3, 3]
+        np.testing.assert_allclose(pts_world, scenario.pts_beacon_m(t, np.eye(4)), atol=1e-9)
+    (one,) = beacon_pairs(scenario.site, 1)  # the default floor: the site's beacon, everywhere
+    np.testing.assert_array_equal(one.T_world_beacon, scenario.site.T_world_beacon)
+    assert one.x_range_m == (-np.inf, np.inf)
+
+
+def test_the_emulated_config_has_a_laser_per_pair():
+    ports = {"laser": "/dev/a", "laser2": "/dev/b", "magnetic": "/dev/c"}
+    cfg = HybriddConfig.model_validate(emulated_config(ports))
+    p = plan(cfg, Path("."))
+    assert [spec.port for spec in p.lasers] == ["laser", "laser2"]
+    pairs = beacon_pairs(default_site(), 2)
+    for spec, pair in zip(p.lasers, pairs, strict=True):
+        np.testing.assert_allclose(spec.T_world_beacon, pair.T_world_beacon, atol=1e-12)
+    assert p.objects[0].lasers in ((), ("laser", "laser2"))  # the worker: seen by both
+
+
+def test_the_head_is_tracked_by_the_laser_along_the_whole_floor(session):
+    assert len(session.capture.chunks["laser2"]) > 1000
+    for name, (err_mm, source, ok) in _head(session).items():
+        assert len(err_mm) > 300, name
+        assert (source == "laser").all(), name
+        rms = float(np.sqrt(np.mean(err_mm**2)))
+        assert rms < 2.0, (name, rms)  # one pair's figure (README: 0.9 mm)
+        assert np.percentile(err_mm, 99) < 6.0, name  # no jump where the two pairs meet
+        assert ok.mean() > 0.99, name
+
+
+def test_without_the_second_pair_its_stretch_is_an_outage(session):
+    chunks = dict(session.capture.chunks)
+    chunks["laser2"] = []
+    head = _head(session, chunks)
+    err_mm, source, ok = head["second"]
+    assert (source != "laser").mean() > 0.95
+    assert np.sqrt(np.mean(err_mm**2)) > 100.0  # walking away unseen: metres off in the end
+    assert (~ok).mean() > 0.95  # ... and flagged as beyond the limit
