@@ -114,6 +114,7 @@ class Simulator:
     proc: asyncio.subprocess.Process
     ports: dict[str, str]
     truth_path: Path
+    t0_ns: int  # the scenario's start on the host's monotonic clock
     replies: list[dict[str, object]] = field(default_factory=list)
 
     async def command(self, line: str) -> dict[str, object]:
@@ -153,7 +154,7 @@ async def start_simulator(directory: Path, *args: str) -> Simulator:
     assert proc.stdout is not None
     line = await asyncio.wait_for(proc.stdout.readline(), 20.0)
     info = json.loads(line)
-    return Simulator(proc, info["ports"], Path(info["truth"]))
+    return Simulator(proc, info["ports"], Path(info["truth"]), int(info["t0_ns"]))
 
 
 @dataclass

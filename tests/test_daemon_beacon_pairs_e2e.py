@@ -1,0 +1,74 @@
+"""End to end, two beacon pairs: the emulator with two laser controllers on ptys, `hybridd run`
+reading three ports, and the head laser-tracked as the worker walks from one pair's stretch
+into the other's (the capture's poses held against the ground truth by `hybridd evaluate`)."""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import uvloop
+from e2e_helpers import free_tcp_port, start_simulator, until
+
+from hybridd.config.emulated import emulated_config
+from hybridd.config.toml_out import dumps
+from hybridd.emulator.beacons import OVERLAP_M, SPLIT_X_M
+from hybridd.evaluation.truth import scenario_for
+
+# the worker reaches the second pair's own stretch (x > 42 m) 14.5 s into the default
+# scenario (seed 1) and is at x = 48 m by 19 s
+UNTIL_S = 19.0
+
+
+def test_the_daemon_tracks_the_head_across_two_beacon_pairs(tmp_path):
+    capture = tmp_path / "session.jsonl"
+
+    async def main() -> tuple[int, object]:
+        sim = await start_simulator(tmp_path / "sim", "--seconds", "40", "--seed", "1",
+                                    "--beacon-pairs", "2")  # fmt: skip
+        assert set(sim.ports) == {"laser", "laser2", "magnetic"}
+        cfg = tmp_path / "hybridd.toml"
+        endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
+        cfg.write_text(dumps(emulated_config(sim.ports, listen=[endpoint])))
+        daemon = await asyncio.create_subprocess_exec(
+            sys.executable, "-m", "hybridd", "run", "--config", str(cfg), "--record",
+            str(capture), stdout=asyncio.subprocess.DEVNULL, stderr=asyncio.subprocess.DEVNULL,
+        )  # fmt: skip
+        until_ns = sim.t0_ns + int(UNTIL_S * 1e9)
+        await until(lambda: time.monotonic_ns() > until_ns, UNTIL_S + 10.0, "the walk")
+        daemon.send_signal(signal.SIGTERM)
+        rc = await asyncio.wait_for(daemon.wait(), 10.0)
+        await sim.stop()
+        return rc, sim.truth_path
+
+    rc, truth = uvloop.run(main())
+    assert rc == 0
+    errors = tmp_path / "errors.jsonl"
+    ev = subprocess.run(
+        [sys.executable, "-m", "hybridd", "evaluate", str(capture), "--truth", str(truth),
+         "--errors", str(errors), "--json", "-"],
+        capture_output=True, text=True, timeout=120,
+    )  # fmt: skip
+    assert ev.returncode == 0, ev.stderr
+    with open(truth) as fh:
+        header = json.loads(fh.readline())
+    assert [p["name"] for p in header["beacon_pairs"]] == ["laser", "laser2"]
+    scenario = scenario_for(header)
+    head = [d for d in map(json.loads, errors.read_text().splitlines()) if d["component"] == "head"]
+    t_s = np.array([(d["t_ns"] - header["t0_ns"]) / 1e9 for d in head])
+    x = scenario.body(t_s)["fixture"][:, 0, 3]
+    visible = scenario.pt_status(t_s).tolist()
+    visible = np.array([s == ["V", "V", "V"] for s in visible])
+    err = np.array([d["pos_err_mm"] for d in head])
+    group = np.array([d["group"] for d in head])
+    for name, m in (("first", x < SPLIT_X_M - OVERLAP_M / 2),
+                    ("second", x > SPLIT_X_M + OVERLAP_M / 2)):  # fmt: skip
+        m &= visible & (t_s > 2.0)  # the daemon's first second: the filters settle
+        assert m.sum() > 200, name
+        assert (group[m] == "laser").all(), name  # the laser, never bridged, on both stretches
+        assert np.sqrt(np.mean(err[m] ** 2)) < 3.0, name
