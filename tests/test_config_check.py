@@ -9,6 +9,7 @@ no traceback is printed).
 from __future__ import annotations
 
 import json
+import math
 import subprocess
 import sys
 import tomllib
@@ -62,10 +63,11 @@ def _set(doc: dict, dotted: str, value: object) -> None:
     d = doc
     for p in parents:
         d = d[int(p)] if isinstance(d, list) else d[p]
+    key = int(last) if isinstance(d, list) else last
     if value is KeyError:
-        del d[last]
+        del d[key]
     else:
-        d[last] = value
+        d[key] = value
 
 
 CASES = [
@@ -96,6 +98,15 @@ CASES = [
         "laser[0].T_world_beacon.quaternion_wxyz",
         "norm is 1.41421, not 1",
     ),
+    # TOML has nan and inf; no key means them (a NaN in a survey streamed and gave no pose)
+    (
+        "laser.0.T_world_beacon.translation_m",
+        [math.nan, 0.0, 3.0],
+        "laser[0].T_world_beacon.translation_m[0]",
+        "finite number",
+    ),
+    ("estimator.max_bridge_s", math.inf, "estimator.max_bridge_s", "finite number"),
+    ("object.0.fixture.pts_m.1", [0.1, math.inf, 0.0], "object[0].fixture.pts_m[1][1]", "finite"),
 ]
 
 

@@ -42,9 +42,10 @@ Baud = Literal[9600, 19200, 38400, 57600, 115200, 230400, 460800, 921600]
 
 
 class Strict(BaseModel):
-    """Unknown keys are errors; values are not coerced from other types."""
+    """Unknown keys are errors; values are not coerced from other types; a number is finite
+    (TOML has nan and inf, which no key means)."""
 
-    model_config = ConfigDict(extra="forbid", strict=True, frozen=True)
+    model_config = ConfigDict(extra="forbid", strict=True, frozen=True, allow_inf_nan=False)
 
 
 class Transform(Strict):
