@@ -182,6 +182,11 @@ def test_config_schema_prints_the_json_schema(capsys):
     assert set(schema["required"]) == {"site", "laser", "object"}
     assert schema["$defs"]["Magnetic"]["additionalProperties"] is False
     assert "addresses" in schema["$defs"]["Magnetic"]["properties"]
+    # the descriptions are the schema's documentation: every key has one
+    tables = [schema, *schema["$defs"].values()]
+    bare = [f"{t.get('title')}.{k}" for t in tables for k, v in t.get("properties", {}).items()
+            if "description" not in v]  # fmt: skip
+    assert bare == []
 
 
 def _keys(model: type, prefix: str = "") -> list[str]:

@@ -48,6 +48,8 @@ def test_ready_without_an_unplugged_tracker_then_it_joins(tmp_path):
         try:
             await until(lambda: "READY=1" in messages, 30, "READY=1")
             i = messages.index("READY=1")
+            # before the kernels load: time for their first compilation, and the ports'
+            out["extend"] = [m for m in messages[:i] if m.startswith("EXTEND_TIMEOUT_USEC=")]
             out["ready_status"] = messages[i + 1] if i + 1 < len(messages) else ""
             # the periodic STATUS= keeps saying so while the tracker is away
             await until(lambda: any(m.startswith("STATUS=") for m in messages[i + 2 :]), 5,
@@ -78,3 +80,4 @@ def test_ready_without_an_unplugged_tracker_then_it_joins(tmp_path):
     assert out["later_status"].startswith("STATUS=degraded (ports not streaming"), out
     assert "without everything" in daemon_log and "worker1/magnetic" in daemon_log
     assert out["rc"] == 0
+    assert out["extend"] == [f"EXTEND_TIMEOUT_USEC={int((120.0 + READY_TIMEOUT_S) * 1e6)}"]

@@ -26,8 +26,9 @@ def test_ready_status_watchdog_stopping_to_a_path_socket(tmp_path):
         assert server.recv(4096) == b"READY=1\nSTATUS=ports streaming 2/2"
         assert n.watchdog() and server.recv(4096) == b"WATCHDOG=1"
         assert n.status("x") and server.recv(4096) == b"STATUS=x"
+        assert n.extend_timeout(90.5) and server.recv(4096) == b"EXTEND_TIMEOUT_USEC=90500000"
         assert n.stopping() and server.recv(4096) == b"STOPPING=1"
-        assert n.sent == 4
+        assert n.sent == 5
         n.close()
 
 

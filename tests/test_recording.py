@@ -132,6 +132,14 @@ def test_replay_of_a_recorded_session_gives_the_live_poses(tmp_path):
         capture_output=True, text=True, timeout=120,
     )  # fmt: skip
     assert at.returncode == 1 and "'before': no pose" in at.stderr, at.stderr
+    assert "outside the session's poses of worker1/head" in at.stderr  # the whole session's
+    gap = subprocess.run(  # an instant between two poses further apart than --max-gap-ms
+        [sys.executable, "-m", "hybridd", "replay", str(capture), "--at", str(images),
+         "--max-gap-ms", "0.001", "--out", str(tmp_path / "gap_poses.jsonl")],
+        capture_output=True, text=True, timeout=120,
+    )  # fmt: skip
+    assert gap.returncode == 1 and "'between': no pose (t_ns" in gap.stderr, gap.stderr
+    assert "tracking gap" in gap.stderr.split("'between'")[1].splitlines()[0], gap.stderr
     got = read_poses(tmp_path / "image_poses.jsonl")
     assert set(got) == {"on_a_pose", "between"}
     on = got["on_a_pose"]

@@ -323,7 +323,8 @@ def _from_config(args: argparse.Namespace) -> str | None:
     objects = {o.name: o for o in cfg.object}
     name = args.object or (next(iter(objects)) if len(objects) == 1 else None)
     if name not in objects:
-        return f"{args.config}: give --object, one of {', '.join(objects)}"
+        which = f"no object {args.object!r}" if args.object else "several objects"
+        return f"{args.config}: {which}: give --object, one of {', '.join(objects)}"
     obj = objects[name]
     lasers = {la.name: la for la in cfg.laser}
     laser = lasers[(obj.lasers or list(lasers))[0]]
@@ -346,7 +347,8 @@ def run(args: argparse.Namespace) -> int:
             return 2
     if not (args.laser and args.magnetic):
         print(
-            "hybridd calibrate: give --stations FILE, or --laser PORT and --magnetic PORT",
+            "hybridd calibrate: give --stations FILE, --config FILE, or --laser PORT and "
+            "--magnetic PORT",
             file=sys.stderr,
         )
         return 2

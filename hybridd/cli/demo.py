@@ -51,7 +51,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         description=__doc__,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    add_scenario_arguments(p)
+    add_scenario_arguments(p, "stop after this many seconds (default: until Ctrl-C)")
     p.set_defaults(seconds=None)
     p.add_argument(
         "--plain",

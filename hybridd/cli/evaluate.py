@@ -160,22 +160,24 @@ def run(args: argparse.Namespace) -> int:
     stream = sys.stderr if args.json == "-" else sys.stdout
     console = Console(file=stream, width=None if stream.isatty() else 160)
     _print(console, args, truth, alignment, errors, stats, unmatched)
-    if args.json is not None:
-        doc = _json_doc(args, alignment, errors, stats, unmatched)
-        text = json.dumps(doc, indent=1)
-        if args.json == "-":
-            print(text)
-        else:
-            Path(args.json).write_text(text + "\n")
-    if args.errors is not None:
-        _write_errors(args.errors, errors)
-    if args.plot is not None:
-        from hybridd.evaluation.plot import plot_errors  # matplotlib, only when asked
-
-        try:
+    try:
+        if args.json is not None:
+            doc = _json_doc(args, alignment, errors, stats, unmatched)
+            text = json.dumps(doc, indent=1)
+            if args.json == "-":
+                print(text)
+            else:
+                Path(args.json).write_text(text + "\n")
+        if args.errors is not None:
+            _write_errors(args.errors, errors)
+        if args.plot is not None:
+            try:
+                from hybridd.evaluation.plot import plot_errors  # matplotlib, when asked
+            except ImportError:
+                return _refuse("--plot needs matplotlib: pip install 'hybridd[plot]'")
             plot_errors(errors, args.plot)
-        except ImportError:
-            return _refuse("--plot needs matplotlib: pip install 'hybridd[plot]'")
+    except OSError as exc:
+        return _refuse(f"cannot write {exc.filename}: {exc.strerror or exc}")
     return 0
 
 

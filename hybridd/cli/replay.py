@@ -118,10 +118,15 @@ class _AtInstants:
         self.max_gap_ns = max_gap_ns
         self._t_ns = sorted(t for _, t in instants)
         self.history = PoseHistory(UNBOUNDED_NS)  # bounded by the instants, not by time
+        self.first_ns: int | None = None  # the session's first and last pose of the fixture
+        self.last_ns: int | None = None
 
     def add(self, p: PoseEstimate) -> None:
         if (p.object, p.component) != self.key:
             return
+        t = p.t_ns
+        self.first_ns = t if self.first_ns is None else min(self.first_ns, t)
+        self.last_ns = t if self.last_ns is None else max(self.last_ns, t)
         k = bisect.bisect_left(self._t_ns, p.t_ns - self.max_gap_ns)
         if k < len(self._t_ns) and self._t_ns[k] <= p.t_ns + self.max_gap_ns:
             self.history.add(p)
@@ -133,11 +138,26 @@ class _AtInstants:
             try:
                 pose = self.history.at(t_ns, self.max_gap_ns)
             except OutsideHistoryError as exc:
-                print(f"{PROG}: image {image!r}: no pose ({exc})", file=sys.stderr)
+                print(f"{PROG}: image {image!r}: no pose ({self._why(t_ns, exc)})",
+                      file=sys.stderr)  # fmt: skip
                 missing += 1
                 continue
             out.write(json.dumps(pose_line(image, pose), separators=(",", ":")) + "\n")
         return missing
+
+    def _why(self, t_ns: int, exc: OutsideHistoryError) -> str:
+        """Why an instant has no pose, against the whole session (the history keeps only the
+        poses near the instants, so its own span says little)."""
+        obj, comp = self.key
+        if self.first_ns is None or self.last_ns is None:
+            return f"the capture has no pose of {obj}/{comp}"
+        if not self.first_ns <= t_ns <= self.last_ns:
+            return (f"t_ns {t_ns} is outside the session's poses of {obj}/{comp} "
+                    f"({self.first_ns}..{self.last_ns})")  # fmt: skip
+        if "gap" in str(exc):
+            return str(exc)
+        return (f"t_ns {t_ns} is in a tracking gap: no pose of {obj}/{comp} within "
+                f"{self.max_gap_ns / 1e6:g} ms of it")  # fmt: skip
 
 
 def run(args: argparse.Namespace) -> int:
@@ -179,7 +199,10 @@ def run(args: argparse.Namespace) -> int:
         mode = args.mode or cfg.estimator.mode
         mode = "hybridd" if mode == "hybrid" else mode
         sink = Tracker(specs.lasers, specs.objects, lambda n, c: make_estimator(mode, n, c))
-    out = sys.stdout if args.out == "-" else open(args.out, "w")  # noqa: SIM115
+    try:
+        out = sys.stdout if args.out == "-" else open(args.out, "w")  # noqa: SIM115
+    except OSError as exc:
+        return _refuse(f"--out {args.out}: {exc.strerror or exc}")
 
     def write(p: PoseEstimate) -> None:
         out.write(json.dumps(pose_json(p), separators=(",", ":")) + "\n")

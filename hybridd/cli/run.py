@@ -76,14 +76,17 @@ async def _main(loaded: Loaded, record: Path | None = None) -> tuple[int, bool]:
         cfg = loaded.config
         names = [o.calibration for o in cfg.object if o.calibration is not None]
         names += [c.calibration for o in cfg.object for c in o.camera]
-        daemon.record_to(
-            CaptureWriter(
+        try:
+            writer = CaptureWriter(
                 record,
                 loaded.path.read_text(),
                 loaded.base_dir,
                 referenced_files(names, loaded.base_dir),
             )
-        )
+        except OSError as exc:  # before any port is opened
+            print(f"hybridd run: --record {record}: {exc.strerror or exc}", file=sys.stderr)
+            return 2, True
+        daemon.record_to(writer)
     try:
         rc = await daemon.run(stop)
     except BaseExceptionGroup as eg:

@@ -18,8 +18,10 @@ import signal
 import sys
 import tempfile
 from pathlib import Path
+from typing import get_args
 
 from hybridd.cli._loop import run as run_loop
+from hybridd.config.model import Baud
 from hybridd.emulator.line import LineNoise
 from hybridd.emulator.shopfloor import ShopFloor, ShopFloorOptions
 
@@ -51,13 +53,36 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=run)
 
 
-def add_scenario_arguments(p: argparse.ArgumentParser) -> None:
+def _positive_seconds(text: str) -> float:
+    value = float(text)
+    if not (value > 0 and value != float("inf")):
+        raise argparse.ArgumentTypeError(f"must be a positive number of seconds, not {text}")
+    return value
+
+
+def _receivers(text: str) -> int:
+    value = int(text)
+    if not 1 <= value <= 30:
+        raise argparse.ArgumentTypeError(f"must be between 1 and 30, not {value}")
+    return value
+
+
+def _probability(text: str) -> float:
+    value = float(text)
+    if not 0.0 <= value <= 1.0:
+        raise argparse.ArgumentTypeError(f"a probability is between 0 and 1, not {text}")
+    return value
+
+
+def add_scenario_arguments(
+    p: argparse.ArgumentParser, seconds_help: str = "scenario length (default 120)"
+) -> None:
     p.add_argument("--scenario", choices=["default", "calibration"], default="default")
-    p.add_argument("--seconds", type=float, default=120.0, help="scenario length (default 120)")
+    p.add_argument("--seconds", type=_positive_seconds, default=120.0, help=seconds_help)
     p.add_argument("--seed", type=int, default=1)
     p.add_argument(
         "--receivers",
-        type=int,
+        type=_receivers,
         default=3,
         help="magnetic receivers, reference receiver included (1-30, default 3)",
     )
@@ -69,11 +94,12 @@ def add_scenario_arguments(p: argparse.ArgumentParser) -> None:
         help="laser controllers along the floor: 1 sees it all; 2 split it, each its own "
         "stretch and T_world_beacon, ports laser and laser2 (default 1)",
     )
-    p.add_argument("--laser-baud", type=int, default=115200)
-    p.add_argument("--magnetic-baud", type=int, default=115200)
+    bauds = list(get_args(Baud))  # the line speeds the configuration accepts
+    p.add_argument("--laser-baud", type=int, choices=bauds, default=115200, metavar="BAUD")
+    p.add_argument("--magnetic-baud", type=int, choices=bauds, default=115200, metavar="BAUD")
     p.add_argument(
         "--line-noise",
-        type=float,
+        type=_probability,
         default=0.0,
         metavar="P",
         help="per-byte probability of each of: inserted garbage, dropped byte, bit flip",
@@ -81,8 +107,6 @@ def add_scenario_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def options_from_args(args: argparse.Namespace, directory: Path) -> ShopFloorOptions:
-    if not 1 <= args.receivers <= 30:
-        raise SystemExit("hybridd: --receivers must be between 1 and 30")
     p = args.line_noise
     return ShopFloorOptions(
         scenario=args.scenario,

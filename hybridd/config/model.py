@@ -167,8 +167,8 @@ class Object(Strict):
     X_fixture_refrx: Transform | None = Field(
         default=None, description="X inline instead of a calibration file (tests, bring-up)"
     )
-    fixture: Fixture
-    magnetic: Magnetic
+    fixture: Fixture = Field(description="[object.fixture]: the laser-tracked fixture")
+    magnetic: Magnetic = Field(description="[object.magnetic]: the object's magnetic tracker")
     component: list[Component] = Field(default_factory=list, description="[[object.component]]")
     camera: list[Camera] = Field(
         default_factory=list, description="[[object.camera]]: cameras mounted on the fixture"
@@ -180,11 +180,17 @@ class MagneticNoise(Strict):
 
     pos_sigma_mm: float = Field(default=0.5, gt=0, description="per axis at ref_range_m")
     rot_sigma_deg: float = Field(default=0.1, gt=0, description="per axis at ref_range_m")
-    ref_range_m: float = Field(default=0.5, gt=0)
-    pos_exponent: float = Field(default=4.0, ge=0, le=8)
-    rot_exponent: float = Field(default=3.0, ge=0, le=8)
-    pos_floor_mm: float = Field(default=0.2, ge=0)
-    rot_floor_deg: float = Field(default=0.03, ge=0)
+    ref_range_m: float = Field(default=0.5, gt=0, description="the range the sigmas are at, m")
+    pos_exponent: float = Field(
+        default=4.0, ge=0, le=8, description="position noise grows with (range/ref)^this"
+    )
+    rot_exponent: float = Field(
+        default=3.0, ge=0, le=8, description="orientation noise grows with (range/ref)^this"
+    )
+    pos_floor_mm: float = Field(
+        default=0.2, ge=0, description="position noise no range goes below (distortion, LSB)"
+    )
+    rot_floor_deg: float = Field(default=0.03, ge=0, description="the same for orientation")
 
 
 class Estimator(Strict):
@@ -200,18 +206,24 @@ class Estimator(Strict):
     max_bridge_s: float = Field(
         default=30.0, gt=0, description="an outage longer than this makes poses 'magnetic-only'"
     )
-    magnetic: MagneticNoise = Field(default_factory=MagneticNoise)
+    magnetic: MagneticNoise = Field(
+        default_factory=MagneticNoise, description="[estimator.magnetic]: reading noise vs range"
+    )
 
 
 class Tls(Strict):
     """Zenoh TLS (tls/... endpoints); paths to PEM files."""
 
-    root_ca_certificate: str | None = None
-    listen_certificate: str | None = None
-    listen_private_key: str | None = None
-    connect_certificate: str | None = None
-    connect_private_key: str | None = None
-    enable_mtls: bool = False
+    root_ca_certificate: str | None = Field(default=None, description="CA certificate, PEM")
+    listen_certificate: str | None = Field(
+        default=None, description="this peer's certificate for listen endpoints, PEM"
+    )
+    listen_private_key: str | None = Field(default=None, description="its private key, PEM")
+    connect_certificate: str | None = Field(
+        default=None, description="this peer's certificate for connect endpoints, PEM"
+    )
+    connect_private_key: str | None = Field(default=None, description="its private key, PEM")
+    enable_mtls: bool = Field(default=False, description="require the other side's certificate")
 
 
 class Zenoh(Strict):
@@ -233,7 +245,7 @@ class Zenoh(Strict):
         "link; unset: Zenoh's (2) or config_file's. 16 keeps express puts from waiting and "
         "dropping in bursts, but costs the batching of non-express puts",
     )
-    tls: Tls = Field(default_factory=Tls)
+    tls: Tls = Field(default_factory=Tls, description="[zenoh.tls]: for tls/... endpoints")
 
 
 class Ros2(Strict):
@@ -293,10 +305,10 @@ class Service(Strict):
 class HybriddConfig(Strict):
     """The whole file."""
 
-    site: Site
+    site: Site = Field(description="[site]")
     laser: list[Laser] = Field(min_length=1, description="[[laser]]: one per controller")
     object: list[Object] = Field(min_length=1, description="[[object]]: one per tracked object")
-    estimator: Estimator = Field(default_factory=Estimator)
-    zenoh: Zenoh = Field(default_factory=Zenoh)
-    output: Output = Field(default_factory=Output)
+    estimator: Estimator = Field(default_factory=Estimator, description="[estimator]")
+    zenoh: Zenoh = Field(default_factory=Zenoh, description="[zenoh]")
+    output: Output = Field(default_factory=Output, description="[output]")
     service: Service = Field(default_factory=Service, description="[service]")

@@ -54,6 +54,7 @@ from hybridd.transport.serial_port import SerialPort
 log = logging.getLogger("hybridd.daemon")
 
 CLOSE_TIMEOUT_S = 0.5
+KERNELS_TIMEOUT_S = 120.0  # the first compilation of the kernels, a slow machine included
 
 
 def _json(doc: dict) -> bytes:
@@ -248,7 +249,10 @@ class Daemon:
 
     async def run(self, stop: asyncio.Event) -> int:
         # compiled (or loaded from numba's cache) before any port opens: a cold start would
-        # otherwise stall the first records for seconds while the serial buffers overflow
+        # otherwise stall the first records for seconds while the serial buffers overflow;
+        # the first compilation takes 20-35 s, which with `ready_timeout_s` could outlast
+        # the unit's TimeoutStartSec: systemd is asked for the time it takes
+        self.notifier.extend_timeout(KERNELS_TIMEOUT_S + self.cfg.service.ready_timeout_s)
         self.notifier.status("loading the estimator's compiled kernels")
         log.info("estimator kernels ready in %.1f s", warm_up())
         self.notifier.status("opening the Zenoh session")

@@ -5,7 +5,8 @@ datagram socket in `$NOTIFY_SOCKET` (a path, or an abstract name when it
 starts with '@') and sends newline-separated `KEY=VALUE` assignments:
 `READY=1` once it serves, `STATUS=...` for `systemctl status`,
 `WATCHDOG=1` at least every `$WATCHDOG_USEC` when `WatchdogSec=` is set,
-`STOPPING=1` when it begins to shut down. Outside systemd (no
+`EXTEND_TIMEOUT_USEC=...` for a start-up that may outlast `TimeoutStartSec=`
+(the kernels' first compilation), `STOPPING=1` when it begins to shut down. Outside systemd (no
 `$NOTIFY_SOCKET`) every call is a no-op. A failure to send is logged once
 and never raised: the daemon's job is tracking, not reporting to systemd.
 """
@@ -67,6 +68,10 @@ class Notifier:
 
     def watchdog(self) -> bool:
         return self.notify(WATCHDOG=1)
+
+    def extend_timeout(self, seconds: float) -> bool:
+        """Ask systemd for `seconds` more, from now, before the start-up counts as failed."""
+        return self.notify(EXTEND_TIMEOUT_USEC=int(seconds * 1e6))
 
     def stopping(self) -> bool:
         return self.notify(STOPPING=1)

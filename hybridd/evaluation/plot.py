@@ -11,17 +11,16 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import matplotlib
 import numpy as np
 
 from hybridd.evaluation.against_truth import ComponentErrors
 
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # after the backend is chosen
+
 
 def plot_errors(errors: list[ComponentErrors], path: Path) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
     shown = [e for e in errors if len(e.t_ns)]
     t0 = min(int(e.t_ns[0]) for e in shown)
     fig, axes = plt.subplots(len(shown), 1, sharex=True, squeeze=False,
