@@ -103,12 +103,14 @@ def test_probe_of_a_missing_port_exits_1_with_the_reason(tmp_path):
 
 
 def test_demo_runs_the_shop_floor_and_stops_by_itself():
-    out = hybridd("demo", "--seconds", "3", "--plain", "--no-scouting", timeout=60)
+    out = hybridd("demo", "--seconds", "3", "--plain", "--no-scouting", "--beacon-pairs", "2",
+                  timeout=60)  # fmt: skip
     assert out.returncode == 0, out.stderr.decode()
     status = [json.loads(x) for x in out.stdout.decode().splitlines() if x.startswith("{")]
     assert status, out.stdout.decode()
     last = status[-1]
-    assert last["laser"]["state"] == "streaming" and last["laser"]["records"] > 50
+    for laser in ("laser", "laser2"):  # both beacon pairs' controllers
+        assert last[laser]["state"] == "streaming" and last[laser]["records"] > 50, laser
     assert last["magnetic"]["state"] == "streaming" and last["magnetic"]["records"] > 150
     # the daemon ran in the demo: every component published, with its error against the truth
     comps = last["components"]
@@ -118,5 +120,5 @@ def test_demo_runs_the_shop_floor_and_stops_by_itself():
 
 def test_simulate_refuses_too_many_receivers():
     out = hybridd("simulate", "--receivers", "31", "--seconds", "1")
-    assert out.returncode != 0
+    assert out.returncode == 2
     assert "receivers" in out.stderr.decode()

@@ -160,7 +160,7 @@ def _view(daemon, truth: Truth, t0_ns: int, config_path: Path) -> Group:
 def _plain(daemon, truth: Truth, t0_ns: int, port_names: dict[str, str]) -> str:
     status = daemon.status(sample_cpu=True)
     doc: dict[str, object] = {"t_s": round((time.monotonic_ns() - t0_ns) / 1e9, 3)}
-    for emulated, port in port_names.items():  # the emulator's names: "laser", "magnetic"
+    for emulated, port in port_names.items():  # the emulator's: "laser" ("laser2"), "magnetic"
         doc[emulated] = status["ports"][port]  # type: ignore[index]
     doc["components"] = {
         f"{o}/{c}": {
@@ -212,7 +212,8 @@ async def _main(args: argparse.Namespace) -> int:
         for cam in daemon.plan.cameras:
             parts[(cam.object, cam.name)] = ("fixture", cam.mount.T_parent_child)
         truth = Truth(floor, parts)
-        port_names = {"laser": "laser", "magnetic": "worker1/magnetic"}
+        # the emulator's port names -> the daemon's: its lasers by name, the worker's tracker
+        port_names = {n: ("worker1/magnetic" if n == "magnetic" else n) for n in floor.ports}
         task = asyncio.create_task(daemon.run(stop))
         deadline = None if seconds is None else time.monotonic() + seconds
 
