@@ -1,4 +1,5 @@
-"""Two beacon pairs along the floor: the worker walks out of one's reach into the other's."""
+"""Two beacon pairs along the floor: the worker walks out of one's reach into the other's,
+or through a gap between them."""
 
 from __future__ import annotations
 
@@ -13,7 +14,7 @@ from hybridd.config.model import HybriddConfig
 from hybridd.config.specs import plan
 from hybridd.emulator.beacons import OVERLAP_M, SPLIT_X_M, BeaconView, beacon_pairs
 from hybridd.emulator.scenario import Scenario, default_site
-from hybridd.evaluation.metrics import errors_against_truth
+from hybridd.evaluation.metrics import errors_against_truth, in_band, nees
 from hybridd.evaluation.replay import (
     emulated_session,
     estimator_config_for_truth,
@@ -21,6 +22,7 @@ from hybridd.evaluation.replay import (
     tracker_for_truth,
 )
 from hybridd.evaluation.truth import scenario_for
+from hybridd.fusion.object_filter import ObjectFilter, ProcessNoise
 
 LO_X, HI_X = SPLIT_X_M - OVERLAP_M / 2, SPLIT_X_M + OVERLAP_M / 2
 
@@ -101,3 +103,65 @@ def test_without_the_second_pair_its_stretch_is_an_outage(session):
     assert (source != "laser").mean() > 0.95
     assert np.sqrt(np.mean(err_mm**2)) > 100.0  # walking away unseen: metres off in the end
     assert (~ok).mean() > 0.95  # ... and flagged as beyond the limit
+
+
+# ------------------------------------------------------------ a gap between the two pairs
+
+
+@pytest.fixture(scope="module")
+def gap_session():
+    # the pairs 6 m apart: the worker walks through the gap, unseen, on the upper straight
+    # 63.3-68.3 s into the scenario (seed 1), heading -x at 1.1-1.2 m/s, without stopping
+    return emulated_session(seconds=70.0, seed=1, beacon_pairs=2, beacon_overlap_m=-6.0)
+
+
+def test_a_worker_walking_through_a_gap_walks_on_with_an_honest_covariance(gap_session):
+    header = gap_session.header
+    cfg = estimator_config_for_truth(header)
+    poses = replay(gap_session, tracker_for_truth(header, cfg))
+    scenario = scenario_for(header)
+    head = errors_against_truth(poses, scenario, header, cfg)["head"]
+    by_t = sorted((p for p in poses if p.component == "head"), key=lambda p: p.t_ns)
+    bridged_s = np.array([p.bridged_ms for p in by_t]) / 1e3
+    ok = np.array([p.accuracy_ok for p in by_t])
+    crossing = (head.t_s > 63.0) & (head.t_s < 68.5) & (bridged_s > 0.05)
+    assert 4.5 < bridged_s[crossing].max() < 5.5  # the gap's 5 s
+    at_2s = crossing & (np.abs(bridged_s - 2.0) < 0.05)
+    err_2s = float(np.mean(head.pos_mm[at_2s]))
+    # coming to rest as after a stop-and-bend, the head was 2.0 m behind by then
+    assert err_2s < 700.0, err_2s
+    # the covariance grows with the distance walked: NEES mostly in band (was 3 %)
+    assert in_band(nees(head.where(crossing))) > 0.5
+    assert not ok[crossing].any()  # and flagged throughout
+    # back in sight: laser-tracked again at once
+    after = (head.t_s > 69.0) & (head.phase == "visible")
+    assert after.sum() > 30 and np.sqrt(np.mean(head.pos_mm[after] ** 2)) < 3.0
+
+
+def test_an_outage_walks_on_only_if_it_began_walking():
+    f = ObjectFilter(np.eye(4), ProcessNoise())
+    f.init_fixture(0, np.eye(3), np.zeros(3), np.eye(6) * 1e-8)
+    f.init_transmitter(np.eye(3), np.array([0.3, 0.0, 0.0]), 1e-3, 1e-3)
+    for speed, walk in ((0.0, 0.0), (0.5, 0.25), (1.2, 1.0)):
+        g = ObjectFilter(np.eye(4), ProcessNoise())
+        g.restore(f.snapshot())
+        g.x[36:39] = (speed, 0.0, 0.05)  # the transmitter's velocity, world
+        g.freeze_motion = True  # the outage begins
+        g.predict(1_000_000_000)  # 1 s into it
+        assert g.walk == pytest.approx(walk)
+        v_decay = np.exp(-1.0 / ProcessNoise().tx_v_tau_walking_s)
+        if walk == 1.0:
+            assert g.x[36] == pytest.approx(speed * v_decay, rel=1e-9)  # walks on, level
+            assert g.x[38] == 0.0
+            var = (ProcessNoise().tx_walk_speed_sigma * speed * 1.0) ** 2
+            C = g.drift_cov(g.x[33:36].copy())
+            assert C[3, 3] == pytest.approx(g.drift_pos_var + var) and C[5, 5] < 1e-3
+        if walk == 0.0:
+            assert g.x[36] == 0.0 and g.walk_pos_var == 0.0  # at rest, as after a stop
+        snap = g.snapshot()  # the walk is part of the state a late observation rewinds to
+        h = ObjectFilter(np.eye(4), ProcessNoise())
+        h.restore(snap)
+        assert (h.walk, h.walk_speed_m_s, h.outage_s, h.walk_pos_var) == (
+            g.walk, g.walk_speed_m_s, g.outage_s, g.walk_pos_var)  # fmt: skip
+        g.end_outage()
+        assert (g.walk, g.walk_pos_var, g.outage_s) == (0.0, 0.0, 0.0)

@@ -36,13 +36,15 @@ class BeaconPair:
     x_range_m: tuple[float, float]  # the stretch of floor (world x) its beams reach
 
 
-def beacon_pairs(site: Site, n: int) -> list[BeaconPair]:
-    """The emulated floor's beacon pairs: one (the site's, everywhere) or two."""
+def beacon_pairs(site: Site, n: int, overlap_m: float = OVERLAP_M) -> list[BeaconPair]:
+    """The emulated floor's beacon pairs: one (the site's, everywhere) or two, whose
+    stretches overlap by `overlap_m` (negative: a gap neither sees, which a worker walks
+    through unseen)."""
     if n == 1:
         return [BeaconPair("laser", site.T_world_beacon, (-math.inf, math.inf))]
     if n == 2:
         far = T_from_rotvec([80.0, 0.0, 3.0], [0.0, 0.0, np.radians(195.0)])
-        half = OVERLAP_M / 2
+        half = overlap_m / 2
         return [
             BeaconPair("laser", site.T_world_beacon, (-math.inf, SPLIT_X_M + half)),
             BeaconPair("laser2", far, (SPLIT_X_M - half, math.inf)),

@@ -23,7 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
-from hybridd.emulator.beacons import BeaconView, beacon_pairs
+from hybridd.emulator.beacons import OVERLAP_M, BeaconView, beacon_pairs
 from hybridd.emulator.device import Output
 from hybridd.emulator.laser import EmulatedLaserController
 from hybridd.emulator.line import LineNoise
@@ -42,6 +42,7 @@ class ShopFloorOptions:
     seed: int = 1
     receivers: int = 3
     beacon_pairs: int = 1  # laser controllers along the floor (`hybridd.emulator.beacons`)
+    beacon_overlap_m: float = OVERLAP_M  # ... the stretch two of them both see (< 0: a gap)
     laser_baud: int = 115200
     magnetic_baud: int = 115200
     line_noise: LineNoise = field(default_factory=LineNoise)
@@ -59,7 +60,7 @@ def build_devices(
     scenario = Scenario(
         opts.scenario, seconds=opts.seconds, seed=opts.seed, receivers=opts.receivers
     )
-    pairs = beacon_pairs(scenario.site, opts.beacon_pairs)
+    pairs = beacon_pairs(scenario.site, opts.beacon_pairs, opts.beacon_overlap_m)
     # one stream per device: the first laser's and the magnetic tracker's as with one pair
     seeds = np.random.SeedSequence(opts.seed).spawn(1 + len(pairs))
     devices: dict[str, Device] = {}
@@ -130,7 +131,7 @@ def header_event(
                 "T_world_beacon": matrix(p.T_world_beacon),
                 "x_range_m": [x if math.isfinite(x) else None for x in p.x_range_m],
             }
-            for p in beacon_pairs(site, opts.beacon_pairs)
+            for p in beacon_pairs(site, opts.beacon_pairs, opts.beacon_overlap_m)
         ],
         "outages": [[o.start_s, o.end_s] for o in scenario.outages],
         "partials": [[p.start_s, p.end_s, list(p.hidden), p.status] for p in scenario.partials],

@@ -19,6 +19,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from hybridd.drivers import DriverOptions, make_driver
+from hybridd.emulator.beacons import OVERLAP_M
 from hybridd.emulator.offline import Capture, capture
 from hybridd.emulator.shopfloor import ShopFloorOptions
 from hybridd.fusion.estimator import EstimatorConfig
@@ -50,15 +51,17 @@ def emulated_session(
     laser_baud: int = 115200,
     magnetic_baud: int = 115200,
     beacon_pairs: int = 1,
+    beacon_overlap_m: float = OVERLAP_M,
 ) -> Session:
     """`beacon_pairs` 2: the floor split between two laser controllers (ports `laser` and
-    `laser2`, `hybridd.emulator.beacons`)."""
+    `laser2`, `hybridd.emulator.beacons`), their stretches `beacon_overlap_m` apart."""
     opts = ShopFloorOptions(
         scenario=scenario,
         seconds=seconds,
         seed=seed,  # type: ignore[arg-type]
         receivers=receivers,
         beacon_pairs=beacon_pairs,
+        beacon_overlap_m=beacon_overlap_m,
         laser_baud=laser_baud,
         magnetic_baud=magnetic_baud,
     )

@@ -37,7 +37,8 @@ Q_F_ACC, Q_F_ANG, Q_F_ACC_OUT, Q_F_ANG_OUT = 0, 1, 2, 3
 Q_T_ACC_MOV, Q_T_ANG_MOV, Q_T_ACC_STILL, Q_T_ANG_STILL = 4, 5, 6, 7
 Q_T_SPEED, Q_F_W_TAU, Q_T_W_TAU, Q_T_V_TAU_OUT = 8, 9, 10, 11
 Q_F_JERK, Q_F_ANGJERK, Q_F_ACC_TAU, Q_F_ACC_TAU_OUT = 12, 13, 14, 15
-N_PARAMS = 16
+Q_T_V_TAU_WALK = 16
+N_PARAMS = 17
 
 _jit = njit(cache=True, nogil=True)
 
@@ -248,9 +249,12 @@ def _sandwich(F: np.ndarray, P: np.ndarray, Q: np.ndarray, k: int) -> np.ndarray
 
 @_jit
 def object_predict(
-    P, fR, fp, fv, fw, facc, falpha, has_tx, tR, tp, tv, tw, dt, q, freeze, tx_moving
+    P, fR, fp, fv, fw, facc, falpha, has_tx, tR, tp, tv, tw, dt, q, freeze, tx_moving, walk
 ) -> float:
-    """Carry the fixture (+ transmitter) and P forward by dt > 0; return the new tx_moving."""
+    """Carry the fixture (+ transmitter) and P forward by dt > 0; return the new tx_moving.
+
+    `walk` (0..1, outages only): how far the outage began with the worker walking on, whose
+    transmitter then keeps its velocity for `Q_T_V_TAU_WALK` rather than coming to rest."""
     decay_f = math.exp(-dt / q[Q_F_W_TAU])
     tau_a, qa_f, qw_f = _fixture_rates(q, freeze)
     decay_a = math.exp(-dt / tau_a)
@@ -280,8 +284,8 @@ def object_predict(
         m = tx_moving
         decay_t = math.exp(-dt / q[Q_T_W_TAU])
         v_decay = 1.0
-        if freeze:  # coming to rest, at once if it was already still
-            tau_v = q[Q_T_V_TAU_OUT] * m
+        if freeze:  # coming to rest, at once if it was already still, slowly if walking on
+            tau_v = (1.0 - walk) * q[Q_T_V_TAU_OUT] * m + walk * q[Q_T_V_TAU_WALK]
             v_decay = math.exp(-dt / tau_v) if tau_v > 0.0 else 0.0
         step_t = exp3(tw[0] * dt, tw[1] * dt, tw[2] * dt)
         tR[:, :] = mul3(step_t, tR)
@@ -702,11 +706,11 @@ def _object_views(x):
 
 
 @_jit
-def predict_x(P, x, has_tx, dt, q, freeze, tx_moving) -> float:
+def predict_x(P, x, has_tx, dt, q, freeze, tx_moving, walk) -> float:
     """`object_predict` on a state vector."""
     fR, fp, fv, fw, facc, falpha, tR, tp, tv, tw = _object_views(x)
     return object_predict(
-        P, fR, fp, fv, fw, facc, falpha, has_tx, tR, tp, tv, tw, dt, q, freeze, tx_moving
+        P, fR, fp, fv, fw, facc, falpha, has_tx, tR, tp, tv, tw, dt, q, freeze, tx_moving, walk
     )
 
 
@@ -874,6 +878,7 @@ def process_params(noise) -> np.ndarray:
     q[Q_T_SPEED] = noise.tx_moving_speed_m_s
     q[Q_F_W_TAU], q[Q_T_W_TAU] = noise.fixture_w_tau_s, noise.tx_w_tau_s
     q[Q_T_V_TAU_OUT] = noise.tx_v_tau_outage_s
+    q[Q_T_V_TAU_WALK] = noise.tx_v_tau_walking_s
     q[Q_F_JERK], q[Q_F_ANGJERK] = noise.fixture_jerk, noise.fixture_angjerk
     q[Q_F_ACC_TAU], q[Q_F_ACC_TAU_OUT] = noise.fixture_acc_tau_s, noise.fixture_acc_tau_outage_s
     return q

@@ -100,6 +100,16 @@ class ProcessNoise:
     tx_drift_pos_m: float = 0.005  # per axis
     tx_drift_rot_rad: float = math.radians(1.3)  # per axis
     tx_drift_tau_s: float = 2.0
+    # An outage that begins while the worker walks (the laser's beams left behind, a gap
+    # between two beacon pairs, a shelf passed) is no stop-and-bend: the worker walks on.
+    # Above `tx_walking_speed_m_s` (fully at twice it) the transmitter keeps its velocity
+    # for `tx_v_tau_walking_s` instead of coming to rest, and the published covariance
+    # grows with the distance so walked (`tx_walk_speed_sigma` of it per horizontal axis):
+    # where the walk goes nothing in an outage can see, and an avatar that stops dead
+    # then jumps metres at the next fix is what this spares
+    tx_walking_speed_m_s: float = 0.4
+    tx_v_tau_walking_s: float = 8.0
+    tx_walk_speed_sigma: float = 0.5
 
 
 @dataclass(slots=True)
@@ -133,6 +143,12 @@ class ObjectFilter:
         self.version = 0  # bumped whenever P changes (outputs cache what they derive from it)
         self.drift_rot_var = 0.0  # unobservable transmitter drift in an outage, per axis
         self.drift_pos_var = 0.0
+        # an outage begun walking (`ProcessNoise.tx_walking_speed_m_s`): how far (0..1), at
+        # what speed, for how long so far, and the walk's position variance per horizontal axis
+        self.walk = 0.0
+        self.walk_speed_m_s = 0.0
+        self.outage_s = 0.0
+        self.walk_pos_var = 0.0
 
     # ------------------------------------------------------------ state
 
@@ -191,11 +207,13 @@ class ObjectFilter:
             self.freeze_motion,
             self.drift_rot_var,
             self.drift_pos_var,
+            (self.walk, self.walk_speed_m_s, self.outage_s, self.walk_pos_var),
         )
 
     def restore(self, snap: tuple) -> None:
         x, P, self._has_fixture, self._has_tx, self.t_ns, self.tx_moving = snap[:6]
-        self.freeze_motion, self.drift_rot_var, self.drift_pos_var = snap[6:]
+        self.freeze_motion, self.drift_rot_var, self.drift_pos_var, walk = snap[6:]
+        self.walk, self.walk_speed_m_s, self.outage_s, self.walk_pos_var = walk
         self.x[:] = x
         self.P = P.copy()
         self.version += 1
@@ -250,13 +268,29 @@ class ObjectFilter:
         if dt <= 0 or not self._has_fixture:
             self.t_ns = max(self.t_ns, t_ns)
             return
+        if self._has_tx and self.freeze_motion and self.drift_rot_var == 0.0:
+            self._outage_begins()
         self.tx_moving = kernels.predict_x(
-            self.P, self.x, self._has_tx, dt, self._q, self.freeze_motion, self.tx_moving
-        )
+            self.P, self.x, self._has_tx, dt, self._q, self.freeze_motion, self.tx_moving,
+            self.walk,
+        )  # fmt: skip
         self.version += 1
         if self._has_tx and self.freeze_motion:
             self._bounded_drift(dt)
         self.t_ns = t_ns
+
+    def _outage_begins(self) -> None:
+        """Is the worker walking on into this outage (`ProcessNoise.tx_walking_speed_m_s`)?
+        If so, the transmitter walks on, level. (Its velocity smoothed over the sway's
+        swings was tried: it lags a worker who has just set off, and walked on too slowly.)"""
+        vx, vy = float(self.x[36]), float(self.x[37])  # the transmitter's, world xy
+        speed = math.hypot(vx, vy)
+        lo = self.noise.tx_walking_speed_m_s
+        self.walk = min(1.0, max(0.0, (speed - lo) / lo))
+        self.walk_speed_m_s = speed
+        self.outage_s = 0.0
+        if self.walk > 0.0:
+            self.x[36:39] = (vx, vy, 0.0)
 
     def _bounded_drift(self, dt: float) -> None:
         """Grow the transmitter's unobservable drift variance towards its bound (outage only).
@@ -272,6 +306,10 @@ class ObjectFilter:
         k = min(1.0, 2.0 * dt / n.tx_drift_tau_s)
         self.drift_rot_var += k * (n.tx_drift_rot_rad**2 - self.drift_rot_var)
         self.drift_pos_var += k * (n.tx_drift_pos_m**2 - self.drift_pos_var)
+        self.outage_s += dt
+        if self.walk > 0.0:
+            walked_m = self.walk * self.walk_speed_m_s * self.outage_s
+            self.walk_pos_var = (n.tx_walk_speed_sigma * walked_m) ** 2
 
     def end_outage(self) -> None:
         """The laser sees the fixture again: the drift is measured, not guessed, from now on.
@@ -288,6 +326,7 @@ class ObjectFilter:
             self.version += 1
         self.drift_rot_var = 0.0
         self.drift_pos_var = 0.0
+        self.walk = self.walk_speed_m_s = self.outage_s = self.walk_pos_var = 0.0
 
     def drift_cov(self, p_world: np.ndarray) -> np.ndarray | None:
         """The drift's covariance at a point riding on the transmitter (6x6), or None."""
@@ -300,6 +339,8 @@ class ObjectFilter:
         C[:3, 3:] = C[:3, :3] @ L  # cov(dtheta, -L dtheta)^T pattern: rot x (lever)
         C[3:, :3] = C[:3, 3:].T
         C[3:, 3:] = self.drift_rot_var * (L @ L.T) + np.eye(3) * self.drift_pos_var
+        C[3, 3] += self.walk_pos_var  # the walk on, horizontal
+        C[4, 4] += self.walk_pos_var
         return C
 
     # ------------------------------------------------------------ updates
