@@ -166,8 +166,8 @@ def test_errors_and_nees_are_those_put_in(tmp_path, scenario):
     e = errors_of(poses.tracks[("w", "head")], truth.tracks["fixture"], Alignment(), 50_000_000)
     assert e.without_truth == 0
     # the payload's float32-free JSON and the interpolation: within 1e-5 mm / 1e-6 rad
-    np.testing.assert_allclose(e.err_pos_m, e_pos, atol=1e-5)
-    np.testing.assert_allclose(e.err_rot_rad, e_rot, atol=1e-6)
+    np.testing.assert_allclose(e.series.err_pos_m, e_pos, atol=1e-5)
+    np.testing.assert_allclose(e.series.err_rot_rad, e_rot, atol=1e-6)
     expected_nees = np.sum(e_rot**2, axis=1) / 0.002**2 + np.sum(e_pos**2, axis=1) / 0.001**2
     np.testing.assert_allclose(e.nees(), expected_nees, rtol=0.02)
     (s,) = [g for g in summarise(e, AccuracyLimit()) if g.group == "all"]
@@ -263,8 +263,20 @@ def test_capture_and_replay_pose_lines_are_read(tmp_path, scenario):
 def test_a_bad_poses_file_is_named(tmp_path, text, message):
     path = tmp_path / "poses.jsonl"
     path.write_text(text)
-    with pytest.raises(PoseFileError, match=message):
+    with pytest.raises(PoseFileError, match=message) as exc:
         read_poses_file(path)
+    assert str(path) in str(exc.value)
+
+
+def test_a_pose_with_a_null_number_is_left_out_and_counted(tmp_path, scenario):
+    (p,) = estimates(scenario, "head", "fixture", np.array([1.0]), np.zeros((1, 3)),
+                     np.zeros((1, 3)), np.eye(6) * 1e-6)  # fmt: skip
+    good = pose_json(p)
+    bad = dict(good, t_ns=good["t_ns"] + 1, p_m=[None, 0.0, 0.0])  # how JSON writes a NaN
+    path = tmp_path / "poses.jsonl"
+    path.write_text(json.dumps(good) + "\n" + json.dumps(bad) + "\n")
+    poses = read_poses_file(path)
+    assert poses.not_finite == 1 and len(poses.tracks[("w", "head")].t_ns) == 1
 
 
 # ------------------------------------------------------------ the command
@@ -285,8 +297,12 @@ def test_evaluate_command(tmp_path, scenario):
     cov = np.diag([1e-6] * 3 + [0.0005**2] * 3)
     poses = estimates(scenario, "head", "fixture", t_s, rng.normal(0, 1e-3, (len(t_s), 3)),
                       rng.normal(0, 5e-4, (len(t_s), 3)), cov)  # fmt: skip
-    poses += estimates(scenario, "left_hand", "rx2", t_s, np.zeros((len(t_s), 3)),
-                       np.full((len(t_s), 3), 0.004), cov * 100, "bridged", 1500.0)  # fmt: skip
+    # a hand 4 mm off per axis and, for 3 s, 30 mm: `laser` as its fixture is, but not what
+    # the time offset is fitted on
+    hand_err = np.full((len(t_s), 3), 0.004)
+    hand_err[(t_s > 4.0) & (t_s < 7.0)] = 0.030
+    poses += estimates(scenario, "left_hand", "rx2", t_s, np.zeros((len(t_s), 3)), hand_err,
+                       cov * 100, "laser")  # fmt: skip
     poses += estimates(scenario, "tool", "rx2", t_s[:3], np.zeros((3, 3)), np.zeros((3, 3)), cov)
     write_echo(tmp_path / "poses.jsonl", poses)
     out = _evaluate(tmp_path / "poses.jsonl", "--truth", tmp_path / "truth.jsonl",
@@ -298,9 +314,10 @@ def test_evaluate_command(tmp_path, scenario):
     assert doc["bodies"] == {"w/head": "fixture", "w/left_hand": "rx2"}  # by the header
     assert doc["unmatched"] == ["w/tool"] and "w/tool: no truth body" in out.stderr
     groups = {(g["component"], g["group"]): g for g in doc["groups"]}
-    assert groups[("left_hand", "bridged 1-2 s")]["pos_rms_mm"] == pytest.approx(
-        4e3 * math.sqrt(3) / 1e3, rel=0.02
-    )  # 4 mm per axis, as put in (the head's fitted offset applies to every body)
+    hand = np.linalg.norm(hand_err, axis=1) * 1e3
+    assert groups[("left_hand", "laser")]["pos_rms_mm"] == pytest.approx(
+        np.sqrt(np.mean(hand**2)), rel=0.02
+    )  # as put in (the head's fitted offset applies to every body)
     assert groups[("head", "laser")]["pos_rms_mm"] < 1.0
     assert "w/head" in out.stderr and "NEES ok" in out.stderr  # the table, beside the JSON
     assert len((tmp_path / "errors.jsonl").read_text().splitlines()) == 2 * len(t_s)
@@ -309,7 +326,21 @@ def test_evaluate_command(tmp_path, scenario):
     out = _evaluate(tmp_path / "poses.jsonl", "--truth", tmp_path / "truth.jsonl",
                     "--time-offset-ms", "-4", "--body", "tool=rx2", "--json", "-")  # fmt: skip
     assert out.returncode == 0, out.stderr
-    assert json.loads(out.stdout)["bodies"]["w/tool"] == "rx2"
+    doc = json.loads(out.stdout)
+    assert doc["bodies"]["w/tool"] == "rx2"
+    head = next(g for g in doc["groups"] if g["component"] == "head" and g["group"] == "laser")
+    assert head["pos_rms_mm"] < 1.0  # the offset given, with its sign (at +4 ms: 10 mm)
+    # a reader gone from the pipe: the shell's SIGPIPE status, no traceback
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "hybridd", "evaluate", str(tmp_path / "poses.jsonl"), "--truth",
+         str(tmp_path / "truth.jsonl"), "--errors", "/dev/stdout"],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+    )  # fmt: skip
+    assert proc.stdout is not None and proc.stderr is not None
+    proc.stdout.readline()
+    proc.stdout.close()
+    assert proc.wait(120) == 141
+    assert b"Traceback" not in proc.stderr.read()
 
 
 def test_evaluate_refuses_what_it_cannot_use(tmp_path, scenario, capsys):

@@ -81,7 +81,7 @@ def test_the_emulated_config_has_a_laser_per_pair():
     pairs = beacon_pairs(default_site(), 2)
     for spec, pair in zip(p.lasers, pairs, strict=True):
         np.testing.assert_allclose(spec.T_world_beacon, pair.T_world_beacon, atol=1e-12)
-    assert p.objects[0].lasers in ((), ("laser", "laser2"))  # the worker: seen by both
+    assert p.objects[0].lasers == ()  # the worker: seen by every laser
 
 
 def test_the_head_is_tracked_by_the_laser_along_the_whole_floor(session):

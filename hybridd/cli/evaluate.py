@@ -20,8 +20,8 @@ the body of its name, else (the emulator's truth) `fixture` for the fixture
 component and `rx<address>` for a receiver. A reference system on its own
 clock: `--time-offset-ms` (its stamp of the instant hybridd stamps t is t
 plus this) or `--fit-time-offset`; in its own frame: `--fit-frame` (a
-rigid fit of hybridd's world onto it). Both are fitted on the poses the
-laser constrained and printed.
+rigid fit of hybridd's world onto it). Both are fitted on the fixture
+components' poses the laser constrained, and printed.
 
 Exit 0; 1 if no pose has truth; 2 for a file that cannot be read or a bad
 option.
@@ -37,10 +37,12 @@ from pathlib import Path
 
 import numpy as np
 from rich.console import Console
+from rich.markup import escape
 from rich.table import Table
 from scipy.spatial.transform import Rotation
 
 from hybridd.evaluation.against_truth import (
+    MAX_SEARCH_NS,
     Alignment,
     ComponentErrors,
     GroupStats,
@@ -49,6 +51,7 @@ from hybridd.evaluation.against_truth import (
     fit_alignment,
     summarise,
 )
+from hybridd.evaluation.metrics import NEES_BAND_6
 from hybridd.evaluation.poses_file import PoseFileError, PosesFile, read_poses_file
 from hybridd.evaluation.truth_file import (
     DEFAULT_MAX_GAP_NS,
@@ -56,7 +59,7 @@ from hybridd.evaluation.truth_file import (
     TruthFileError,
     read_truth_file,
 )
-from hybridd.fusion.estimator import AccuracyLimit
+from hybridd.fusion.estimator import HEAD, AccuracyLimit
 from hybridd.recording.capture import CaptureConfigError, plan_of
 
 PROG = "hybridd evaluate"
@@ -101,6 +104,14 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=run)
 
 
+class _Console(Console):
+    """rich's console, but a reader gone from the pipe (`| head`) is the CLI's to handle
+    (rich would exit 1, which here means "no pose has truth")."""
+
+    def on_broken_pipe(self) -> None:
+        raise BrokenPipeError
+
+
 def _refuse(message: str) -> int:
     print(f"{PROG}: {message}", file=sys.stderr)
     return 2
@@ -117,6 +128,10 @@ def run(args: argparse.Namespace) -> int:
         value = getattr(args, name)
         if value is not None and not (math.isfinite(value) and value > 0):
             return _refuse(f"--{name.replace('_', '-')} must be positive, not {value:g}")
+    if not (math.isfinite(args.time_offset_ms) and abs(args.time_offset_ms) < 1e9):
+        return _refuse(f"--time-offset-ms must be a finite number of ms, not {args.time_offset_ms}")
+    if args.search_ms * 1e6 > MAX_SEARCH_NS:
+        return _refuse(f"--search-ms: at most {MAX_SEARCH_NS / 1e6:g}, not {args.search_ms:g}")
     try:
         poses = read_poses_file(args.poses)
         truth = read_truth_file(args.truth)
@@ -126,6 +141,9 @@ def run(args: argparse.Namespace) -> int:
     except CaptureConfigError as exc:
         print("\n".join(exc.lines), file=sys.stderr)
         return 2
+    if poses.not_finite:
+        print(f"{PROG}: {poses.not_finite} poses of {args.poses} have a null (a NaN or an "
+              "infinity) among their numbers: left out", file=sys.stderr)  # fmt: skip
     bodies = bodies_for(poses, truth, overrides, fixtures, receivers)
     unknown = sorted(set(overrides.values()) - set(truth.tracks))
     if unknown:
@@ -138,9 +156,13 @@ def run(args: argparse.Namespace) -> int:
         return 1
     max_gap_ns = round(args.max_truth_gap_ms * 1e6)
     pairs = [(poses.tracks[k], truth.tracks[b]) for k, b in bodies.items()]
+    # the alignment is fitted on the fixtures: a hand's pose is `laser` whenever its fixture
+    # is seen, with its own error (tens of mm in a bent field), which would skew the fit
+    on_fixtures = [pair for pair, (obj, comp) in zip(pairs, bodies, strict=True)
+                   if comp == fixtures.get(obj, HEAD)] or pairs  # fmt: skip
     try:
         alignment = fit_alignment(
-            pairs, round(args.time_offset_ms * 1e6), None, args.fit_time_offset,
+            on_fixtures, round(args.time_offset_ms * 1e6), None, args.fit_time_offset,
             args.fit_frame, round(args.search_ms * 1e6), max_gap_ns,
         )  # fmt: skip
     except ValueError as exc:
@@ -158,8 +180,10 @@ def run(args: argparse.Namespace) -> int:
         return 1
     unmatched = [k for k in poses.tracks if k not in bodies]
     stream = sys.stderr if args.json == "-" else sys.stdout
-    console = Console(file=stream, width=None if stream.isatty() else 160)
-    _print(console, args, truth, alignment, errors, stats, unmatched)
+    console = _Console(file=stream, width=None if stream.isatty() else 160)
+    used = {(e.object, e.component): _limit(args, limits.get((e.object, e.component)))
+            for e in errors}  # fmt: skip
+    _print(console, args, truth, alignment, errors, stats, unmatched, used)
     try:
         if args.json is not None:
             doc = _json_doc(args, alignment, errors, stats, unmatched)
@@ -217,8 +241,9 @@ def _print(
     errors: list[ComponentErrors],
     stats: list[GroupStats],
     unmatched: list[tuple[str, str]],
+    limits: dict[tuple[str, str], AccuracyLimit],
 ) -> None:
-    console.print(f"[bold]{args.poses}[/] against [bold]{args.truth}[/]")
+    console.print(f"[bold]{escape(str(args.poses))}[/] against [bold]{escape(str(args.truth))}[/]")
     off = alignment.time_offset_ns / 1e6
     how = "fitted" if alignment.fitted_time else "given"
     line = f"time offset {off:+.3f} ms ({how})"
@@ -231,11 +256,14 @@ def _print(
         line += f"; fit residual {alignment.fit_rms_mm:.2f} mm RMS over {alignment.fit_poses} poses"
     console.print(line)
     for e in errors:
+        lim = limits[(e.object, e.component)]
+        line = (f"{e.object}/{e.component} against {e.body}, accuracy limit "
+                f"{lim.pos_m * 1e3:g} mm / {math.degrees(lim.rot_rad):g} deg")  # fmt: skip
         if e.without_truth:
-            console.print(f"{e.object}/{e.component}: {e.without_truth} poses outside the "
-                          f"truth of {e.body} (not counted)")  # fmt: skip
+            line += f"; {e.without_truth} poses outside the truth (not counted)"
+        console.print(escape(line))
     for obj, comp in unmatched:
-        console.print(f"{obj}/{comp}: no truth body (see --body)")
+        console.print(escape(f"{obj}/{comp}: no truth body (see --body)"))
     table = Table(title="errors against the truth (RMS / 95th percentile; maxima in --json)",
                   title_justify="left")  # fmt: skip
     for col in ("component", "poses", "n", "pos mm", "rot deg", "pred mm", "NEES ok",
@@ -258,10 +286,12 @@ def _print(
         )
         last = name
     console.print(table)
+    lo, hi = NEES_BAND_6
     console.print("pred mm: the RMS position error the covariances predicted. NEES ok: "
-                  "inside chi-square(6)'s two-sided 95 % band [1.24, 14.45], where a "
+                  f"inside chi-square(6)'s two-sided 95 % band [{lo:.2f}, {hi:.2f}], where a "
                   "consistent covariance puts 95 % of poses. missed: poses over the limit "
-                  "published as within it.")  # fmt: skip
+                  "published as within it (the live flag used the daemon's limits; from a "
+                  "replay or echo file without them, give --limit-mm / --limit-deg).")  # fmt: skip
 
 
 def _json_doc(
@@ -301,9 +331,9 @@ def _write_errors(path: Path, errors: list[ComponentErrors]) -> None:
                     "group": str(e.group[k]),
                     "pos_err_mm": round(float(e.pos_mm[k]), 6),
                     "rot_err_deg": round(float(e.rot_deg[k]), 6),
-                    "err_rot_rad": e.err_rot_rad[k].round(9).tolist(),
-                    "err_pos_m": e.err_pos_m[k].round(9).tolist(),
+                    "err_rot_rad": e.series.err_rot_rad[k].round(9).tolist(),
+                    "err_pos_m": e.series.err_pos_m[k].round(9).tolist(),
                     "predicted_pos_mm": round(float(e.predicted_pos_mm[k]), 6),
                     "nees": round(float(nees[k]), 6),
-                    "accuracy_ok": bool(e.accuracy_ok[k]),
+                    "accuracy_ok": bool(e.series.accuracy_ok[k]),
                 }, separators=(",", ":")) + "\n")  # fmt: skip

@@ -154,7 +154,7 @@ class _AtInstants:
         if not self.first_ns <= t_ns <= self.last_ns:
             return (f"t_ns {t_ns} is outside the session's poses of {obj}/{comp} "
                     f"({self.first_ns}..{self.last_ns})")  # fmt: skip
-        if "gap" in str(exc):
+        if exc.in_gap:
             return str(exc)
         return (f"t_ns {t_ns} is in a tracking gap: no pose of {obj}/{comp} within "
                 f"{self.max_gap_ns / 1e6:g} ms of it")  # fmt: skip

@@ -53,21 +53,21 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=run)
 
 
-def _positive_seconds(text: str) -> float:
+def seconds(text: str) -> float:
     value = float(text)
     if not (value > 0 and value != float("inf")):
         raise argparse.ArgumentTypeError(f"must be a positive number of seconds, not {text}")
     return value
 
 
-def _receivers(text: str) -> int:
+def receivers(text: str) -> int:
     value = int(text)
     if not 1 <= value <= 30:
         raise argparse.ArgumentTypeError(f"must be between 1 and 30, not {value}")
     return value
 
 
-def _probability(text: str) -> float:
+def probability(text: str) -> float:
     value = float(text)
     if not 0.0 <= value <= 1.0:
         raise argparse.ArgumentTypeError(f"a probability is between 0 and 1, not {text}")
@@ -78,11 +78,11 @@ def add_scenario_arguments(
     p: argparse.ArgumentParser, seconds_help: str = "scenario length (default 120)"
 ) -> None:
     p.add_argument("--scenario", choices=["default", "calibration"], default="default")
-    p.add_argument("--seconds", type=_positive_seconds, default=120.0, help=seconds_help)
+    p.add_argument("--seconds", type=seconds, default=120.0, help=seconds_help)
     p.add_argument("--seed", type=int, default=1)
     p.add_argument(
         "--receivers",
-        type=_receivers,
+        type=receivers,
         default=3,
         help="magnetic receivers, reference receiver included (1-30, default 3)",
     )
@@ -99,7 +99,7 @@ def add_scenario_arguments(
     p.add_argument("--magnetic-baud", type=int, choices=bauds, default=115200, metavar="BAUD")
     p.add_argument(
         "--line-noise",
-        type=_probability,
+        type=probability,
         default=0.0,
         metavar="P",
         help="per-byte probability of each of: inserted garbage, dropped byte, bit flip",

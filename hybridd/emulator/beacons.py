@@ -18,10 +18,11 @@ emulated controller samples.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
+from hybridd.emulator.laser import LaserTiming
 from hybridd.emulator.scenario import Scenario, Site
 from hybridd.geometry import T_from_rotvec
 
@@ -34,6 +35,7 @@ class BeaconPair:
     name: str  # the controller's device and port name
     T_world_beacon: np.ndarray
     x_range_m: tuple[float, float]  # the stretch of floor (world x) its beams reach
+    timing: LaserTiming = field(default_factory=LaserTiming)  # its own crystal and clock
 
 
 def beacon_pairs(site: Site, n: int, overlap_m: float = OVERLAP_M) -> list[BeaconPair]:
@@ -47,7 +49,12 @@ def beacon_pairs(site: Site, n: int, overlap_m: float = OVERLAP_M) -> list[Beaco
         half = overlap_m / 2
         return [
             BeaconPair("laser", site.T_world_beacon, (-math.inf, SPLIT_X_M + half)),
-            BeaconPair("laser2", far, (SPLIT_X_M - half, math.inf)),
+            BeaconPair(
+                "laser2",
+                far,
+                (SPLIT_X_M - half, math.inf),
+                LaserTiming(drift_ppm=-21.0, clock_offset_us=987_654_321),
+            ),
         ]
     raise ValueError(f"the emulated floor has 1 or 2 beacon pairs, not {n}")
 

@@ -16,10 +16,10 @@ from __future__ import annotations
 
 from concurrent.futures import Executor
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
-from hybridd.emulator.beacons import BeaconView
 from hybridd.emulator.device import EmulatedDevice, Output
 from hybridd.emulator.line import LineNoise
 from hybridd.emulator.measurements import LaserBlock, sample_laser
@@ -27,6 +27,9 @@ from hybridd.emulator.prefetch import BlockCache
 from hybridd.emulator.scenario import Scenario
 from hybridd.emulator.truth import TruthWriter
 from hybridd.protocols.lbt1.device import LaserControllerProtocol
+
+if TYPE_CHECKING:
+    from hybridd.emulator.beacons import BeaconView
 
 BLOCK = 64  # epochs sampled per vectorised call
 

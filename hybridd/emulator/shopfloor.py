@@ -70,6 +70,7 @@ def build_devices(
             t0_ns=t0_ns,
             rng=np.random.default_rng(seeds[0 if k == 0 else 1 + k]),
             baudrate=opts.laser_baud,
+            timing=pair.timing,
             noise=opts.line_noise,
             truth=truth,
             name=pair.name,
@@ -130,6 +131,8 @@ def header_event(
                 "name": p.name,
                 "T_world_beacon": matrix(p.T_world_beacon),
                 "x_range_m": [x if math.isfinite(x) else None for x in p.x_range_m],
+                "drift_ppm": p.timing.drift_ppm,
+                "latency_ns": p.timing.latency_ns,
             }
             for p in beacon_pairs(site, opts.beacon_pairs, opts.beacon_overlap_m)
         ],

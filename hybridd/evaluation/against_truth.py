@@ -18,12 +18,18 @@ A reference system has a clock and a frame of its own. `Alignment` shifts
 the truth's time stamps onto the host clock (`time_offset_ns`: the truth
 stamp of the instant a pose stamps t is t + offset) and maps hybridd's
 world into the truth's frame (`T_truth_world`). Both can be given or fitted
-(`fit_alignment`) on the poses the laser constrained: the offset by a grid
+(`fit_alignment`) on the fixtures' poses the laser constrained (a hand is
+`laser` whenever its fixture is seen, with an error of its own that a fit
+would spread over the offset): the offset by a grid
 then a bounded scalar search of the position RMS (scipy's
 `minimize_scalar`), the frame by a weighted Kabsch fit (scipy's
 `Rotation.align_vectors`, each pose weighed by its predicted position
 variance). The emulator's truth needs neither: it is on the host clock, in
-the world frame.
+the world frame. A fitted frame also absorbs the beacon survey's error (and
+a fitted offset any constant latency), so the `laser` figures are then those
+of the tracking, not of the site. A reference's body frame is taken to be
+the component's (a motion-capture rigid body defined elsewhere on the head
+would add its own offset: not fitted).
 """
 
 from __future__ import annotations
@@ -36,12 +42,20 @@ import numpy as np
 from scipy.optimize import minimize_scalar
 from scipy.spatial.transform import Rotation
 
-from hybridd.evaluation.metrics import NEES_BAND_6, in_band
+from hybridd.evaluation.metrics import (
+    NEES_BAND_6,
+    ErrorSeries,
+    error_series,
+    in_band,
+    nees,
+    stat,
+)
 from hybridd.evaluation.poses_file import PosesFile, PoseTrack
-from hybridd.evaluation.truth_file import Truth, TruthTrack
-from hybridd.fusion.estimator import AccuracyLimit
+from hybridd.evaluation.truth import FIXTURE
+from hybridd.evaluation.truth_file import DEFAULT_MAX_GAP_NS, Truth, TruthTrack
+from hybridd.fusion.estimator import HEAD, AccuracyLimit
 
-FIXTURE_BODY = "fixture"  # the emulator's name for the laser-tracked fixture
+MAX_SEARCH_NS = 10_000_000_000  # a time offset is looked for within 10 s at most
 # the bridged poses' bins, by how long the laser had been out (upper bounds, s)
 BRIDGED_BINS_S = (0.5, 1.0, 2.0, 5.0, 10.0)
 
@@ -102,8 +116,8 @@ def bodies_for(
             rx = receivers.get(obj) or truth.receivers
             by_rx = {name: f"rx{a}" for a, name in rx.items()}
             candidates = [f"{obj}/{comp}", comp]
-            if fixture_components.get(obj, "head") == comp:
-                candidates.append(FIXTURE_BODY)
+            if fixture_components.get(obj, HEAD) == comp:
+                candidates.append(FIXTURE)
             if comp in by_rx:
                 candidates.append(by_rx[comp])
             body = next((b for b in candidates if b in truth.tracks), None)
@@ -114,41 +128,37 @@ def bodies_for(
 
 @dataclass(frozen=True)
 class ComponentErrors:
-    """One component's poses that have truth, and their errors."""
+    """One component's poses that have truth, and their errors (`series`: as the accuracy
+    bench's, its `phase` the poses' group, `groups_of`)."""
 
     object: str
     component: str
     body: str
     t_ns: np.ndarray
-    err_rot_rad: np.ndarray  # (N, 3)
-    err_pos_m: np.ndarray  # (N, 3)
-    cov: np.ndarray  # (N, 6, 6)
-    group: np.ndarray  # (N,) `groups_of`
-    accuracy_ok: np.ndarray  # (N,) bool
+    series: ErrorSeries
     without_truth: int  # poses at instants the truth does not cover
 
     @property
+    def group(self) -> np.ndarray:
+        return self.series.phase
+
+    @property
     def pos_mm(self) -> np.ndarray:
-        return 1e3 * np.linalg.norm(self.err_pos_m, axis=1)
+        return self.series.pos_mm
 
     @property
     def rot_deg(self) -> np.ndarray:
-        return np.degrees(np.linalg.norm(self.err_rot_rad, axis=1))
+        return self.series.rot_deg
 
     @property
     def predicted_pos_mm(self) -> np.ndarray:
         """sqrt(trace) of each pose's position covariance: its predicted RMS error."""
-        return 1e3 * np.sqrt(np.maximum(np.trace(self.cov[:, 3:, 3:], axis1=1, axis2=2), 0.0))
+        cov = self.series.cov
+        return 1e3 * np.sqrt(np.maximum(np.trace(cov[:, 3:, 3:], axis1=1, axis2=2), 0.0))
 
     def nees(self) -> np.ndarray:
-        e = np.concatenate([self.err_rot_rad, self.err_pos_m], axis=1)
-        if not len(e):
-            return np.zeros(0)
-        try:
-            sol = np.linalg.solve(self.cov, e[:, :, None])[:, :, 0]
-        except np.linalg.LinAlgError:  # a singular covariance (never from the estimator)
-            sol = np.einsum("nij,nj->ni", np.linalg.pinv(self.cov), e)
-        return np.einsum("ni,ni->n", e, sol)
+        """Each pose's normalised estimation error squared (6 dof)."""
+        return nees(self.series)
 
 
 def errors_of(
@@ -156,21 +166,21 @@ def errors_of(
 ) -> ComponentErrors:
     """A component's errors against its truth body, at every pose the truth covers."""
     T_truth, known = truth.at(track.t_ns + alignment.time_offset_ns, max_gap_ns)
-    T_true = alignment.truth_in_world(T_truth[known])
-    R_est, p_est = track.R_world[known], track.p_world_m[known]
-    R_err = T_true[:, :3, :3] @ np.transpose(R_est, (0, 2, 1))
-    err_rot = Rotation.from_matrix(R_err).as_rotvec() if len(R_err) else np.zeros((0, 3))
-    return ComponentErrors(
-        track.object,
+    T_est = np.zeros((int(known.sum()), 4, 4))
+    T_est[:, :3, :3] = track.R_world[known]
+    T_est[:, :3, 3] = track.p_world_m[known]
+    T_est[:, 3, 3] = 1.0
+    series = error_series(
         track.component,
-        truth.body,
-        track.t_ns[known],
-        err_rot,
-        T_true[:, :3, 3] - p_est,
+        track.t_ns[known] * 1e-9,
+        T_est,
+        alignment.truth_in_world(T_truth[known]),
         track.cov[known],
-        groups_of(track.source[known], track.bridged_ms[known]),
         track.accuracy_ok[known],
-        int((~known).sum()),
+        groups_of(track.source[known], track.bridged_ms[known]),
+    )
+    return ComponentErrors(
+        track.object, track.component, truth.body, track.t_ns[known], series, int((~known).sum())
     )
 
 
@@ -184,28 +194,34 @@ def fit_alignment(
     fit_time: bool = False,
     fit_frame: bool = False,
     search_ns: int = 200_000_000,
-    max_gap_ns: int = 50_000_000,
+    max_gap_ns: int = DEFAULT_MAX_GAP_NS,
 ) -> Alignment:
-    """The alignment, with the asked-for parts fitted on the poses the laser constrained
-    (on every pose only if none was: a bridged pose's error would be fitted away),
-    starting from the given ones; `search_ns`: the offset is looked for within +- this
-    of `time_offset_ns`."""
+    """The alignment, with the asked-for parts fitted, starting from the given ones.
+
+    `pairs`: the fixtures' poses and their truth (the caller's choice: a hand's pose is
+    `laser` whenever its object's fixture is seen, with its own error, which a fit on it
+    would spread over the offset). Fitted on the poses the laser constrained, on every
+    pose only if none was (a bridged pose's error would be fitted away). The offset is
+    looked for within +- `search_ns` of `time_offset_ns` (at most `MAX_SEARCH_NS`).
+    """
     T0 = np.eye(4) if T_truth_world is None else np.asarray(T_truth_world, float)
     fixed = Alignment(time_offset_ns, T0)
     if not (fit_time or fit_frame):
         return fixed
+    if not 0 < search_ns <= MAX_SEARCH_NS:
+        raise ValueError(f"the time offset's search window must be within 0-{MAX_SEARCH_NS} ns")
     any_laser = any((tr.source == "laser").any() for tr, _ in pairs)
     sel = [_fit_subset(tr, any_laser) for tr, _ in pairs]
 
     def residual(offset_ns: int, frame: bool) -> tuple[float, np.ndarray, int]:
         """(position RMS m, T_truth_world, poses) at an offset, the frame fitted or kept."""
-        est, true, w = [], [], []
-        for (t_ns, p, var), (_, truth) in zip(sel, pairs, strict=True):
-            T, known = truth.at(t_ns + offset_ns, max_gap_ns)
-            est.append(p[known])
-            true.append(T[known, :3, 3])
+        p_world, p_truth, w = [], [], []
+        for (t_ns, p_world_m, var), (_, truth) in zip(sel, pairs, strict=True):
+            T, known = truth.at(t_ns + offset_ns, max_gap_ns, rotation=False)
+            p_world.append(p_world_m[known])
+            p_truth.append(T[known, :3, 3])
             w.append(1.0 / np.maximum(var[known], 1e-12))
-        a, b, wt = np.concatenate(true), np.concatenate(est), np.concatenate(w)
+        a, b, wt = np.concatenate(p_truth), np.concatenate(p_world), np.concatenate(w)
         if len(a) < 3:
             return math.inf, T0, len(a)
         T = _kabsch(a, b, wt) if frame else T0
@@ -214,22 +230,27 @@ def fit_alignment(
 
     offset = time_offset_ns
     if fit_time:
-        # a grid of 1 ms steps finds the basin (a walking worker's motion repeats only at
-        # the step period, ~0.5 s, well outside it), then a bounded search its bottom
-        grid = np.arange(-search_ns, search_ns + 1, 1_000_000) + time_offset_ns
+        # a grid (1 ms steps, finer for a narrow window) finds the basin (a walking worker's
+        # motion repeats only at the step period, ~0.5 s), then a bounded search its
+        # bottom, both inside the window
+        step = min(1_000_000, max(search_ns // 10, 1000))
+        n = search_ns // step
+        grid = time_offset_ns + step * np.arange(-n, n + 1)
         coarse = [residual(int(o), fit_frame)[0] for o in grid]
         best = int(grid[int(np.argmin(coarse))])
+        lo = max(best - 1.5 * step, time_offset_ns - search_ns) - best
+        hi = min(best + 1.5 * step, time_offset_ns + search_ns) - best
         res = minimize_scalar(
-            lambda o_ms: residual(best + round(o_ms * 1e6), fit_frame)[0],
-            bounds=(-1.5, 1.5),
+            lambda d_ns: residual(best + round(d_ns), fit_frame)[0],
+            bounds=(lo, hi),
             method="bounded",
-            options={"xatol": 1e-3},  # 1 us
+            options={"xatol": 1000.0},  # 1 us
         )
-        offset = best + round(float(res.x) * 1e6)
-    rms, T, n = residual(offset, fit_frame)
-    if n < 3:
+        offset = best + round(float(res.x))
+    rms, T, n_fit = residual(offset, fit_frame)
+    if n_fit < 3:
         raise ValueError("too few poses with truth to fit the alignment (3 or more needed)")
-    return Alignment(offset, T, fit_time, fit_frame, 1e3 * rms, n)
+    return Alignment(offset, T, fit_time, fit_frame, 1e3 * rms, n_fit)
 
 
 def _fit_subset(track: PoseTrack, laser_only: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -240,14 +261,14 @@ def _fit_subset(track: PoseTrack, laser_only: bool) -> tuple[np.ndarray, np.ndar
     return track.t_ns[m], track.p_world_m[m], var
 
 
-def _kabsch(a: np.ndarray, b: np.ndarray, w: np.ndarray) -> np.ndarray:
-    """T minimising sum w |a - (R b + t)|^2 (weighted Kabsch)."""
+def _kabsch(p_truth_m: np.ndarray, p_world_m: np.ndarray, w: np.ndarray) -> np.ndarray:
+    """T_truth_world minimising sum w |p_truth - (R p_world + t)|^2 (weighted Kabsch)."""
     wn = w / w.sum()
-    ca, cb = wn @ a, wn @ b
-    R, _ = Rotation.align_vectors(a - ca, b - cb, weights=wn)
+    c_truth, c_world = wn @ p_truth_m, wn @ p_world_m
+    R, _ = Rotation.align_vectors(p_truth_m - c_truth, p_world_m - c_world, weights=wn)
     T = np.eye(4)
     T[:3, :3] = R.as_matrix()
-    T[:3, 3] = ca - T[:3, :3] @ cb
+    T[:3, 3] = c_truth - T[:3, :3] @ c_world
     return T
 
 
@@ -281,7 +302,7 @@ class GroupStats:
 
 def summarise(e: ComponentErrors, limit: AccuracyLimit) -> list[GroupStats]:
     """`e`'s statistics over all its poses, then per group (those with poses)."""
-    pos, rot, nees = e.pos_mm, e.rot_deg, e.nees()
+    pos, rot, nees_6 = e.pos_mm, e.rot_deg, e.nees()
     pred = e.predicted_pos_mm
     over = (pos > limit.pos_m * 1e3) | (rot > math.degrees(limit.rot_rad))
     out = []
@@ -298,21 +319,23 @@ def summarise(e: ComponentErrors, limit: AccuracyLimit) -> list[GroupStats]:
                 *_rms_p95_max(pos[m]),
                 *_rms_p95_max(rot[m]),
                 float(np.sqrt(np.mean(pred[m] ** 2))),
-                in_band(nees[m], NEES_BAND_6),
-                float(np.median(nees[m])),
+                in_band(nees_6[m], NEES_BAND_6),
+                float(np.median(nees_6[m])),
                 int(over[m].sum()),
-                int((over & e.accuracy_ok)[m].sum()),
-                int((~over & ~e.accuracy_ok)[m].sum()),
+                int((over & e.series.accuracy_ok)[m].sum()),
+                int((~over & ~e.series.accuracy_ok)[m].sum()),
             )
         )
     return out
 
 
 def _rms_p95_max(v: np.ndarray) -> tuple[float, float, float]:
-    return float(np.sqrt(np.mean(v * v))), float(np.percentile(v, 95)), float(np.max(v))
+    s = stat(v)
+    return s.rms, s.p95, float(np.max(v))
 
 
 def _json_number(v: object) -> object:
+    """JSON has no NaN or infinity: null."""
     if isinstance(v, float) and not math.isfinite(v):
         return None
     return v

@@ -12,7 +12,8 @@ Three forms, told apart line by line:
   are skipped.
 
 One (object, component)'s poses become a `PoseTrack` of arrays, in time
-order.
+order. A pose with a null where a number belongs (how JSON carries a NaN or
+an infinity: a pose the estimator could not make) is left out and counted.
 """
 
 from __future__ import annotations
@@ -50,12 +51,17 @@ class PoseTrack:
 
 @dataclass(frozen=True)
 class PosesFile:
+    """Every pose of a file, by (object, component)."""
+
     path: str
     capture_header: dict | None  # a capture's header (its configuration), else None
     tracks: dict[tuple[str, str], PoseTrack]
+    not_finite: int = 0  # poses left out: a null (NaN, infinity) among their numbers
 
 
 class _Rows:
+    """One component's poses as read, before they become arrays."""
+
     def __init__(self) -> None:
         self.t: list[int] = []
         self.rot: list[list[float]] = []  # 9 (matrix) or 4 (quaternion w x y z)
@@ -70,6 +76,7 @@ def read_poses_file(path: str | Path) -> PosesFile:
     """Every pose of a capture, a replay's output or `hybridd echo`'s (module docstring)."""
     rows: dict[tuple[str, str], _Rows] = {}
     header = None
+    skipped = [0]
     try:
         with open(path, "rb") as fh:
             first = fh.readline()
@@ -80,7 +87,7 @@ def read_poses_file(path: str | Path) -> PosesFile:
             header, events = read_capture(path)
             for n, ev in enumerate(events, 2):
                 if ev["type"] == "pose":
-                    _add(rows, ev, f"{path}: event {n}")
+                    _add(rows, ev, f"{path}: event {n} (pose)", skipped)
         except (CaptureError, ValueError) as exc:
             raise PoseFileError(str(exc)) from None
     else:
@@ -98,13 +105,15 @@ def read_poses_file(path: str | Path) -> PosesFile:
                         "`replay --at`): evaluate the poses it was made from"
                     )
                 if isinstance(d, dict) and (d.get("type") == "pose" or "quat_wxyz" in d):
-                    _add(rows, d, f"{path}:{lineno}")
+                    _add(rows, d, f"{path}:{lineno}", skipped)
     if not rows:
         raise PoseFileError(f"{path}: no poses in it")
-    return PosesFile(str(path), header, {k: _track(k, r, str(path)) for k, r in rows.items()})
+    tracks = {k: _track(k, r, str(path)) for k, r in rows.items()}
+    return PosesFile(str(path), header, tracks, skipped[0])
 
 
-def _add(rows: dict[tuple[str, str], _Rows], d: dict, where: str) -> None:
+def _add(rows: dict[tuple[str, str], _Rows], d: dict, where: str, skipped: list[int]) -> None:
+    """One pose line into its component's rows (`skipped[0]` counts those left out)."""
     try:
         key = (str(d["object"]), str(d["component"]))
         if "R" in d:  # a capture's or a replay's line
@@ -117,6 +126,9 @@ def _add(rows: dict[tuple[str, str], _Rows], d: dict, where: str) -> None:
         bridged = d["bridged_ms"]
         ok = d["accuracy_ok"]
         source = d["source"]
+        if any(x is None for v in (rot, p, cov) if isinstance(v, list) for x in v):
+            skipped[0] += 1  # a NaN or an infinity, as JSON writes them
+            return
         valid = (
             isinstance(t, int)
             and not isinstance(t, bool)
@@ -127,8 +139,10 @@ def _add(rows: dict[tuple[str, str], _Rows], d: dict, where: str) -> None:
             and isinstance(source, str)
             and (bridged is None or isinstance(bridged, int | float))
         )
-    except (KeyError, TypeError) as exc:
-        raise PoseFileError(f"{where}: not a pose, {exc!r} missing") from None
+    except KeyError as exc:
+        raise PoseFileError(f"{where}: not a pose, no {exc.args[0]!r}") from None
+    except TypeError as exc:
+        raise PoseFileError(f"{where}: not a pose ({exc})") from None
     if not valid:
         raise PoseFileError(f"{where}: a pose with a field of the wrong type or length")
     r = rows.setdefault(key, _Rows())
@@ -142,6 +156,7 @@ def _add(rows: dict[tuple[str, str], _Rows], d: dict, where: str) -> None:
 
 
 def _floats(v: object, n: int) -> bool:
+    """Is `v` a list of `n` numbers?"""
     return (
         isinstance(v, list)
         and len(v) == n
@@ -150,6 +165,7 @@ def _floats(v: object, n: int) -> bool:
 
 
 def _track(key: tuple[str, str], r: _Rows, path: str) -> PoseTrack:
+    """A component's rows as arrays, in time-stamp order."""
     if len({len(x) for x in r.rot}) > 1:
         raise PoseFileError(f"{path}: {key[0]}/{key[1]} has poses of two forms (R and quat_wxyz)")
     t = np.array(r.t, dtype=np.int64)

@@ -114,7 +114,7 @@ def specs_for_truth(
         LaserSpec(
             port=p["name"],
             T_world_beacon=np.array(p["T_world_beacon"]),
-            latency_ns=int(header["laser"]["latency_ns"]),
+            latency_ns=int(p.get("latency_ns", header["laser"]["latency_ns"])),
             byte_ns=byte_ns(int(header["laser"]["baud"])),
         )
         for p in pairs

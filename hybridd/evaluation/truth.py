@@ -32,6 +32,14 @@ def scenario_s(t_ns: np.ndarray | int, header: dict) -> np.ndarray:
     return (np.asarray(t_ns, dtype=np.int64) - int(header["t0_ns"])) * 1e-9
 
 
+def one_beacon_pair(header: dict) -> None:
+    """The baselines and references of the accuracy bench read the truth's laser cycles in
+    the header's one beacon frame: refuse a floor of several pairs (ValueError)."""
+    pairs = header.get("beacon_pairs") or []
+    if len(pairs) > 1:
+        raise ValueError(f"a floor of {len(pairs)} beacon pairs: this takes one")
+
+
 def truth_bodies(config: EstimatorConfig) -> dict[str, str]:
     """Published component name -> the `Scenario.body` key of its true pose."""
     out = {config.head_name: FIXTURE}

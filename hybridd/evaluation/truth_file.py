@@ -19,9 +19,10 @@ by a cubic spline (scipy's `CubicSpline`), orientation by scipy's
 `RotationSpline` (continuous angular rate and acceleration). For the
 emulator's walking, turning worker sampled at 100 Hz that is 2 um RMS and
 0.0003 deg RMS from its analytic truth, 0.07 mm and 0.01 deg at worst
-(where its tabulated timeline has corners; tests). An instant
-with no sample within `max_gap_ns` on either side is refused, never
-extrapolated: where the reference lost a body there is no truth.
+(where its tabulated timeline has corners; tests). An instant is
+refused unless it lies between two samples at most `max_gap_ns` apart (or
+on a sample): truth is never extrapolated, nor bridged over a stretch where
+the reference lost the body.
 """
 
 from __future__ import annotations
@@ -74,9 +75,12 @@ class TruthTrack:
         rot = Rotation.from_quat(self.quat_wxyz[a:b], scalar_first=True)
         return a, b, CubicSpline(t_s, self.pos_m[a:b]), RotationSpline(t_s, rot)
 
-    def at(self, t_ns: np.ndarray, max_gap_ns: int) -> tuple[np.ndarray, np.ndarray]:
+    def at(
+        self, t_ns: np.ndarray, max_gap_ns: int, rotation: bool = True
+    ) -> tuple[np.ndarray, np.ndarray]:
         """(T_world_body (M, 4, 4), known (M,) bool) at instants `t_ns`; unknown ones are
-        identity."""
+        identity. `rotation` False: positions only (the rotation left identity), for a fit
+        that evaluates them hundreds of times."""
         t = np.asarray(t_ns, dtype=np.int64)
         T = np.tile(np.eye(4), (len(t), 1, 1))
         known = np.zeros(len(t), dtype=bool)
@@ -85,14 +89,15 @@ class TruthTrack:
             m = (t >= t0) & (t <= t1)
             if not m.any():
                 continue
-            if pos is None:  # one lone sample: truth only at its own instant
+            if pos is None or rot is None:  # one lone sample: truth only at its own instant
                 m &= t == t0
                 T[m, :3, :3] = Rotation.from_quat(self.quat_wxyz[a], scalar_first=True).as_matrix()
                 T[m, :3, 3] = self.pos_m[a]
             else:
                 s = (t[m] - t0) * 1e-9
                 T[m, :3, 3] = pos(s)
-                T[m, :3, :3] = rot(s).as_matrix()
+                if rotation:
+                    T[m, :3, :3] = rot(s).as_matrix()
             known |= m
         return T, known
 

@@ -28,7 +28,11 @@ UNBOUNDED_NS = 2**62  # a span no session reaches: keep every pose added
 
 
 class OutsideHistoryError(ValueError):
-    """No pose at that instant: outside the kept span, or in a tracking gap."""
+    """No pose at that instant: outside the kept span, or (`in_gap`) in a tracking gap."""
+
+    def __init__(self, message: str, in_gap: bool = False) -> None:
+        super().__init__(message)
+        self.in_gap = in_gap
 
 
 class PoseHistory:
@@ -83,7 +87,8 @@ class PoseHistory:
         if t1 - t0 > max_gap_ns:
             raise OutsideHistoryError(
                 f"t_ns {t_ns} is in a tracking gap of {(t1 - t0) / 1e6:.1f} ms "
-                f"(more than {max_gap_ns / 1e6:.1f} ms between poses)"
+                f"(more than {max_gap_ns / 1e6:.1f} ms between poses)",
+                in_gap=True,
             )
         return blend(self._poses[k - 1], self._poses[k], t_ns)
 
