@@ -18,6 +18,7 @@ from collections.abc import Sequence
 from hybridd import __version__
 from hybridd.cli import (
     calibrate,
+    calibrate_beacons,
     calibrate_camera,
     check_config,
     config_schema,
@@ -42,6 +43,7 @@ COMMANDS = (
     probe,
     demo,
     calibrate,
+    calibrate_beacons,
     calibrate_camera,
     reconstruct,
     replay,
