@@ -69,9 +69,13 @@ def test_the_second_pair_is_registered_to_the_first(session):
     reg = register("laser", seen["laser"], "laser2", seen["laser2"])
     assert reg.cycles > 150 and reg.rejected < reg.points // 20
     assert reg.rms_mm < 1.0  # the PTs' noise (0.2 mm per axis, two of them, interpolated)
+    assert abs(reg.time_offset_ns) < 100_000  # both latencies configured right
     T = reg.T_world_other(true["laser"])
     d = np.linalg.inv(true["laser2"]) @ T
-    assert np.degrees(Rotation.from_matrix(d[:3, :3]).magnitude()) < 0.005
+    # the rotation about the walk is pinned least (the points span 1 m along it, 3-8 cm
+    # across): within 4 of its predicted sigmas, whatever the seed
+    assert np.degrees(Rotation.from_matrix(d[:3, :3]).magnitude()) < 4 * max(reg.rot_sigma_deg)
+    assert max(reg.rot_sigma_deg) < 0.01
     # where the overlap is (x = 40 m, the lower straight, head height): within 0.1 mm
     p = np.array([40.0, -8.0, 1.8, 1.0])
     p_b2 = np.linalg.inv(true["laser2"]) @ p
@@ -102,6 +106,8 @@ def test_the_command_on_a_capture(tmp_path, session):
     pos, q = pose_from_T(wrong[1].T_world_beacon)
     doc["laser"][1]["T_world_beacon"] = {"translation_m": pos.tolist(),
                                          "quaternion_wxyz": q.tolist()}  # fmt: skip
+    assert doc["laser"][1]["latency_ms"] == 2.5  # the emulated laser2's own
+    doc["laser"][1]["latency_ms"] = 2.0  # ... configured 0.5 ms short
     capture = tmp_path / "session.jsonl"
     writer = CaptureWriter(capture, dumps(doc), tmp_path)
     port_of = {"laser": "laser", "laser2": "laser2", "magnetic": "worker1/magnetic"}
@@ -119,7 +125,10 @@ def test_the_command_on_a_capture(tmp_path, session):
     line = next(x for x in out.stdout.splitlines() if "the configured survey is" in x)
     deg = float(line.split("the configured survey is ")[1].split(" deg")[0])
     assert abs(deg - 0.05) < 0.002, line
-    fitted = tomllib.loads((tmp_path / "survey.toml").read_text())["laser2"]["T_world_beacon"]
+    assert "epochs came out +0.4" in out.stdout  # the short latency, found (0.48 ms)
+    laser2 = tomllib.loads((tmp_path / "survey.toml").read_text())["laser2"]
+    assert laser2["latency_ms"] == pytest.approx(2.5, abs=0.05)
+    fitted = laser2["T_world_beacon"]
     T = T_from_pose(fitted["translation_m"], fitted["quaternion_wxyz"])
     true_T = specs_for_truth(session.header)[0][1].T_world_beacon
     p = np.array([40.0, -8.0, 1.8, 1.0])
@@ -130,3 +139,13 @@ def test_the_command_on_a_capture(tmp_path, session):
         capture_output=True, text=True, timeout=120,
     )  # fmt: skip
     assert bad.returncode == 2 and "--reference 'x'" in bad.stderr
+    # a laser record with a field of the wrong type: exit 2, no traceback
+    lines = capture.read_text().splitlines()
+    k = next(i for i, line in enumerate(lines) if '"type":"laser"' in line)
+    lines[k] = lines[k].replace('"t_device_us":', '"t_device_us":"x","was":')
+    capture.write_text("\n".join(lines) + "\n")
+    bad = subprocess.run(
+        [sys.executable, "-m", "hybridd", "calibrate-beacons", str(capture)],
+        capture_output=True, text=True, timeout=120,
+    )  # fmt: skip
+    assert bad.returncode == 2 and "Traceback" not in bad.stderr, bad.stderr

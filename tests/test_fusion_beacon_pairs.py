@@ -22,7 +22,7 @@ from hybridd.evaluation.replay import (
     tracker_for_truth,
 )
 from hybridd.evaluation.truth import scenario_for
-from hybridd.fusion.object_filter import ObjectFilter, ProcessNoise
+from hybridd.fusion.object_filter import TX0, ObjectFilter, ProcessNoise
 
 LO_X, HI_X = SPLIT_X_M - OVERLAP_M / 2, SPLIT_X_M + OVERLAP_M / 2
 
@@ -139,29 +139,60 @@ def test_a_worker_walking_through_a_gap_walks_on_with_an_honest_covariance(gap_s
 
 
 def test_an_outage_walks_on_only_if_it_began_walking():
-    f = ObjectFilter(np.eye(4), ProcessNoise())
+    n = ProcessNoise()
+    f = ObjectFilter(np.eye(4), n)
     f.init_fixture(0, np.eye(3), np.zeros(3), np.eye(6) * 1e-8)
     f.init_transmitter(np.eye(3), np.array([0.3, 0.0, 0.0]), 1e-3, 1e-3)
-    for speed, walk in ((0.0, 0.0), (0.5, 0.25), (1.2, 1.0)):
-        g = ObjectFilter(np.eye(4), ProcessNoise())
+    rest = ObjectFilter(np.eye(4), n)
+    rest.restore(f.snapshot())
+    rest.x[36:39] = (0.0, 0.0, 0.05)
+    rest.freeze_motion = True
+    rest.predict(1_000_000_000)  # standing when the outage began, 1 s into it
+    for speed, walk in ((0.0, 0.0), (0.6, 0.5), (1.2, 1.0)):
+        g = ObjectFilter(np.eye(4), n)
         g.restore(f.snapshot())
-        g.x[36:39] = (speed, 0.0, 0.05)  # the transmitter's velocity, world
+        g.x[36:39] = (speed * 0.6, speed * 0.8, 0.05)  # the transmitter's velocity, world
         g.freeze_motion = True  # the outage begins
         g.predict(1_000_000_000)  # 1 s into it
-        assert g.walk == pytest.approx(walk)
-        v_decay = np.exp(-1.0 / ProcessNoise().tx_v_tau_walking_s)
-        if walk == 1.0:
-            assert g.x[36] == pytest.approx(speed * v_decay, rel=1e-9)  # walks on, level
-            assert g.x[38] == 0.0
-            var = (ProcessNoise().tx_walk_speed_sigma * speed * 1.0) ** 2
-            C = g.drift_cov(g.x[33:36].copy())
-            assert C[3, 3] == pytest.approx(g.drift_pos_var + var) and C[5, 5] < 1e-3
+        assert g.in_outage and g.walk == pytest.approx(walk)
+        # the vertical velocity and its variance come to rest as in any outage
+        assert g.x[38] == 0.0 or walk == 0.0
+        vz = TX0 + 8  # the transmitter's vertical velocity in the error state
+        assert g.P[vz, vz] == pytest.approx(rest.P[vz, vz], rel=1e-12)
+        C = g.drift_cov(g.x[33:36].copy())
         if walk == 0.0:
-            assert g.x[36] == 0.0 and g.walk_pos_var == 0.0  # at rest, as after a stop
+            np.testing.assert_array_equal(g.x[36:38], 0.0)  # at rest, as after a stop
+            np.testing.assert_array_equal(C, rest.drift_cov(rest.x[33:36].copy()))
+            continue
+        # walks on: the mean's velocity decays at the blended rate, level
+        rate = walk / n.tx_v_tau_walking_s + (1 - walk) / n.tx_v_tau_outage_s
+        np.testing.assert_allclose(np.hypot(g.x[36], g.x[37]), speed * np.exp(-rate), rtol=1e-9)
+
+        # its covariance: the mean square error if the worker walks on or stops, along the
+        # heading, the heading's uncertainty across it, nothing added vertically
+        def walked(tau, v=speed):
+            return v * tau * (1 - np.exp(-1.0 / tau))
+
+        p_on = walk * n.tx_walk_on_probability
+        d_mean, d_rest, d_on = walked(1 / rate), walked(n.tx_v_tau_outage_s), speed * 1.0
+        along = (1 - p_on) * (d_mean - d_rest) ** 2 + p_on * (d_on - d_mean) ** 2
+        across = p_on * (n.tx_walk_heading_sigma_rad * d_on) ** 2
+        u = np.array([0.6, 0.8])
+        w = np.array([-0.8, 0.6])
+        np.testing.assert_allclose(u @ g.walk_cov_xy @ u, along, rtol=1e-9)
+        np.testing.assert_allclose(w @ g.walk_cov_xy @ w, across, rtol=1e-9, atol=1e-15)
+        # the stop-and-bend drift, the same here (each at its own transmitter: no lever)
+        bounded = rest.drift_cov(rest.x[33:36].copy())
+        np.testing.assert_allclose(C - bounded, np.pad(g.walk_cov_xy, ((3, 1), (3, 1))),
+                                   atol=1e-15)  # fmt: skip
         snap = g.snapshot()  # the walk is part of the state a late observation rewinds to
-        h = ObjectFilter(np.eye(4), ProcessNoise())
+        h = ObjectFilter(np.eye(4), n)
         h.restore(snap)
-        assert (h.walk, h.walk_speed_m_s, h.outage_s, h.walk_pos_var) == (
-            g.walk, g.walk_speed_m_s, g.outage_s, g.walk_pos_var)  # fmt: skip
+        assert (h.in_outage, h.walk, h.walk_heading_xy, h.outage_s) == (
+            g.in_outage, g.walk, g.walk_heading_xy, g.outage_s)  # fmt: skip
+        np.testing.assert_array_equal(h.walk_cov_xy, g.walk_cov_xy)
+        h.predict(1_500_000_000)  # carrying on after a restore: the outage does not restart
+        assert h.outage_s == pytest.approx(1.5) and h.walk == g.walk
         g.end_outage()
-        assert (g.walk, g.walk_pos_var, g.outage_s) == (0.0, 0.0, 0.0)
+        assert (g.in_outage, g.walk, g.outage_s) == (False, 0.0, 0.0)
+        assert not g.walk_cov_xy.any() and g.drift_cov(g.x[33:36].copy()) is None

@@ -12,15 +12,21 @@ reference's.
 
 Printed per pair: the cycles matched and the PT correspondences fitted (and
 those left out), the fit's residual RMS, the points' spread along their
-principal axes (a walk along the overlap spans metres along it and
-centimetres across: a small third figure means the rotation about the walk
-is pinned less well), the fitted `T_world_beacon`, and how far the
-configured one is from it where the pairs overlap. `--out FILE` writes the
-fitted surveys as TOML (`[NAME.T_world_beacon]`, the keys of a [[laser]]'s
-table) to copy into the configuration.
+principal axes and the rotation's predicted error about each (a walk along
+the overlap spans metres along it and centimetres across: the rotation
+about the walk is pinned least; above 0.01 deg a warning says to walk a
+curve, or bend and turn, there), the time offset between the two
+controllers' epochs with the other's `latency_ms` that removes it, the
+fitted `T_world_beacon`, and how far the configured one is from it over the
+other pair's stretch. `--out FILE` writes, per pair, the fitted
+`T_world_beacon` and `latency_ms` as TOML (`[NAME]`, the keys of that
+[[laser]]'s table) to copy into the configuration; with exit 1, those of
+the pairs that could be fitted.
 
-Exit 0; 1 if a pair never saw the fixture together with the reference; 2
-for a file that is not a capture, or an unknown --reference.
+Exit 0; 1 if a pair never saw the fixture together with the reference (or
+only along a line); 2 for a file that is not a capture or a capture whose
+configuration or records cannot be read, one laser only, an unknown
+--reference, or an --out that cannot be written.
 """
 
 from __future__ import annotations
@@ -88,6 +94,8 @@ def run(args: argparse.Namespace) -> int:
         seen = sightings(_cycles(events, clocks), clocks)
     except CaptureError as exc:
         return _refuse(str(exc))
+    except (KeyError, TypeError, ValueError, IndexError) as exc:  # a record's fields
+        return _refuse(f"{args.capture}: a laser record cannot be read: {exc!r}")
     T_world_ref = lasers[reference].T_world_beacon
     status = 0
     fitted: dict[str, dict[str, object]] = {}
@@ -102,17 +110,19 @@ def run(args: argparse.Namespace) -> int:
             status = 1
             continue
         T_world = reg.T_world_other(T_world_ref)
-        _report(reg, T_world, lasers[port].T_world_beacon, seen[port])
+        latency_ms = (lasers[port].latency_ns - reg.time_offset_ns) / 1e6
+        _report(reg, T_world, lasers[port].T_world_beacon, seen[port], latency_ms)
         pos, q = pose_from_T(T_world)
         fitted[port] = {
+            "latency_ms": round(latency_ms, 3),
             "T_world_beacon": {
                 "translation_m": [round(float(x), 7) for x in pos],
                 "quaternion_wxyz": [round(float(x), 9) for x in q],
-            }
+            },
         }
     if args.out is not None and fitted:
         head = (f"# hybridd calibrate-beacons {args.capture}: registered to {reference}\n"
-                "# copy each T_world_beacon into the [[laser]] of that name\n")  # fmt: skip
+                "# copy each table's keys into the [[laser]] of that name\n")  # fmt: skip
         try:
             args.out.write_text(head + dumps(fitted) + "\n")
         except OSError as exc:
@@ -140,13 +150,26 @@ def _cycles(
 
 
 def _report(
-    reg: BeaconRegistration, T_world: np.ndarray, T_world_configured: np.ndarray, seen: list
+    reg: BeaconRegistration,
+    T_world: np.ndarray,
+    T_world_configured: np.ndarray,
+    seen: list,
+    latency_ms: float,
 ) -> None:
-    """What the fit found, and how far the configured survey is from it in the overlap."""
+    """What the fit found, and how far the configured survey is from it over the other pair's
+    stretch."""
     ex = ", ".join(f"{1e3 * e:.0f}" for e in reg.extent_m)
+    rot = ", ".join(f"{r:.4f}" for r in reg.rot_sigma_deg)
     print(f"{reg.other}: {reg.cycles} cycles matched, {reg.points} PTs fitted "
-          f"({reg.rejected} left out), residual {reg.rms_mm:.2f} mm RMS, "
-          f"spread {ex} mm")  # fmt: skip
+          f"({reg.rejected} left out), residual {reg.rms_mm:.2f} mm RMS")  # fmt: skip
+    print(f"  spread {ex} mm along its principal axes; rotation about them to +- {rot} deg")
+    if max(reg.rot_sigma_deg) > 0.01:
+        print(f"  warning: the rotation is pinned to {max(reg.rot_sigma_deg):.3f} deg at best "
+              "about one axis: walk a curve, or bend and turn, where both pairs see the "
+              "fixture", file=sys.stderr)  # fmt: skip
+    late = -reg.time_offset_ns / 1e6
+    print(f"  its epochs came out {late:+.3f} ms late against {reg.reference}'s: "
+          f"latency_ms {latency_ms:.3f} removes that")  # fmt: skip
     pos, q = pose_from_T(T_world)
     print(f"  T_world_beacon: translation_m {np.round(pos, 5).tolist()}, "
           f"quaternion_wxyz {np.round(q, 7).tolist()}")  # fmt: skip

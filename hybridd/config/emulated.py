@@ -75,7 +75,7 @@ def emulated_config(
                 "name": pair.name,
                 "port": ports[pair.name],
                 "baud": laser_baud,
-                "latency_ms": 2.0,
+                "latency_ms": pair.timing.latency_ns / 1e6,
                 "silence_timeout_s": 1.0,
                 "T_world_beacon": _transform(pair.T_world_beacon),
             }

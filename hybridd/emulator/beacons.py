@@ -53,7 +53,7 @@ def beacon_pairs(site: Site, n: int, overlap_m: float = OVERLAP_M) -> list[Beaco
                 "laser2",
                 far,
                 (SPLIT_X_M - half, math.inf),
-                LaserTiming(drift_ppm=-21.0, clock_offset_us=987_654_321),
+                LaserTiming(latency_ns=2_500_000, drift_ppm=-21.0, clock_offset_us=987_654_321),
             ),
         ]
     raise ValueError(f"the emulated floor has 1 or 2 beacon pairs, not {n}")

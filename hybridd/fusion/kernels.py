@@ -254,7 +254,9 @@ def object_predict(
     """Carry the fixture (+ transmitter) and P forward by dt > 0; return the new tx_moving.
 
     `walk` (0..1, outages only): how far the outage began with the worker walking on, whose
-    transmitter then keeps its velocity for `Q_T_V_TAU_WALK` rather than coming to rest."""
+    transmitter then keeps its horizontal velocity, the rate of its decay blended from
+    coming to rest's towards `Q_T_V_TAU_WALK`'s (a worker at a walk's lower speeds is taken
+    to be slowing down); its vertical velocity comes to rest as in any outage."""
     decay_f = math.exp(-dt / q[Q_F_W_TAU])
     tau_a, qa_f, qw_f = _fixture_rates(q, freeze)
     decay_a = math.exp(-dt / tau_a)
@@ -284,15 +286,20 @@ def object_predict(
         m = tx_moving
         decay_t = math.exp(-dt / q[Q_T_W_TAU])
         v_decay = 1.0
+        v_decay_z = 1.0
         if freeze:  # coming to rest, at once if it was already still, slowly if walking on
-            tau_v = (1.0 - walk) * q[Q_T_V_TAU_OUT] * m + walk * q[Q_T_V_TAU_WALK]
-            v_decay = math.exp(-dt / tau_v) if tau_v > 0.0 else 0.0
+            tau_rest = q[Q_T_V_TAU_OUT] * m
+            v_decay_z = math.exp(-dt / tau_rest) if tau_rest > 0.0 else 0.0
+            v_decay = v_decay_z
+            if walk > 0.0:
+                rate = walk / q[Q_T_V_TAU_WALK] + ((1.0 - walk) / tau_rest if m > 0.0 else 0.0)
+                v_decay = math.exp(-dt * rate)
         step_t = exp3(tw[0] * dt, tw[1] * dt, tw[2] * dt)
         tR[:, :] = mul3(step_t, tR)
         for i in range(3):
             tp[i] += tv[i] * dt
             tw[i] *= decay_t
-            tv[i] *= v_decay
+            tv[i] *= v_decay if i < 2 else v_decay_z
         qa_t = q[Q_T_ACC_STILL] + m * (q[Q_T_ACC_MOV] - q[Q_T_ACC_STILL])
         qw_t = q[Q_T_ANG_STILL] + m * (q[Q_T_ANG_MOV] - q[Q_T_ANG_STILL])
         if freeze:
@@ -301,6 +308,7 @@ def object_predict(
             qa_t = 0.0
             qw_t = 0.0
         _fill_body(F, Q, TX0, step_t, dt, decay_t, v_decay, qa_t, qw_t)
+        F[TX0 + 8, TX0 + 8] = v_decay_z  # the vertical velocity: at rest in any outage
     P[:, :] = _sandwich(F, P, Q, DIM)
     return tx_moving
 

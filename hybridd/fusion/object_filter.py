@@ -102,14 +102,17 @@ class ProcessNoise:
     tx_drift_tau_s: float = 2.0
     # An outage that begins while the worker walks (the laser's beams left behind, a gap
     # between two beacon pairs, a shelf passed) is no stop-and-bend: the worker walks on.
-    # Above `tx_walking_speed_m_s` (fully at twice it) the transmitter keeps its velocity
-    # for `tx_v_tau_walking_s` instead of coming to rest, and the published covariance
-    # grows with the distance so walked (`tx_walk_speed_sigma` of it per horizontal axis):
-    # where the walk goes nothing in an outage can see, and an avatar that stops dead
-    # then jumps metres at the next fix is what this spares
+    # Above `tx_walking_speed_m_s` (fully at twice it) the transmitter keeps its horizontal
+    # velocity for `tx_v_tau_walking_s` instead of coming to rest (`walk`, `_walk_cov`).
+    # Where the walk goes nothing in an outage can see: the published covariance is the
+    # mean square error of that guess if the worker walks on (probability
+    # `tx_walk_on_probability`, straight on within `tx_walk_heading_sigma_rad`) or stops
+    # at once. An avatar that stops dead, then jumps metres at the next fix, is what this
+    # spares.
     tx_walking_speed_m_s: float = 0.4
     tx_v_tau_walking_s: float = 8.0
-    tx_walk_speed_sigma: float = 0.5
+    tx_walk_on_probability: float = 0.8
+    tx_walk_heading_sigma_rad: float = 0.3
 
 
 @dataclass(slots=True)
@@ -143,12 +146,15 @@ class ObjectFilter:
         self.version = 0  # bumped whenever P changes (outputs cache what they derive from it)
         self.drift_rot_var = 0.0  # unobservable transmitter drift in an outage, per axis
         self.drift_pos_var = 0.0
-        # an outage begun walking (`ProcessNoise.tx_walking_speed_m_s`): how far (0..1), at
-        # what speed, for how long so far, and the walk's position variance per horizontal axis
+        # the outage under way (`_outage_begins`): begun walking how far (0..1,
+        # `ProcessNoise.tx_walking_speed_m_s`), at what speed and heading (world xy), for how
+        # long so far, and the walk's position covariance (world xy, m^2)
+        self.in_outage = False
         self.walk = 0.0
         self.walk_speed_m_s = 0.0
+        self.walk_heading_xy = (1.0, 0.0)
         self.outage_s = 0.0
-        self.walk_pos_var = 0.0
+        self.walk_cov_xy = np.zeros((2, 2))
 
     # ------------------------------------------------------------ state
 
@@ -207,13 +213,15 @@ class ObjectFilter:
             self.freeze_motion,
             self.drift_rot_var,
             self.drift_pos_var,
-            (self.walk, self.walk_speed_m_s, self.outage_s, self.walk_pos_var),
-        )
+            (self.in_outage, self.walk, self.walk_speed_m_s, self.walk_heading_xy,
+             self.outage_s, self.walk_cov_xy.copy()),
+        )  # fmt: skip
 
     def restore(self, snap: tuple) -> None:
         x, P, self._has_fixture, self._has_tx, self.t_ns, self.tx_moving = snap[:6]
         self.freeze_motion, self.drift_rot_var, self.drift_pos_var, walk = snap[6:]
-        self.walk, self.walk_speed_m_s, self.outage_s, self.walk_pos_var = walk
+        self.in_outage, self.walk, self.walk_speed_m_s, self.walk_heading_xy = walk[:4]
+        self.outage_s, self.walk_cov_xy = walk[4], walk[5].copy()
         self.x[:] = x
         self.P = P.copy()
         self.version += 1
@@ -268,7 +276,7 @@ class ObjectFilter:
         if dt <= 0 or not self._has_fixture:
             self.t_ns = max(self.t_ns, t_ns)
             return
-        if self._has_tx and self.freeze_motion and self.drift_rot_var == 0.0:
+        if self._has_tx and self.freeze_motion and not self.in_outage:
             self._outage_begins()
         self.tx_moving = kernels.predict_x(
             self.P, self.x, self._has_tx, dt, self._q, self.freeze_motion, self.tx_moving,
@@ -283,11 +291,13 @@ class ObjectFilter:
         """Is the worker walking on into this outage (`ProcessNoise.tx_walking_speed_m_s`)?
         If so, the transmitter walks on, level. (Its velocity smoothed over the sway's
         swings was tried: it lags a worker who has just set off, and walked on too slowly.)"""
+        self.in_outage = True
         vx, vy = float(self.x[36]), float(self.x[37])  # the transmitter's, world xy
         speed = math.hypot(vx, vy)
         lo = self.noise.tx_walking_speed_m_s
         self.walk = min(1.0, max(0.0, (speed - lo) / lo))
         self.walk_speed_m_s = speed
+        self.walk_heading_xy = (vx / speed, vy / speed) if speed > 0 else (1.0, 0.0)
         self.outage_s = 0.0
         if self.walk > 0.0:
             self.x[36:39] = (vx, vy, 0.0)
@@ -308,8 +318,30 @@ class ObjectFilter:
         self.drift_pos_var += k * (n.tx_drift_pos_m**2 - self.drift_pos_var)
         self.outage_s += dt
         if self.walk > 0.0:
-            walked_m = self.walk * self.walk_speed_m_s * self.outage_s
-            self.walk_pos_var = (n.tx_walk_speed_sigma * walked_m) ** 2
+            self.walk_cov_xy = self._walk_cov()
+
+    def _walk_cov(self) -> np.ndarray:
+        """The position covariance (world xy) of walking on, `outage_s` into the outage.
+
+        The transmitter's mean walks `D_mean` (its velocity decaying at the rate blended in
+        `kernels.object_predict`); had the worker stopped at once it would have gone
+        `D_rest`, had they walked on at their speed `v t`. Along the heading the variance is
+        the mean square error over the two (`tx_walk_on_probability` of walking on, the
+        rest of stopping), across it the walk's heading uncertainty over `v t`.
+        """
+        n, t, v, walk = self.noise, self.outage_s, self.walk_speed_m_s, self.walk
+        tau_rest = n.tx_v_tau_outage_s * self.tx_moving
+        rate = walk / n.tx_v_tau_walking_s + ((1.0 - walk) / tau_rest if tau_rest > 0 else 0.0)
+
+        def walked(tau: float) -> float:
+            return v * tau * -math.expm1(-t / tau) if tau > 0 else 0.0
+
+        d_mean, d_rest, d_on = walked(1.0 / rate), walked(tau_rest), v * t
+        p = walk * n.tx_walk_on_probability
+        along = (1.0 - p) * (d_mean - d_rest) ** 2 + p * (d_on - d_mean) ** 2
+        across = p * (n.tx_walk_heading_sigma_rad * d_on) ** 2
+        u = np.array(self.walk_heading_xy)
+        return along * np.outer(u, u) + across * (np.eye(2) - np.outer(u, u))
 
     def end_outage(self) -> None:
         """The laser sees the fixture again: the drift is measured, not guessed, from now on.
@@ -326,11 +358,13 @@ class ObjectFilter:
             self.version += 1
         self.drift_rot_var = 0.0
         self.drift_pos_var = 0.0
-        self.walk = self.walk_speed_m_s = self.outage_s = self.walk_pos_var = 0.0
+        self.in_outage = False
+        self.walk = self.walk_speed_m_s = self.outage_s = 0.0
+        self.walk_cov_xy = np.zeros((2, 2))
 
     def drift_cov(self, p_world: np.ndarray) -> np.ndarray | None:
         """The drift's covariance at a point riding on the transmitter (6x6), or None."""
-        if self.tx is None or self.drift_rot_var == 0.0:
+        if self.tx is None or not self.in_outage:
             return None
         lever = p_world - self.tx.p
         L = skew(lever)
@@ -339,8 +373,7 @@ class ObjectFilter:
         C[:3, 3:] = C[:3, :3] @ L  # cov(dtheta, -L dtheta)^T pattern: rot x (lever)
         C[3:, :3] = C[:3, 3:].T
         C[3:, 3:] = self.drift_rot_var * (L @ L.T) + np.eye(3) * self.drift_pos_var
-        C[3, 3] += self.walk_pos_var  # the walk on, horizontal
-        C[4, 4] += self.walk_pos_var
+        C[3:5, 3:5] += self.walk_cov_xy  # the walk on, horizontal
         return C
 
     # ------------------------------------------------------------ updates

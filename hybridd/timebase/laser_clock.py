@@ -21,17 +21,20 @@ class LaserClock:
         self.byte_ns = int(byte_ns)
         self._fit = EnvelopeFit(nominal_ns_per_unit=1000.0)
         self._last_device_us: int | None = None
+        self.cycles_mapped = 0  # since the clock was last (re)started
 
     def reset(self) -> None:
         """The controller clock was set again (CLOCK,0, reconnect)."""
         self._fit.reset()
         self._last_device_us = None
+        self.cycles_mapped = 0
 
     def epoch_ns(self, cycle: LaserCycle) -> int:
         """Feed one cycle; return its epoch in host ns."""
         if self._last_device_us is not None and cycle.t_device_us < self._last_device_us:
             self.reset()  # the unwrap restarted: a new clock
         self._last_device_us = cycle.t_device_us
+        self.cycles_mapped += 1
         first_byte_ns = cycle.t_rx_ns - cycle.wire_bytes * self.byte_ns
         self._fit.add(cycle.t_device_us, first_byte_ns)
         return self._fit.host_ns(cycle.t_device_us) - self.latency_ns
