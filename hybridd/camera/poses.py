@@ -21,7 +21,6 @@ tracker's fixture pose at that instant.
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -30,6 +29,7 @@ import numpy as np
 from hybridd.camera.errors import PosesFileError
 from hybridd.fusion.observations import PoseEstimate
 from hybridd.geometry.se3 import is_rigid
+from hybridd.jsonlines import json_lines
 
 POSE_KEYS = {"T_world_fixture": "world", "T_beacon_fixture": "beacon"}
 
@@ -81,30 +81,12 @@ def _parse_line(path: Path, lineno: int, obj: object) -> ImagePose:
     return ImagePose(name, int(t), T, POSE_KEYS[keys[0]], cov)
 
 
-def _json_lines(path: str | Path, what: str) -> list[tuple[int, object]]:
-    """(line number, document) of every line that is not blank or a comment."""
-    p = Path(path)
-    try:
-        text = p.read_text(encoding="utf-8")
-    except OSError as e:
-        raise PosesFileError(f"{p}: cannot read the {what} ({e.strerror})") from None
-    out = []
-    for lineno, line in enumerate(text.splitlines(), 1):
-        if not line.strip() or line.lstrip().startswith("#"):
-            continue
-        try:
-            out.append((lineno, json.loads(line)))
-        except json.JSONDecodeError as e:
-            raise PosesFileError(f"{p}:{lineno}: not JSON ({e.msg})") from None
-    return out
-
-
 def read_instants(path: str | Path) -> list[tuple[str, int]]:
     """(image, t_ns) per line of an images file: `{"image": NAME, "t_ns": ns}`, other keys
     ignored; raises `PosesFileError` naming the file and line."""
     out: list[tuple[str, int]] = []
     seen: set[str] = set()
-    for lineno, obj in _json_lines(path, "images file"):
+    for lineno, obj in json_lines(path, PosesFileError, comments=True):
         name, t = _image_and_time(f"{path}:{lineno}", obj)
         if name in seen:
             raise PosesFileError(f"{path}:{lineno}: image {name!r} appears twice")
@@ -138,7 +120,7 @@ def read_poses(path: str | Path) -> dict[str, ImagePose]:
     p = Path(path)
     out: dict[str, ImagePose] = {}
     frames: set[str] = set()
-    for lineno, obj in _json_lines(p, "poses file"):
+    for lineno, obj in json_lines(p, PosesFileError, comments=True):
         entry = _parse_line(p, lineno, obj)
         if entry.image in out:
             raise PosesFileError(f"{p}:{lineno}: image {entry.image!r} appears twice")

@@ -18,7 +18,6 @@ an infinity: a pose the estimator could not make) is left out and counted.
 
 from __future__ import annotations
 
-import json
 import math
 from dataclasses import dataclass
 from pathlib import Path
@@ -26,6 +25,7 @@ from pathlib import Path
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+from hybridd.jsonlines import json_lines
 from hybridd.recording.capture import FORMAT as CAPTURE_FORMAT
 from hybridd.recording.capture import CaptureError, read_capture
 
@@ -91,21 +91,14 @@ def read_poses_file(path: str | Path) -> PosesFile:
         except (CaptureError, ValueError) as exc:
             raise PoseFileError(str(exc)) from None
     else:
-        with open(path, "rb") as fh:
-            for lineno, raw in enumerate(fh, 1):
-                if not raw.strip():
-                    continue
-                try:
-                    d = json.loads(raw)
-                except (UnicodeDecodeError, json.JSONDecodeError):
-                    raise PoseFileError(f"{path}:{lineno}: not a JSON line") from None
-                if isinstance(d, dict) and "image" in d and "t_ns" in d:
-                    raise PoseFileError(
-                        f"{path}:{lineno}: a camera's poses file (one pose per image, "
-                        "`replay --at`): evaluate the poses it was made from"
-                    )
-                if isinstance(d, dict) and (d.get("type") == "pose" or "quat_wxyz" in d):
-                    _add(rows, d, f"{path}:{lineno}", skipped)
+        for lineno, d in json_lines(path, PoseFileError):
+            if isinstance(d, dict) and "image" in d and "t_ns" in d:
+                raise PoseFileError(
+                    f"{path}:{lineno}: a camera's poses file (one pose per image, "
+                    "`replay --at`): evaluate the poses it was made from"
+                )
+            if isinstance(d, dict) and (d.get("type") == "pose" or "quat_wxyz" in d):
+                _add(rows, d, f"{path}:{lineno}", skipped)
     if not rows:
         raise PoseFileError(f"{path}: no poses in it")
     tracks = {k: _track(k, r, str(path)) for k, r in rows.items()}

@@ -27,7 +27,6 @@ the reference lost the body.
 
 from __future__ import annotations
 
-import json
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -35,6 +34,8 @@ from pathlib import Path
 import numpy as np
 from scipy.interpolate import CubicSpline
 from scipy.spatial.transform import Rotation, RotationSpline
+
+from hybridd.jsonlines import json_lines
 
 DEFAULT_MAX_GAP_NS = 50_000_000  # 5 samples of the emulator's truth; a mocap dropout
 
@@ -123,25 +124,14 @@ def read_truth_file(path: str | Path) -> Truth:
     of anything that is not one."""
     header: dict | None = None
     samples: dict[str, tuple[list[int], list[list[float]]]] = {}
-    try:
-        fh = open(path, "rb")  # noqa: SIM115 (closed below)
-    except OSError as exc:
-        raise TruthFileError(f"{path}: {exc.strerror or exc}") from None
-    with fh:
-        for lineno, raw in enumerate(fh, 1):
-            if not raw.strip():
-                continue
-            try:
-                d = json.loads(raw)
-            except (UnicodeDecodeError, json.JSONDecodeError):
-                raise TruthFileError(f"{path}:{lineno}: not a JSON line") from None
-            if not isinstance(d, dict):
-                raise TruthFileError(f"{path}:{lineno}: not a JSON object")
-            kind = d.get("type")
-            if kind == "header" and header is None and not samples:
-                header = d
-            elif kind == "pose":
-                _add_pose_line(d, samples, f"{path}:{lineno}")
+    for lineno, d in json_lines(path, TruthFileError):
+        if not isinstance(d, dict):
+            raise TruthFileError(f"{path}:{lineno}: not a JSON object")
+        kind = d.get("type")
+        if kind == "header" and header is None and not samples:
+            header = d
+        elif kind == "pose":
+            _add_pose_line(d, samples, f"{path}:{lineno}")
     if not samples:
         raise TruthFileError(f'{path}: no pose lines ({{"type": "pose", "t_ns": ...}})')
     tracks, duplicates = {}, 0
