@@ -149,3 +149,34 @@ def test_the_command_on_a_capture(tmp_path, session):
         capture_output=True, text=True, timeout=120,
     )  # fmt: skip
     assert bad.returncode == 2 and "Traceback" not in bad.stderr, bad.stderr
+
+
+def test_the_estimator_and_the_daemon_tell_of_disagreeing_surveys(tmp_path, session, caplog):
+    true, wrong, obj = _mis_surveyed(session)
+    right = [wrong[0], replace(wrong[1], T_world_beacon=true["laser2"])]
+    seen = {}
+    for name, lasers in (("wrong", wrong), ("right", right)):
+        tracker = Tracker(lasers, [obj])
+        replay(session, tracker)
+        seen[name] = tracker.estimators[obj.name].stats.laser_disagreement_mm
+    # laser2's epochs come 0.5 ms after laser's: its fixes are compared with the state
+    # laser's fix left; 0.05 deg at 40 m from its beacon is 34 mm there
+    assert 25.0 < seen["wrong"]["laser2"] < 45.0
+    assert seen["right"]["laser2"] < 1.0
+    # the daemon warns once per object and laser, from its status document
+    from hybridd.config.load import load_config
+    from hybridd.daemon.app import Daemon
+    from hybridd.daemon.sd_notify import Notifier
+
+    cfg = tmp_path / "hybridd.toml"
+    ports = {name: str(tmp_path / name) for name in ("laser", "laser2", "magnetic")}
+    cfg.write_text(dumps(emulated_config(ports)))
+    daemon = Daemon(load_config(cfg, ports_must_exist=False), Notifier(env={}))
+    doc = {"objects": {"worker1": {"estimator": {"laser_disagreement_mm": seen["wrong"]}}}}
+    with caplog.at_level("WARNING", logger="hybridd.daemon"):
+        daemon._warn_disagreeing_lasers(doc)
+        daemon._warn_disagreeing_lasers(doc)
+        daemon._warn_disagreeing_lasers({"objects": {"worker1": {"estimator": {
+            "laser_disagreement_mm": seen["right"]}}}})  # fmt: skip
+    warnings = [r.getMessage() for r in caplog.records if "calibrate-beacons" in r.getMessage()]
+    assert len(warnings) == 1 and "worker1: the fixes of laser2 are" in warnings[0]

@@ -54,6 +54,7 @@ from hybridd.transport.serial_port import SerialPort
 log = logging.getLogger("hybridd.daemon")
 
 CLOSE_TIMEOUT_S = 0.5
+LASER_DISAGREEMENT_WARN_MM = 5.0  # two beacon pairs' fixes of one object this far apart
 KERNELS_TIMEOUT_S = 120.0  # the first compilation of the kernels, a slow machine included
 
 
@@ -123,6 +124,7 @@ class Daemon:
         )
         self.t_start_ns = time.monotonic_ns()
         self.ready = False
+        self._warned_lasers: set[tuple[str, str]] = set()  # (object, laser) warned of
         self.cpu = CpuMeter()
         self.gc_pauses = GcPauses()
         self._cpu_last = self._sample_cpu()
@@ -172,6 +174,21 @@ class Daemon:
             self.output.put_status(_json(doc))
             if self.ready:
                 self.notifier.status(self._status_line(doc))
+            self._warn_disagreeing_lasers(doc)
+
+    def _warn_disagreeing_lasers(self, doc: dict) -> None:
+        """Once per object and laser: its fixes and another laser's disagree (the status's
+        `laser_disagreement_mm`) by more than `LASER_DISAGREEMENT_WARN_MM`."""
+        for name, obj in doc["objects"].items():
+            for laser, mm in obj["estimator"].get("laser_disagreement_mm", {}).items():
+                if mm > LASER_DISAGREEMENT_WARN_MM and (name, laser) not in self._warned_lasers:
+                    self._warned_lasers.add((name, laser))
+                    log.warning(
+                        "%s: the fixes of %s are %.1f mm from those of the laser before it "
+                        "where both see the object: their surveys (T_world_beacon) or "
+                        "latencies disagree; run hybridd calibrate-beacons on a capture",
+                        name, laser, mm,
+                    )  # fmt: skip
 
     async def _ready(self) -> None:
         """READY=1 once every port streams and every object has a pose out, or at the latest

@@ -52,6 +52,7 @@ def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 
 HEAD = "head"
+DISAGREEMENT_WINDOW_NS = 5_000_000
 
 
 @dataclass(frozen=True, slots=True)
@@ -126,6 +127,10 @@ class EstimatorStats:
     replayed: int = 0
     too_late: int = 0
     distortion_level: float = 0.0  # EWMA of the reference reading's gate excess
+    # per laser, mm: how far its full fixes sit, on average, from where the object was
+    # predicted from another laser's fix just before (where two beacon pairs overlap): a
+    # survey or latency that disagrees shows here (`hybridd calibrate-beacons` fits both)
+    laser_disagreement_mm: dict[str, float] = field(default_factory=dict)
 
 
 class ObjectEstimator:
@@ -159,6 +164,10 @@ class ObjectEstimator:
         # per set of seen PT ids: (rows of the observation that are this fixture's PTs, their
         # fixture indices, their fixture coordinates); a handful of sets recur
         self._pt_sets: dict[tuple[int, ...], tuple[list[int] | None, np.ndarray, np.ndarray]] = {}
+        # the last full fix (its laser, its instant), and per laser the mean offset of its
+        # fixes from the state another's fix left (`_disagreement`)
+        self._last_fix: tuple[str, int] = ("", 0)
+        self._disagreement_m: dict[str, np.ndarray] = {}
         # per component: its accuracy limit as (pos m^2, rot rad^2) variance sums
         self._limit_var = {
             n: (lim.pos_m**2, lim.rot_rad**2)
@@ -300,8 +309,11 @@ class ObjectEstimator:
                 self.last_laser_ns is None or obs.t_ns - self.last_laser_ns > cfg.reacquire_after_ns
             )
             self.stats.reacquisitions += count and absent
+            if count:
+                self._disagreement(obs, s, pts)
             f.laser_points(s, pts, cfg.laser_sigma_m, gate=False)
             self.last_full_fix_ns = obs.t_ns
+            self._last_fix = (obs.laser, obs.t_ns)
             self._laser_only(obs.t_ns, s, pts)
             n_accepted = len(idx)
         elif len(idx) >= 3:
@@ -315,6 +327,24 @@ class ObjectEstimator:
         if publish and obs.t_ns > self.last_head_ns and f.fixture is not None:
             return [self._head_estimate(obs.t_ns)]
         return []
+
+    def _disagreement(self, obs: LaserObservation, s: np.ndarray, pts: np.ndarray) -> None:
+        """A full fix from one laser right after another's: how far its PTs are from where
+        the state, the other's fix carried forward, puts them (`laser_disagreement_mm`).
+
+        Only within `DISAGREEMENT_WINDOW_NS` of the other's fix: a disagreeing fix jerks the
+        state, and over a whole cycle the jerk's extrapolation (metres per second in the
+        velocity) would swamp the offset itself. Two controllers' epochs slip past each other
+        (their crystals differ by tens of ppm), so each pair of them gets its turn."""
+        other, t_other = self._last_fix
+        if not obs.laser or other == obs.laser or obs.t_ns - t_other > DISAGREEMENT_WINDOW_NS:
+            return
+        fixture = self.filter.fixture
+        assert fixture is not None
+        offset = (pts - (s @ fixture.R.T + fixture.p)).mean(axis=0)
+        mean = self._disagreement_m.setdefault(obs.laser, offset)
+        mean += 0.05 * (offset - mean)  # over about 20 such fixes (half a second in overlap)
+        self.stats.laser_disagreement_mm[obs.laser] = round(1e3 * float(np.linalg.norm(mean)), 2)
 
     def _laser_only(self, t_ns: int, s: np.ndarray, pts: np.ndarray) -> None:
         """Feed a rigid fix to the laser-only fixture filter (restarted after a gap)."""

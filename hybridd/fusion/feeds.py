@@ -26,13 +26,18 @@ class LaserFeed:
     """One controller's cycles, split per object, in the world frame."""
 
     def __init__(
-        self, T_world_beacon: np.ndarray, clock: LaserClock, objects: dict[str, Iterable[int]]
+        self,
+        T_world_beacon: np.ndarray,
+        clock: LaserClock,
+        objects: dict[str, Iterable[int]],
+        port: str = "",
     ) -> None:
         self.R_wb = T_world_beacon[:3, :3].copy()
         self.p_wb = T_world_beacon[:3, 3].copy()
         self._R_wb_T = self.R_wb.T  # rows of beacon-frame points times this: world-frame rows
         self.clock = clock
         self.objects = {name: frozenset(ids) for name, ids in objects.items()}
+        self.port = port
 
     def observations(self, cycle: LaserCycle) -> dict[str, LaserObservation]:
         t_ns = self.clock.epoch_ns(cycle)
@@ -50,7 +55,9 @@ class LaserFeed:
                 pts_world += self.p_wb
             else:
                 pts_world = np.empty((0, 3))
-            out[name] = LaserObservation(t_ns, tuple([f.pt_id for f in valid]), pts_world, seen)
+            out[name] = LaserObservation(
+                t_ns, tuple([f.pt_id for f in valid]), pts_world, seen, self.port
+            )
         return out
 
 

@@ -31,6 +31,7 @@ class LaserObservation:
     pt_ids: tuple[int, ...]
     pts_world_m: np.ndarray  # (n, 3), rows in pt_ids order
     seen: int = 0  # how many of the object's PTs the controller reported at all (V, A, B)
+    laser: str = ""  # the controller's port: several beacon pairs can see one object
 
 
 @dataclass(slots=True)  # a value; not frozen for speed, as hybridd.records explains

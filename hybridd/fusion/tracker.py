@@ -98,7 +98,7 @@ class Tracker:
         for spec in lasers:
             served = {o.name: o.pt_ids for o in objects if not o.lasers or spec.port in o.lasers}
             self.laser_feeds[spec.port] = LaserFeed(
-                spec.T_world_beacon, LaserClock(spec.latency_ns, spec.byte_ns), served
+                spec.T_world_beacon, LaserClock(spec.latency_ns, spec.byte_ns), served, spec.port
             )
         # port -> (object, its feed, its estimator): one look-up per reading
         self.magnetic_feeds: dict[str, tuple[str, MagneticFeed, Estimator]] = {}
