@@ -60,7 +60,7 @@ def test_decode_lbt1_from_stdin_counts_bad_sentences():
 
 def test_decode_missing_file_is_a_clear_error(tmp_path):
     out = hybridd("decode", "--protocol", "lbt1", str(tmp_path / "nope.bin"))
-    assert out.returncode == 1
+    assert out.returncode == 2
     assert "nope.bin" in out.stderr.decode()
 
 

@@ -33,6 +33,9 @@ def test_ready_without_an_unplugged_tracker_then_it_joins(tmp_path):
 
     async def main() -> dict:
         sim = await start_simulator(tmp_path / "sim", "--seconds", "40", "--seed", "2")
+        # a port the floor does not have is named as such
+        reply = await sim.command("unplug magnetc")
+        assert reply["error"].startswith("unplug: unknown port 'magnetc', one of "), reply
         await sim.command("unplug magnetic")
         cfg = emulated_config(sim.ports, listen=[endpoint])
         cfg["service"] = {"ready_timeout_s": READY_TIMEOUT_S}

@@ -16,7 +16,8 @@ from e2e_helpers import free_tcp_port, replay_checked, start_simulator, until
 from hybridd.camera.poses import read_poses
 from hybridd.config.emulated import emulated_config
 from hybridd.config.toml_out import dumps
-from hybridd.recording.capture import CaptureWriter, read_capture
+from hybridd.recording.capture import CaptureWriter, read_capture, record_json
+from hybridd.records import MagneticRecord
 
 
 def _records_in(path) -> int:
@@ -173,6 +174,16 @@ def test_smooth_refuses_to_be_checked_against_the_live_poses(tmp_path):
     out = _hybridd("replay", capture, "--smooth", "--check")
     assert out.returncode == 2
     assert "--smooth" in out.stderr
+
+
+def test_replay_counts_records_of_ports_the_configuration_does_not_have(tmp_path):
+    capture = _empty_capture(tmp_path)
+    rec = MagneticRecord(1, (0.1, 0.0, 0.0), (1.0, 0.0, 0.0, 0.0), 1_000_000, False)
+    with open(capture, "a") as fh:
+        fh.write(json.dumps(record_json("nope/magnetic", rec, False)) + "\n")
+    out = _hybridd("replay", capture, "--out", tmp_path / "poses.jsonl")
+    assert out.returncode == 0, out.stderr
+    assert "1 records of ports the configuration does not have (left out)" in out.stderr
 
 
 def test_replay_refuses_a_file_that_is_not_a_capture(tmp_path):

@@ -126,9 +126,9 @@ def run(args: argparse.Namespace) -> int:
     out = sys.stdout
     try:
         fh = sys.stdin.buffer if args.file == "-" else open(args.file, "rb")  # noqa: SIM115
-    except OSError as exc:
+    except OSError as exc:  # a file that cannot be read is a usage error, as elsewhere
         print(f"hybridd decode: {exc}", file=sys.stderr)
-        return 1
+        return 2
     with fh:
         for data in _chunks(fh):
             offset += len(data)

@@ -264,6 +264,9 @@ def _feed(
         summary = f"{PROG}: {n_records} records, {n_poses} smoothed poses"
         if sink.late:
             summary += f" ({sink.late} observations came too late to be smoothed, left out)"
+    unknown = getattr(getattr(sink, "stats", None), "unknown_port", 0)
+    if unknown:  # a record of a port the capture's configuration does not have
+        summary += f", {unknown} records of ports the configuration does not have (left out)"
     if check:
         mismatches += len(pending)
         summary += f", {checked} live poses compared, {mismatches} different"

@@ -136,6 +136,10 @@ async def _control(floor: ShopFloor, stop: asyncio.Event) -> None:
         if cmd in ("unplug", "replug", "mute", "unmute") and rest and rest[0] in floor.links:
             getattr(floor, cmd)(rest[0])
             print(json.dumps({"ok": cmd, "port": rest[0]}), flush=True)
+        elif cmd in ("unplug", "replug", "mute", "unmute"):
+            port = rest[0] if rest else ""
+            error = f"{cmd}: unknown port {port!r}, one of {', '.join(floor.links)}"
+            print(json.dumps({"error": error}), flush=True)
         else:
             print(json.dumps({"error": f"unknown command {line.decode().strip()!r}"}), flush=True)
     stop.set()
