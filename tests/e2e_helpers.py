@@ -9,6 +9,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import json
+import signal
 import socket
 import subprocess
 import sys
@@ -17,6 +18,8 @@ from collections.abc import AsyncIterator, Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from hybridd.config.emulated import emulated_config
+from hybridd.config.toml_out import dumps
 from hybridd.drivers import DriverOptions, make_driver
 from hybridd.emulator.truth import read_truth
 from hybridd.transport.serial_port import PortSettings, SerialPort
@@ -197,3 +200,25 @@ def make_reader(name: str, url: str, opts: DriverOptions, silence_timeout_s: flo
     reader = Reader(port, events)
     holder.append(reader)
     return reader
+
+
+async def record_emulated_session(
+    tmp_path: Path, sim_args: list[str], done: Callable[[Simulator], bool], timeout_s: float,
+    what: str,
+) -> tuple[int, Path]:  # fmt: skip
+    """The emulator (`simulate SIM_ARGS`) and `hybridd run --record tmp_path/session.jsonl`
+    on its ports until `done(simulator)`, then SIGTERM: (the daemon's exit status, the
+    ground-truth file). The daemon's output goes to tmp_path/daemon.log."""
+    sim = await start_simulator(tmp_path / "sim", *sim_args)
+    cfg = tmp_path / "hybridd.toml"
+    cfg.write_text(dumps(emulated_config(sim.ports, listen=[f"tcp/127.0.0.1:{free_tcp_port()}"])))
+    try:
+        capture = str(tmp_path / "session.jsonl")
+        async with hybridd_run(tmp_path / "daemon.log", "--config", str(cfg), "--record",
+                               capture) as daemon:  # fmt: skip
+            await until(lambda: done(sim), timeout_s, what)
+            daemon.send_signal(signal.SIGTERM)
+            rc = await asyncio.wait_for(daemon.wait(), 10.0)
+    finally:
+        await sim.stop()
+    return rc, sim.truth_path

@@ -4,19 +4,15 @@ into the other's (the capture's poses held against the ground truth by `hybridd 
 
 from __future__ import annotations
 
-import asyncio
 import json
-import signal
 import subprocess
 import sys
 import time
 
 import numpy as np
 import uvloop
-from e2e_helpers import free_tcp_port, start_simulator, until
+from e2e_helpers import record_emulated_session
 
-from hybridd.config.emulated import emulated_config
-from hybridd.config.toml_out import dumps
 from hybridd.emulator.beacons import OVERLAP_M, SPLIT_X_M
 from hybridd.evaluation.truth import scenario_for
 
@@ -26,27 +22,12 @@ UNTIL_S = 19.0
 
 
 def test_the_daemon_tracks_the_head_across_two_beacon_pairs(tmp_path):
-    capture = tmp_path / "session.jsonl"
-
-    async def main() -> tuple[int, object]:
-        sim = await start_simulator(tmp_path / "sim", "--seconds", "40", "--seed", "1",
-                                    "--beacon-pairs", "2")  # fmt: skip
-        assert set(sim.ports) == {"laser", "laser2", "magnetic"}
-        cfg = tmp_path / "hybridd.toml"
-        endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
-        cfg.write_text(dumps(emulated_config(sim.ports, listen=[endpoint])))
-        daemon = await asyncio.create_subprocess_exec(
-            sys.executable, "-m", "hybridd", "run", "--config", str(cfg), "--record",
-            str(capture), stdout=asyncio.subprocess.DEVNULL, stderr=asyncio.subprocess.DEVNULL,
-        )  # fmt: skip
-        until_ns = sim.t0_ns + int(UNTIL_S * 1e9)
-        await until(lambda: time.monotonic_ns() > until_ns, UNTIL_S + 10.0, "the walk")
-        daemon.send_signal(signal.SIGTERM)
-        rc = await asyncio.wait_for(daemon.wait(), 10.0)
-        await sim.stop()
-        return rc, sim.truth_path
-
-    rc, truth = uvloop.run(main())
+    capture = tmp_path / "session.jsonl"  # what record_emulated_session writes
+    rc, truth = uvloop.run(record_emulated_session(
+        tmp_path, ["--seconds", "40", "--seed", "1", "--beacon-pairs", "2"],
+        lambda sim: time.monotonic_ns() > sim.t0_ns + int(UNTIL_S * 1e9), UNTIL_S + 10.0,
+        "the walk",
+    ))  # fmt: skip
     assert rc == 0
     errors = tmp_path / "errors.jsonl"
     ev = subprocess.run(

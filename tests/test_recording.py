@@ -2,16 +2,14 @@
 
 from __future__ import annotations
 
-import asyncio
 import json
-import signal
 import subprocess
 import sys
 from pathlib import Path
 
 import numpy as np
 import uvloop
-from e2e_helpers import free_tcp_port, replay_checked, start_simulator, until
+from e2e_helpers import record_emulated_session, replay_checked
 
 from hybridd.camera.poses import read_poses
 from hybridd.config.emulated import emulated_config
@@ -45,31 +43,11 @@ def _hybridd(*args: object) -> subprocess.CompletedProcess:
 def test_replay_of_a_recorded_session_gives_the_live_poses(tmp_path):
     capture = tmp_path / "session.jsonl"
 
-    async def main() -> tuple[int, Path]:
-        sim = await start_simulator(tmp_path / "sim", "--seconds", "40", "--seed", "12")
-        cfg = tmp_path / "hybridd.toml"
-        endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
-        cfg.write_text(dumps(emulated_config(sim.ports, listen=[endpoint])))
-        daemon = await asyncio.create_subprocess_exec(
-            sys.executable,
-            "-m",
-            "hybridd",
-            "run",
-            "--config",
-            str(cfg),
-            "--record",
-            str(capture),
-            stdout=asyncio.subprocess.DEVNULL,
-            stderr=asyncio.subprocess.DEVNULL,
-        )
-        # the capture is buffered: wait for a good part of a few seconds of records to land
-        await until(lambda: _records_in(capture) > 1000, 40.0, "records in the capture")
-        daemon.send_signal(signal.SIGTERM)
-        rc = await asyncio.wait_for(daemon.wait(), 10.0)
-        await sim.stop()
-        return rc, sim.truth_path
-
-    rc, truth = uvloop.run(main())
+    # the capture is buffered: wait for a good part of a few seconds of records to land
+    main = record_emulated_session(tmp_path, ["--seconds", "40", "--seed", "12"],
+                                   lambda sim: _records_in(capture) > 1000, 40.0,
+                                   "records in the capture")  # fmt: skip
+    rc, truth = uvloop.run(main)
     assert rc == 0
     header, events = read_capture(capture)
     assert "[site]" in header["config"]
