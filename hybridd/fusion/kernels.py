@@ -37,8 +37,7 @@ Q_F_ACC, Q_F_ANG, Q_F_ACC_OUT, Q_F_ANG_OUT = 0, 1, 2, 3
 Q_T_ACC_MOV, Q_T_ANG_MOV, Q_T_ACC_STILL, Q_T_ANG_STILL = 4, 5, 6, 7
 Q_T_SPEED, Q_F_W_TAU, Q_T_W_TAU, Q_T_V_TAU_OUT = 8, 9, 10, 11
 Q_F_JERK, Q_F_ANGJERK, Q_F_ACC_TAU, Q_F_ACC_TAU_OUT = 12, 13, 14, 15
-Q_T_V_TAU_WALK = 16
-N_PARAMS = 17
+N_PARAMS = 16
 
 _jit = njit(cache=True, nogil=True)
 
@@ -249,14 +248,30 @@ def _sandwich(F: np.ndarray, P: np.ndarray, Q: np.ndarray, k: int) -> np.ndarray
 
 @_jit
 def object_predict(
-    P, fR, fp, fv, fw, facc, falpha, has_tx, tR, tp, tv, tw, dt, q, freeze, tx_moving, walk
+    P,
+    fR,
+    fp,
+    fv,
+    fw,
+    facc,
+    falpha,
+    has_tx,
+    tR,
+    tp,
+    tv,
+    tw,
+    dt,
+    q,
+    freeze,
+    tx_moving,
+    walk_rate,
 ) -> float:
     """Carry the fixture (+ transmitter) and P forward by dt > 0; return the new tx_moving.
 
-    `walk` (0..1, outages only): how far the outage began with the worker walking on, whose
-    transmitter then keeps its horizontal velocity, the rate of its decay blended from
-    coming to rest's towards `Q_T_V_TAU_WALK`'s (a worker at a walk's lower speeds is taken
-    to be slowing down); its vertical velocity comes to rest as in any outage."""
+    `walk_rate` (1/s, outages only; 0: none): an outage begun with the worker walking on
+    (`ObjectFilter.walk_rate_per_s`), whose transmitter's horizontal velocity then decays
+    at this rate instead of coming to rest; its vertical velocity comes to rest as in any
+    outage."""
     decay_f = math.exp(-dt / q[Q_F_W_TAU])
     tau_a, qa_f, qw_f = _fixture_rates(q, freeze)
     decay_a = math.exp(-dt / tau_a)
@@ -291,9 +306,8 @@ def object_predict(
             tau_rest = q[Q_T_V_TAU_OUT] * m
             v_decay_z = math.exp(-dt / tau_rest) if tau_rest > 0.0 else 0.0
             v_decay = v_decay_z
-            if walk > 0.0:
-                rate = walk / q[Q_T_V_TAU_WALK] + ((1.0 - walk) / tau_rest if m > 0.0 else 0.0)
-                v_decay = math.exp(-dt * rate)
+            if walk_rate > 0.0:
+                v_decay = math.exp(-dt * walk_rate)
         step_t = exp3(tw[0] * dt, tw[1] * dt, tw[2] * dt)
         tR[:, :] = mul3(step_t, tR)
         for i in range(3):
@@ -714,12 +728,13 @@ def _object_views(x):
 
 
 @_jit
-def predict_x(P, x, has_tx, dt, q, freeze, tx_moving, walk) -> float:
+def predict_x(P, x, has_tx, dt, q, freeze, tx_moving, walk_rate) -> float:
     """`object_predict` on a state vector."""
     fR, fp, fv, fw, facc, falpha, tR, tp, tv, tw = _object_views(x)
     return object_predict(
-        P, fR, fp, fv, fw, facc, falpha, has_tx, tR, tp, tv, tw, dt, q, freeze, tx_moving, walk
-    )
+        P, fR, fp, fv, fw, facc, falpha, has_tx, tR, tp, tv, tw, dt, q, freeze, tx_moving,
+        walk_rate,
+    )  # fmt: skip
 
 
 @_jit
@@ -886,7 +901,6 @@ def process_params(noise) -> np.ndarray:
     q[Q_T_SPEED] = noise.tx_moving_speed_m_s
     q[Q_F_W_TAU], q[Q_T_W_TAU] = noise.fixture_w_tau_s, noise.tx_w_tau_s
     q[Q_T_V_TAU_OUT] = noise.tx_v_tau_outage_s
-    q[Q_T_V_TAU_WALK] = noise.tx_v_tau_walking_s
     q[Q_F_JERK], q[Q_F_ANGJERK] = noise.fixture_jerk, noise.fixture_angjerk
     q[Q_F_ACC_TAU], q[Q_F_ACC_TAU_OUT] = noise.fixture_acc_tau_s, noise.fixture_acc_tau_outage_s
     return q

@@ -151,6 +151,7 @@ class ObjectFilter:
         # long so far, and the walk's position covariance (world xy, m^2)
         self.in_outage = False
         self.walk = 0.0
+        self.walk_rate_per_s = 0.0  # the horizontal velocity's decay rate then (0: at rest)
         self.walk_speed_m_s = 0.0
         self.walk_heading_xy = (1.0, 0.0)
         self.outage_s = 0.0
@@ -213,15 +214,15 @@ class ObjectFilter:
             self.freeze_motion,
             self.drift_rot_var,
             self.drift_pos_var,
-            (self.in_outage, self.walk, self.walk_speed_m_s, self.walk_heading_xy,
-             self.outage_s, self.walk_cov_xy.copy()),
+            (self.in_outage, self.walk, self.walk_rate_per_s, self.walk_speed_m_s,
+             self.walk_heading_xy, self.outage_s, self.walk_cov_xy.copy()),
         )  # fmt: skip
 
     def restore(self, snap: tuple) -> None:
         x, P, self._has_fixture, self._has_tx, self.t_ns, self.tx_moving = snap[:6]
         self.freeze_motion, self.drift_rot_var, self.drift_pos_var, walk = snap[6:]
-        self.in_outage, self.walk, self.walk_speed_m_s, self.walk_heading_xy = walk[:4]
-        self.outage_s, self.walk_cov_xy = walk[4], walk[5].copy()
+        self.in_outage, self.walk, self.walk_rate_per_s, self.walk_speed_m_s = walk[:4]
+        self.walk_heading_xy, self.outage_s, self.walk_cov_xy = walk[4], walk[5], walk[6].copy()
         self.x[:] = x
         self.P = P.copy()
         self.version += 1
@@ -280,7 +281,7 @@ class ObjectFilter:
             self._outage_begins()
         self.tx_moving = kernels.predict_x(
             self.P, self.x, self._has_tx, dt, self._q, self.freeze_motion, self.tx_moving,
-            self.walk,
+            self.walk_rate_per_s,
         )  # fmt: skip
         self.version += 1
         if self._has_tx and self.freeze_motion:
@@ -299,8 +300,15 @@ class ObjectFilter:
         self.walk_speed_m_s = speed
         self.walk_heading_xy = (vx / speed, vy / speed) if speed > 0 else (1.0, 0.0)
         self.outage_s = 0.0
+        self.walk_rate_per_s = 0.0
         if self.walk > 0.0:
             self.x[36:39] = (vx, vy, 0.0)
+            # the rate of its decay blended from coming to rest's towards the walk's: a worker
+            # at a walk's lower speeds is taken to be slowing down
+            tau_rest = self.noise.tx_v_tau_outage_s * self.tx_moving
+            self.walk_rate_per_s = self.walk / self.noise.tx_v_tau_walking_s + (
+                (1.0 - self.walk) / tau_rest if tau_rest > 0 else 0.0
+            )
 
     def _bounded_drift(self, dt: float) -> None:
         """Grow the transmitter's unobservable drift variance towards its bound (outage only).
@@ -323,20 +331,19 @@ class ObjectFilter:
     def _walk_cov(self) -> np.ndarray:
         """The position covariance (world xy) of walking on, `outage_s` into the outage.
 
-        The transmitter's mean walks `D_mean` (its velocity decaying at the rate blended in
-        `kernels.object_predict`); had the worker stopped at once it would have gone
+        The transmitter's mean walks `D_mean` (its velocity decaying at `walk_rate_per_s`);
+        had the worker stopped at once it would have gone
         `D_rest`, had they walked on at their speed `v t`. Along the heading the variance is
         the mean square error over the two (`tx_walk_on_probability` of walking on, the
         rest of stopping), across it the walk's heading uncertainty over `v t`.
         """
         n, t, v, walk = self.noise, self.outage_s, self.walk_speed_m_s, self.walk
-        tau_rest = n.tx_v_tau_outage_s * self.tx_moving
-        rate = walk / n.tx_v_tau_walking_s + ((1.0 - walk) / tau_rest if tau_rest > 0 else 0.0)
 
         def walked(tau: float) -> float:
             return v * tau * -math.expm1(-t / tau) if tau > 0 else 0.0
 
-        d_mean, d_rest, d_on = walked(1.0 / rate), walked(tau_rest), v * t
+        tau_rest = n.tx_v_tau_outage_s * self.tx_moving
+        d_mean, d_rest, d_on = walked(1.0 / self.walk_rate_per_s), walked(tau_rest), v * t
         p = walk * n.tx_walk_on_probability
         along = (1.0 - p) * (d_mean - d_rest) ** 2 + p * (d_on - d_mean) ** 2
         across = p * (n.tx_walk_heading_sigma_rad * d_on) ** 2
@@ -359,7 +366,7 @@ class ObjectFilter:
         self.drift_rot_var = 0.0
         self.drift_pos_var = 0.0
         self.in_outage = False
-        self.walk = self.walk_speed_m_s = self.outage_s = 0.0
+        self.walk = self.walk_rate_per_s = self.walk_speed_m_s = self.outage_s = 0.0
         self.walk_cov_xy = np.zeros((2, 2))
 
     def drift_cov(self, p_world: np.ndarray) -> np.ndarray | None:
