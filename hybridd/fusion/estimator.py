@@ -146,6 +146,7 @@ class ObjectEstimator:
         self.history: deque[_Entry] = deque()
         self.last_laser_ns: int | None = None
         self.last_full_fix_ns: int | None = None  # the last rigid fix from three or more PTs
+        self.last_full_fix_laser = ""  # ... and the laser that made it
         self.last_head_ns = -1
         self.stats = EstimatorStats()
         # the gait prior's state (in the history's snapshots beside the filter's: a late
@@ -164,9 +165,8 @@ class ObjectEstimator:
         # per set of seen PT ids: (rows of the observation that are this fixture's PTs, their
         # fixture indices, their fixture coordinates); a handful of sets recur
         self._pt_sets: dict[tuple[int, ...], tuple[list[int] | None, np.ndarray, np.ndarray]] = {}
-        # the last full fix (its laser, its instant), and per laser the mean offset of its
-        # fixes from the state another's fix left (`_disagreement`)
-        self._last_fix: tuple[str, int] = ("", 0)
+        # per laser, the mean offset of its fixes from the state another's fix left
+        # (`_disagreement`)
         self._disagreement_m: dict[str, np.ndarray] = {}
         # per component: its accuracy limit as (pos m^2, rot rad^2) variance sums
         self._limit_var = {
@@ -251,11 +251,12 @@ class ObjectEstimator:
         decide, for a replayed observation, whether it falls in an outage), as after the
         last observation."""
         gait = (self._gait_prior.copy(), self._gait_learnt, self._gait_v, self._gait_t)
-        seen = (self.last_laser_ns, self.last_full_fix_ns)
+        seen = (self.last_laser_ns, self.last_full_fix_ns, self.last_full_fix_laser)
         return self.filter.snapshot(), (*gait, self._gait_dt), seen
 
     def _restore(self, snap: tuple) -> None:
-        filt, (prior, learnt, v, t, dt), (self.last_laser_ns, self.last_full_fix_ns) = snap
+        filt, (prior, learnt, v, t, dt), seen = snap
+        self.last_laser_ns, self.last_full_fix_ns, self.last_full_fix_laser = seen
         self.filter.restore(filt)
         self._gait_prior[:] = prior
         self._gait_learnt, self._gait_v, self._gait_t, self._gait_dt = learnt, v, t, dt
@@ -313,7 +314,7 @@ class ObjectEstimator:
                 self._disagreement(obs, s, pts)
             f.laser_points(s, pts, cfg.laser_sigma_m, gate=False)
             self.last_full_fix_ns = obs.t_ns
-            self._last_fix = (obs.laser, obs.t_ns)
+            self.last_full_fix_laser = obs.laser
             self._laser_only(obs.t_ns, s, pts)
             n_accepted = len(idx)
         elif len(idx) >= 3:
@@ -336,8 +337,13 @@ class ObjectEstimator:
         state, and over a whole cycle the jerk's extrapolation (metres per second in the
         velocity) would swamp the offset itself. Two controllers' epochs slip past each other
         (their crystals differ by tens of ppm), so each pair of them gets its turn."""
-        other, t_other = self._last_fix
-        if not obs.laser or other == obs.laser or obs.t_ns - t_other > DISAGREEMENT_WINDOW_NS:
+        t_other = self.last_full_fix_ns
+        if (
+            not obs.laser
+            or t_other is None
+            or self.last_full_fix_laser == obs.laser
+            or obs.t_ns - t_other > DISAGREEMENT_WINDOW_NS
+        ):
             return
         fixture = self.filter.fixture
         assert fixture is not None
