@@ -15,6 +15,7 @@ from scipy.spatial.transform import Rotation
 
 from hybridd.calibration.beacons import register, sightings
 from hybridd.config.emulated import emulated_config
+from hybridd.config.specs import transform_table
 from hybridd.config.toml_out import dumps
 from hybridd.drivers import make_driver
 from hybridd.evaluation.metrics import errors_against_truth
@@ -27,7 +28,7 @@ from hybridd.evaluation.replay import (
 from hybridd.evaluation.truth import scenario_for
 from hybridd.fusion.tracker import Tracker
 from hybridd.geometry import T_from_rotvec
-from hybridd.geometry.se3 import T_from_pose, pose_from_T
+from hybridd.geometry.se3 import T_from_pose
 from hybridd.recording.capture import CaptureWriter
 from hybridd.records import LaserCycle, MagneticRecord
 from hybridd.timebase import LaserClock
@@ -103,9 +104,7 @@ def test_the_command_on_a_capture(tmp_path, session):
     _, wrong, _ = _mis_surveyed(session)
     ports = {"laser": "/dev/null", "laser2": "/dev/null", "magnetic": "/dev/null"}
     doc = emulated_config(ports)
-    pos, q = pose_from_T(wrong[1].T_world_beacon)
-    doc["laser"][1]["T_world_beacon"] = {"translation_m": pos.tolist(),
-                                         "quaternion_wxyz": q.tolist()}  # fmt: skip
+    doc["laser"][1]["T_world_beacon"] = transform_table(wrong[1].T_world_beacon)
     assert doc["laser"][1]["latency_ms"] == 2.5  # the emulated laser2's own
     doc["laser"][1]["latency_ms"] = 2.0  # ... configured 0.5 ms short
     capture = tmp_path / "session.jsonl"

@@ -41,6 +41,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from hybridd.calibration.beacons import BeaconRegistration, register, sightings
+from hybridd.config.specs import transform_table
 from hybridd.config.toml_out import dumps
 from hybridd.geometry.se3 import pose_from_T
 from hybridd.recording.capture import (
@@ -112,13 +113,9 @@ def run(args: argparse.Namespace) -> int:
         T_world = reg.T_world_other(T_world_ref)
         latency_ms = (lasers[port].latency_ns - reg.time_offset_ns) / 1e6
         _report(reg, T_world, lasers[port].T_world_beacon, seen[port], latency_ms)
-        pos, q = pose_from_T(T_world)
         fitted[port] = {
             "latency_ms": round(latency_ms, 3),
-            "T_world_beacon": {
-                "translation_m": [round(float(x), 7) for x in pos],
-                "quaternion_wxyz": [round(float(x), 9) for x in q],
-            },
+            "T_world_beacon": transform_table(T_world, digits=7),
         }
     if args.out is not None and fitted:
         head = (f"# hybridd calibrate-beacons {args.capture}: registered to {reference}\n"

@@ -20,9 +20,9 @@ from pathlib import Path
 import numpy as np
 
 from hybridd.calibration.calfile import transform_tables
+from hybridd.config.specs import transform_table
 from hybridd.emulator.beacons import beacon_pairs
 from hybridd.emulator.scenario import component_name, default_site, fixture_points_m
-from hybridd.geometry.se3 import pose_from_T
 from hybridd.tomltext import table
 
 CAMERA = "camera"  # the emulated camera's component name
@@ -41,11 +41,6 @@ def write_camera_calibration(path: str | Path, T_fixture_camera: np.ndarray | No
     p = Path(path)
     p.write_text("\n".join(lines), encoding="utf-8")
     return p
-
-
-def _transform(T) -> dict[str, list[float]]:
-    pos, q = pose_from_T(T)
-    return {"translation_m": [float(x) for x in pos], "quaternion_wxyz": [float(x) for x in q]}
 
 
 def emulated_config(
@@ -77,14 +72,14 @@ def emulated_config(
                 "baud": laser_baud,
                 "latency_ms": pair.timing.latency_ns / 1e6,
                 "silence_timeout_s": 1.0,
-                "T_world_beacon": _transform(pair.T_world_beacon),
+                "T_world_beacon": transform_table(pair.T_world_beacon),
             }
             for pair in beacon_pairs(s, 2 if "laser2" in ports else 1)
         ],
         "object": [
             {
                 "name": "worker1",
-                "X_fixture_refrx": _transform(s.X_fixture_refrx),
+                "X_fixture_refrx": transform_table(s.X_fixture_refrx),
                 "fixture": {
                     "component": "head",
                     "pt_ids": [1, 2, 3],

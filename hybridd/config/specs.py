@@ -28,7 +28,7 @@ from hybridd.fusion.noise import MagneticNoiseModel
 from hybridd.fusion.rigid_mount import RigidMount
 from hybridd.fusion.tracker import LaserSpec, ObjectSpec
 from hybridd.geometry.fixture import FixtureGeometry
-from hybridd.geometry.se3 import T_from_pose
+from hybridd.geometry.se3 import T_from_pose, pose_from_T
 from hybridd.protocols.ascension.wire import DataFormat, record_size
 from hybridd.protocols.serial_line import byte_ns
 from hybridd.transport.serial_port import PortSettings
@@ -68,6 +68,19 @@ class Plan:
 
 def magnetic_port_id(object_name: str) -> str:
     return f"{object_name}/magnetic"
+
+
+def transform_table(T: np.ndarray, digits: int | None = None) -> dict[str, list[float]]:
+    """A 4x4 transform as the configuration's table (`translation_m`, `quaternion_wxyz`), the
+    inverse of `transform`; `digits`: the translation rounded to that many decimals (m),
+    the quaternion to two more."""
+    pos, q = pose_from_T(T)
+    if digits is None:
+        return {"translation_m": [float(x) for x in pos], "quaternion_wxyz": [float(x) for x in q]}
+    return {
+        "translation_m": [round(float(x), digits) for x in pos],
+        "quaternion_wxyz": [round(float(x), digits + 2) for x in q],
+    }
 
 
 def transform(t: Transform) -> np.ndarray:
