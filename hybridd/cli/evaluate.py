@@ -169,20 +169,15 @@ def run(args: argparse.Namespace) -> int:
         print(f"{PROG}: {exc}", file=sys.stderr)
         return 1
     errors = [errors_of(p, t, alignment, max_gap_ns) for p, t in pairs]
-    stats = [
-        s
-        for e in errors
-        if len(e.t_ns)
-        for s in summarise(e, _limit(args, limits.get((e.object, e.component))))
-    ]
+    used = {(e.object, e.component): _limit(args, limits.get((e.object, e.component)))
+            for e in errors}  # fmt: skip
+    stats = [s for e in errors if len(e.t_ns) for s in summarise(e, used[(e.object, e.component)])]
     if not stats:
         print(f"{PROG}: no pose of {args.poses} is inside the truth's span", file=sys.stderr)
         return 1
     unmatched = [k for k in poses.tracks if k not in bodies]
     stream = sys.stderr if args.json == "-" else sys.stdout
     console = _Console(file=stream, width=None if stream.isatty() else 160)
-    used = {(e.object, e.component): _limit(args, limits.get((e.object, e.component)))
-            for e in errors}  # fmt: skip
     _print(console, args, truth, alignment, errors, stats, unmatched, used)
     try:
         if args.json is not None:
