@@ -13,6 +13,7 @@ from scipy.spatial.transform import Rotation
 
 from hybridd.cli import main
 from hybridd.emulator.scenario import Scenario
+from hybridd.emulator.crew import Worker
 from hybridd.emulator.shopfloor import pose_events
 from hybridd.evaluation.against_truth import (
     Alignment,
@@ -42,7 +43,7 @@ def write_truth(path, scenario, rate_hz=100.0, T_truth_world=None, offset_ns=0, 
     """The scenario's truth as a truth file: in another frame (`T_truth_world`), on
     another clock (its stamps `offset_ns` ahead), with bodies missing in `drop` spans."""
     t_s = np.arange(0.0, SECONDS, 1.0 / rate_hz)
-    events = pose_events(scenario, T0_NS, t_s)
+    events = pose_events([Worker(1, scenario)], T0_NS, t_s)
     A = np.eye(4) if T_truth_world is None else T_truth_world
     with open(path, "w") as fh:
         fh.write(json.dumps({"type": "header", "receivers": {"2": "left_hand"}}) + "\n")

@@ -305,8 +305,9 @@ def damaged_streams(draw):
     for sentence in draw(st.lists(sentences, min_size=1, max_size=10)):
         stream += draw(garbage)
         if draw(st.integers(0, 2)) == 0:
-            stream += draw(damage(sentence))
-            damaged += 1
+            bad = draw(damage(sentence))
+            stream += bad
+            damaged += bool(bad)  # truncated to nothing: no bytes to discard
         else:
             stream += sentence
             intact.append((sentence, len(stream) - 1))

@@ -39,6 +39,7 @@ from hybridd.cli.simulate import add_scenario_arguments, options_from_args
 from hybridd.config.emulated import emulated_config, write_camera_calibration
 from hybridd.config.load import load_config
 from hybridd.config.toml_out import dumps
+from hybridd.emulator.scenario import Scenario
 from hybridd.emulator.shopfloor import ShopFloor
 
 DEFAULT_SCENARIO_S = 4 * 3600.0  # without --seconds: until Ctrl-C (or four hours)
@@ -79,11 +80,11 @@ class Truth:
     """Errors of the latest published poses against the emulator's ground truth."""
 
     def __init__(
-        self, floor: ShopFloor, parts: dict[tuple[str, str], tuple[str, np.ndarray]]
+        self, floor: ShopFloor, parts: dict[tuple[str, str], tuple[Scenario, str, np.ndarray]]
     ) -> None:
         self.floor = floor
-        # (object, component) -> (truth body part, T_part_component): the identity for a
-        # part that is itself tracked, the mounting for a camera on the fixture
+        # (object, component) -> (its worker's motion, truth body part, T_part_component):
+        # the identity for a part that is itself tracked, the mounting for a camera
         self.parts = parts
         self.pos_mm: dict[tuple[str, str], deque[float]] = {k: deque(maxlen=200) for k in parts}
         self.last: dict[tuple[str, str], tuple[float, float]] = {}
@@ -93,8 +94,8 @@ class Truth:
             if m is None or key not in self.parts:
                 continue
             t_s = (m.t_mono_ns - self.floor.t0_ns) / 1e9  # type: ignore[attr-defined]
-            part, T_part_component = self.parts[key]
-            T = self.floor.scenario.body(np.array([t_s]))[part][0] @ T_part_component
+            scenario, part, T_part_component = self.parts[key]
+            T = scenario.body(np.array([t_s]))[part][0] @ T_part_component
             e_pos = float(np.linalg.norm(np.asarray(m.pos_m) - T[:3, 3])) * 1e3  # type: ignore[attr-defined]
             q = m.quat_wxyz  # type: ignore[attr-defined]
             R = Rotation.from_quat([q[1], q[2], q[3], q[0]])
@@ -160,7 +161,7 @@ def _view(daemon, truth: Truth, t0_ns: int, config_path: Path) -> Group:
 def _plain(daemon, truth: Truth, t0_ns: int, port_names: dict[str, str]) -> str:
     status = daemon.status(sample_cpu=True)
     doc: dict[str, object] = {"t_s": round((time.monotonic_ns() - t0_ns) / 1e9, 3)}
-    for emulated, port in port_names.items():  # the emulator's: "laser" ("laser2"), "magnetic"
+    for emulated, port in port_names.items():  # the emulator's: laser (laser2), magnetic (...)
         doc[emulated] = status["ports"][port]  # type: ignore[index]
     doc["components"] = {
         f"{o}/{c}": {
@@ -205,15 +206,19 @@ async def _main(args: argparse.Namespace) -> int:
         config_path.write_text(dumps(doc))
         daemon = Daemon(load_config(config_path), Notifier(env={}))
         parts = {}
+        motion = {w.name: w.scenario for w in floor.workers}  # the configuration's objects
         for obj in daemon.cfg.object:
-            parts[(obj.name, obj.fixture.component)] = ("fixture", np.eye(4))
+            sc = motion[obj.name]
+            parts[(obj.name, obj.fixture.component)] = (sc, "fixture", np.eye(4))
             for c in obj.component:
-                parts[(obj.name, c.name)] = (f"rx{c.address}", np.eye(4))
+                parts[(obj.name, c.name)] = (sc, f"rx{c.address}", np.eye(4))
         for cam in daemon.plan.cameras:
-            parts[(cam.object, cam.name)] = ("fixture", cam.mount.T_parent_child)
+            mount = cam.mount.T_parent_child
+            parts[(cam.object, cam.name)] = (motion[cam.object], "fixture", mount)
         truth = Truth(floor, parts)
-        # the emulator's port names -> the daemon's: its lasers by name, the worker's tracker
-        port_names = {n: ("worker1/magnetic" if n == "magnetic" else n) for n in floor.ports}
+        # the emulator's port names -> the daemon's: its lasers by name, each worker's tracker
+        trackers = {w.device: f"{w.name}/magnetic" for w in floor.workers}
+        port_names = {n: trackers.get(n, n) for n in floor.ports}
         task = asyncio.create_task(daemon.run(stop))
         deadline = None if seconds is None else time.monotonic() + seconds
 

@@ -22,6 +22,7 @@ from typing import get_args
 
 from hybridd.cli._loop import run as run_loop
 from hybridd.config.model import Baud
+from hybridd.emulator.crew import CREW_LASER_BAUD, MAX_WORKERS
 from hybridd.emulator.line import LineNoise
 from hybridd.emulator.shopfloor import ShopFloor, ShopFloorOptions
 
@@ -67,6 +68,13 @@ def receivers(text: str) -> int:
     return value
 
 
+def workers(text: str) -> int:
+    value = int(text)
+    if not 1 <= value <= MAX_WORKERS:
+        raise argparse.ArgumentTypeError(f"must be between 1 and {MAX_WORKERS}, not {value}")
+    return value
+
+
 def probability(text: str) -> float:
     value = float(text)
     if not 0.0 <= value <= 1.0:
@@ -87,6 +95,13 @@ def add_scenario_arguments(
         help="magnetic receivers, reference receiver included (1-30, default 3)",
     )
     p.add_argument(
+        "--workers",
+        type=workers,
+        default=1,
+        help=f"workers on the floor (1-{MAX_WORKERS}), each with a fixture (PTs 1-3, 4-6, ...) "
+        "and a magnetic tracker (ports magnetic, magnetic2, ...) (default 1)",
+    )
+    p.add_argument(
         "--beacon-pairs",
         type=int,
         choices=[1, 2],
@@ -95,7 +110,15 @@ def add_scenario_arguments(
         "stretch and T_world_beacon, ports laser and laser2 (default 1)",
     )
     bauds = list(get_args(Baud))  # the line speeds the configuration accepts
-    p.add_argument("--laser-baud", type=int, choices=bauds, default=115200, metavar="BAUD")
+    p.add_argument(
+        "--laser-baud",
+        type=int,
+        choices=bauds,
+        default=None,
+        metavar="BAUD",
+        help="the laser controller's line speed (default 115200 for one worker; 460800 for a "
+        "crew, whose PTs share each cycle's sentence)",
+    )
     p.add_argument("--magnetic-baud", type=int, choices=bauds, default=115200, metavar="BAUD")
     p.add_argument(
         "--line-noise",
@@ -107,14 +130,19 @@ def add_scenario_arguments(
 
 
 def options_from_args(args: argparse.Namespace, directory: Path) -> ShopFloorOptions:
+    if args.workers > 1 and args.scenario != "default":
+        print(f"hybridd: --workers {args.workers}: the {args.scenario} scenario has one "
+              "fixture, so one worker", file=sys.stderr)  # fmt: skip
+        raise SystemExit(2)
     p = args.line_noise
     return ShopFloorOptions(
         scenario=args.scenario,
         seconds=args.seconds,
         seed=args.seed,
         receivers=args.receivers,
+        workers=args.workers,
         beacon_pairs=args.beacon_pairs,
-        laser_baud=args.laser_baud,
+        laser_baud=args.laser_baud or (115200 if args.workers == 1 else CREW_LASER_BAUD),
         magnetic_baud=args.magnetic_baud,
         line_noise=LineNoise(insert=p, drop=p, flip=p),
         directory=directory,

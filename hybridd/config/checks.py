@@ -24,6 +24,7 @@ from hybridd.config.camera import CameraFileError, load_camera_mount
 from hybridd.config.model import HybriddConfig, Transform
 from hybridd.config.problems import Problem
 from hybridd.output.ros2 import name_token_problem
+from hybridd.protocols.lbt1 import budget
 
 
 def resolve(base_dir: Path, path: str) -> Path:
@@ -75,6 +76,9 @@ def check(cfg: HybriddConfig, base_dir: Path, *, ports_must_exist: bool = True) 
                             f"PT {pt} on laser {laser!r} also belongs to object {other!r}",
                         )
                     )
+    for i, laser in enumerate(cfg.laser):
+        pts = sorted(pt for (name, pt) in pt_owner if name == laser.name)
+        out += _laser_budget(f"laser[{i}]", laser.baud, pts)
     seen: dict[str, str] = {}
     for key, port in ports:
         if port in seen:
@@ -95,6 +99,39 @@ def check(cfg: HybriddConfig, base_dir: Path, *, ports_must_exist: bool = True) 
                 )
     out += _zenoh(cfg, base_dir)
     out += _ros2(cfg)
+    return out
+
+
+def _laser_budget(key: str, baud: int, pt_ids: list[int]) -> list[Problem]:
+    """Can the controller carry every PT of the objects it serves (`lbt1.budget`)?"""
+    n = len(pt_ids)
+    if n > budget.MAX_GROUPS:
+        why = f"an LBT-1 sentence holds at most {budget.MAX_GROUPS}: give some objects lasers"
+        return [Problem(key, f"{n} PTs on this controller; {why}")]
+    out: list[Problem] = []
+    if n > budget.ALWAYS_FITS:
+        out.append(
+            Problem(
+                key,
+                f"{n} PTs on this controller: far from beacon A their sentence can pass the "
+                f"LBT-1's {budget.MAX_SENTENCE_BYTES} bytes ({budget.ALWAYS_FITS} always fit)",
+                "warning",
+            )
+        )
+    if n and not budget.fits_period(pt_ids, baud):
+        size = budget.sentence_bytes_max(pt_ids)
+        faster = next((b for b in budget.CONTROLLER_BAUDS if budget.fits_period(pt_ids, b)), None)
+        out.append(
+            Problem(
+                f"{key}.baud",
+                f"{n} PTs make sentences of up to {size} bytes, "
+                f"{budget.wire_ms(size, baud):.1f} ms at {baud} baud, longer than the "
+                f"{budget.PERIOD_US / 1000:g} ms period: the controller drops cycles "
+                f"(LBERR 3) when the PTs are far out"
+                + (f"; {faster} baud carries them" if faster else ""),
+                "warning",
+            )
+        )
     return out
 
 

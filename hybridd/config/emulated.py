@@ -22,6 +22,7 @@ import numpy as np
 from hybridd.calibration.calfile import transform_tables
 from hybridd.config.specs import transform_table
 from hybridd.emulator.beacons import beacon_pairs
+from hybridd.emulator.crew import magnetic_device, worker_name, worker_pt_ids, workers_in
 from hybridd.emulator.scenario import component_name, default_site, fixture_points_m
 from hybridd.tomltext import table
 
@@ -58,8 +59,9 @@ def emulated_config(
     magnetic_baud: int = 115200,
     camera_calibration: str | None = None,
 ) -> dict[str, object]:
-    """A configuration document (the TOML's dict) for one emulated worker; with
-    `camera_calibration` (a file's path) a camera named `CAMERA` on its fixture."""
+    """A configuration document (the TOML's dict) for the emulated floor: an object per
+    worker whose magnetic port `ports` has (`magnetic`, `magnetic2`, ...); with
+    `camera_calibration` (a file's path) a camera named `CAMERA` on worker 1's fixture."""
     s = default_site()
     pts = fixture_points_m()
     addresses = list(range(1, receivers + 1))
@@ -78,15 +80,15 @@ def emulated_config(
         ],
         "object": [
             {
-                "name": "worker1",
+                "name": worker_name(k),
                 "X_fixture_refrx": transform_table(s.X_fixture_refrx),
                 "fixture": {
                     "component": "head",
-                    "pt_ids": [1, 2, 3],
+                    "pt_ids": list(worker_pt_ids(k)),
                     "pts_m": [[float(x) for x in p] for p in pts],
                 },
                 "magnetic": {
-                    "port": ports["magnetic"],
+                    "port": ports[magnetic_device(k)],
                     "baud": magnetic_baud,
                     "addresses": addresses,
                     "reference_address": 1,
@@ -98,6 +100,7 @@ def emulated_config(
                     {"name": component_name(a), "address": a} for a in addresses if a != 1
                 ],
             }
+            for k in range(1, workers_in(ports) + 1)
         ],
         "zenoh": {
             "mode": "peer",

@@ -8,16 +8,13 @@ to write and when their last byte leaves the line.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
 
 import numpy as np
 
 from hybridd.emulator.line import Line, LineNoise
+from hybridd.emulator.measurements import LaserScene
 from hybridd.emulator.scenario import Scenario
 from hybridd.emulator.truth import TruthWriter
-
-if TYPE_CHECKING:
-    from hybridd.emulator.beacons import BeaconView
 
 
 @dataclass(frozen=True, slots=True)
@@ -33,7 +30,7 @@ class EmulatedDevice:
 
     def __init__(
         self,
-        scenario: Scenario | BeaconView,
+        scenario: Scenario | LaserScene,
         *,
         t0_ns: int,
         rng: np.random.Generator,

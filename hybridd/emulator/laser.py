@@ -16,20 +16,15 @@ from __future__ import annotations
 
 from concurrent.futures import Executor
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
 
 import numpy as np
 
 from hybridd.emulator.device import EmulatedDevice, Output
 from hybridd.emulator.line import LineNoise
-from hybridd.emulator.measurements import LaserBlock, sample_laser
+from hybridd.emulator.measurements import LaserBlock, LaserScene, sample_laser
 from hybridd.emulator.prefetch import BlockCache
-from hybridd.emulator.scenario import Scenario
 from hybridd.emulator.truth import TruthWriter
 from hybridd.protocols.lbt1.device import LaserControllerProtocol
-
-if TYPE_CHECKING:
-    from hybridd.emulator.beacons import BeaconView
 
 BLOCK = 64  # epochs sampled per vectorised call
 
@@ -45,11 +40,11 @@ class LaserTiming:
 
 class EmulatedLaserController(EmulatedDevice):
     """One controller with its beacon pair, seeing the scenario's fixture PTs (through a
-    `BeaconView`, one of several pairs along the floor)."""
+    `BeaconView`, one of several pairs along the floor; every worker's, `CrewView`)."""
 
     def __init__(
         self,
-        scenario: Scenario | BeaconView,
+        scenario: LaserScene,
         *,
         t0_ns: int,
         rng: np.random.Generator,

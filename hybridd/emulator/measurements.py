@@ -10,6 +10,7 @@ model one instant at a time would cost the emulator more than the daemon.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Protocol
 
 import numpy as np
 from scipy.spatial.transform import Rotation
@@ -39,7 +40,20 @@ class MagneticBlock:
     true_quat_wxyz: np.ndarray
 
 
-def sample_laser(scenario: Scenario, t_s: np.ndarray, rng: np.random.Generator) -> LaserBlock:
+class LaserScene(Protocol):
+    """What a laser controller sees: its transponders, in id order (a `Scenario`; one beacon
+    pair's view of it, `BeaconView`; several workers', `CrewView`)."""
+
+    def pts_beacon_m(self, t_s: np.ndarray) -> np.ndarray:
+        """True PT positions in the beacon-A frame, (N, n_pts, 3)."""
+        ...
+
+    def pt_status(self, t_s: np.ndarray) -> np.ndarray:
+        """(N, n_pts) status letters V/A/B/N."""
+        ...
+
+
+def sample_laser(scenario: LaserScene, t_s: np.ndarray, rng: np.random.Generator) -> LaserBlock:
     t_s = np.atleast_1d(np.asarray(t_s, float))
     true_pts = scenario.pts_beacon_m(t_s)
     pts = true_pts + rng.normal(scale=LASER_SIGMA_M, size=true_pts.shape)

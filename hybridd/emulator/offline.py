@@ -141,9 +141,9 @@ def capture(
     are used for the start-up only and are left ready to decode the chunks.
     """
     truth = MemoryTruth()
-    scenario, devices = build_devices(opts, T0_NS, truth)
+    workers, devices = build_devices(opts, T0_NS, truth)
     ports = {name: f"virtual:{name}" for name in devices}
-    truth.write(header_event(opts, scenario, devices, T0_NS, ports))
+    truth.write(header_event(opts, workers, devices, T0_NS, ports))
     vports = {name: _VirtualPort(dev, decoders[name]) for name, dev in devices.items()}
     results = {}
     for name, vp in vports.items():
@@ -154,5 +154,5 @@ def capture(
             vp.advance(nxt, keep=True)
     if poses:
         t_s = np.arange(0.0, opts.seconds, 1.0 / POSE_RATE_HZ)
-        truth.events.extend(pose_events(scenario, T0_NS, t_s))
+        truth.events.extend(pose_events(workers, T0_NS, t_s))
     return Capture({n: vp.chunks for n, vp in vports.items()}, truth.events, results)

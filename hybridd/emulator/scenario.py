@@ -164,13 +164,19 @@ class Scenario:
         receivers: int = 3,
         site: Site | None = None,
         magnetic: MagneticNoise | None = None,
+        lead_s: float = 0.0,
     ) -> None:
         if not 1 <= receivers <= 30:
             raise ValueError(f"receivers must be 1..30, got {receivers}")
         if seconds <= 0:
             raise ValueError("seconds must be positive")
+        if lead_s and name != "default":
+            raise ValueError("only the default scenario's walk can lead (lead_s)")
         self.name = name
         self.seconds = float(seconds)
+        # the walk's timeline runs this far ahead of the session's clock: a second worker on
+        # the same loop, elsewhere on it and at another point of its events
+        self.lead_s = float(lead_s)
         self.seed = seed
         self.receivers = receivers
         self.addresses = tuple(range(1, receivers + 1))
@@ -223,24 +229,27 @@ class Scenario:
             shape = _ramp(t, o_start, outage_s) * (1.0 - _ramp(t, t_walk, DECEL_S))
             drift += shape[:, None] * target[None, :]
         partials = self._draw_partials(rng, stops)
-        cycles = range(int(np.ceil(self.seconds / CYCLE_S)))
+        # the events of the timeline's cycles that the session's [0, seconds) meets, on the
+        # session's clock (the timeline's instant minus the lead)
+        lead = self.lead_s
+        cycles = range(int(lead // CYCLE_S), int(np.ceil((lead + self.seconds) / CYCLE_S)))
+        shifts = [c * CYCLE_S - lead for c in cycles]
+
+        def meets(a: float, b: float) -> bool:
+            return b > 0.0 and a < self.seconds
+
         self.outages = tuple(
-            Outage(o.start_s + c * CYCLE_S, o.end_s + c * CYCLE_S)
-            for c in cycles
+            Outage(o.start_s + d, o.end_s + d)
+            for d in shifts
             for o in outages
-            if o.start_s + c * CYCLE_S < self.seconds
+            if meets(o.start_s + d, o.end_s + d)
         )
-        self.stops = tuple(
-            (a + c * CYCLE_S, b + c * CYCLE_S)
-            for c in cycles
-            for a, b in stops
-            if a + c * CYCLE_S < self.seconds
-        )
+        self.stops = tuple((a + d, b + d) for d in shifts for a, b in stops if meets(a + d, b + d))
         self.partials = tuple(
-            PartialOcclusion(p.start_s + c * CYCLE_S, p.end_s + c * CYCLE_S, p.hidden, p.status)
-            for c in cycles
+            PartialOcclusion(p.start_s + d, p.end_s + d, p.hidden, p.status)
+            for d in shifts
             for p in partials
-            if p.start_s + c * CYCLE_S < self.seconds
+            if meets(p.start_s + d, p.end_s + d)
         )
         self._speed = speed
         self._bend = bend
@@ -353,6 +362,8 @@ class Scenario:
         t = np.atleast_1d(np.asarray(t_s, float))
         if self._stations is not None:
             return self._calibration_body(t)
+        if self.lead_s:
+            t = t + self.lead_s
         site = self.site
         speed = self._interp(self._speed, t)
         s = self._arc_length(t)
@@ -428,7 +439,7 @@ class Scenario:
         """The worker's walking direction at times `t_s` (N,), rad about world z."""
         if self._stations is not None:
             raise ValueError("the calibration scenario has no walk, so no heading")
-        t = np.atleast_1d(np.asarray(t_s, float))
+        t = np.atleast_1d(np.asarray(t_s, float)) + self.lead_s
         return self._path(self._arc_length(t))[1]
 
     def _calibration_body(self, t: np.ndarray) -> dict[str, np.ndarray]:

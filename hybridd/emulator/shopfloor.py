@@ -1,8 +1,8 @@
 """The emulated shop floor: a scenario, its devices, their ports and the ground truth.
 
 A laser controller per beacon pair (one, or two along a longer floor:
-`hybridd.emulator.beacons`) and one magnetic tracker per worker (this
-release emulates one worker), each on its own pseudo-terminal, driven in real time on
+`hybridd.emulator.beacons`) and one magnetic tracker per worker (one, or a
+crew: `hybridd.emulator.crew`), each on its own pseudo-terminal, driven in real time on
 the host's monotonic clock. `hybridd simulate` runs this; tests and the demo
 run it in-process or as a subprocess. Offline (virtual-time) captures of the
 same devices come from `hybridd.emulator.offline`.
@@ -24,12 +24,14 @@ from pathlib import Path
 import numpy as np
 
 from hybridd.emulator.beacons import OVERLAP_M, BeaconView, beacon_pairs
+from hybridd.emulator.crew import CrewView, Worker, crew
 from hybridd.emulator.device import Output
 from hybridd.emulator.laser import EmulatedLaserController
 from hybridd.emulator.line import LineNoise
 from hybridd.emulator.magnetic import EmulatedMagneticTracker
+from hybridd.emulator.measurements import LaserScene
 from hybridd.emulator.pty_link import PtyLink
-from hybridd.emulator.scenario import Scenario, ScenarioName, component_name
+from hybridd.emulator.scenario import ScenarioName, component_name
 from hybridd.emulator.truth import TruthWriter, matrix, pose7
 
 POSE_RATE_HZ = 100.0
@@ -40,7 +42,8 @@ class ShopFloorOptions:
     scenario: ScenarioName = "default"
     seconds: float = 120.0
     seed: int = 1
-    receivers: int = 3
+    receivers: int = 3  # per worker
+    workers: int = 1  # each with a fixture and a magnetic tracker (`hybridd.emulator.crew`)
     beacon_pairs: int = 1  # laser controllers along the floor (`hybridd.emulator.beacons`)
     beacon_overlap_m: float = OVERLAP_M  # ... the stretch two of them both see (< 0: a gap)
     laser_baud: int = 115200
@@ -55,51 +58,66 @@ Device = EmulatedLaserController | EmulatedMagneticTracker
 
 def build_devices(
     opts: ShopFloorOptions, t0_ns: int, truth: TruthWriter, executor: Executor | None = None
-) -> tuple[Scenario, dict[str, Device]]:
-    """The scenario and its devices, seeded from `opts.seed` (one stream per device)."""
-    scenario = Scenario(
-        opts.scenario, seconds=opts.seconds, seed=opts.seed, receivers=opts.receivers
+) -> tuple[list[Worker], dict[str, Device]]:
+    """The workers and their devices, seeded from `opts.seed` (one stream per device)."""
+    workers = crew(
+        opts.scenario,
+        seconds=opts.seconds,
+        seed=opts.seed,
+        receivers=opts.receivers,
+        workers=opts.workers,
     )
-    pairs = beacon_pairs(scenario.site, opts.beacon_pairs, opts.beacon_overlap_m)
-    # one stream per device: the first laser's and the magnetic tracker's as with one pair
-    seeds = np.random.SeedSequence(opts.seed).spawn(1 + len(pairs))
+    pairs = beacon_pairs(workers[0].scenario.site, opts.beacon_pairs, opts.beacon_overlap_m)
+    # one stream per device: the first laser's and the first magnetic tracker's as with one
+    # pair and one worker, the others' after them
+    seeds = np.random.SeedSequence(opts.seed).spawn(len(pairs) + len(workers))
     devices: dict[str, Device] = {}
+    pt_ids = tuple(i for w in workers for i in w.pt_ids)
     for k, pair in enumerate(pairs):
+        views: list[LaserScene] = [
+            w.scenario if len(pairs) == 1 else BeaconView(w.scenario, pair) for w in workers
+        ]
         devices[pair.name] = EmulatedLaserController(
-            scenario if len(pairs) == 1 else BeaconView(scenario, pair),
+            views[0] if len(views) == 1 else CrewView(views),
             t0_ns=t0_ns,
             rng=np.random.default_rng(seeds[0 if k == 0 else 1 + k]),
             baudrate=opts.laser_baud,
             timing=pair.timing,
             noise=opts.line_noise,
             truth=truth,
+            pt_ids=pt_ids,
             name=pair.name,
             executor=executor,
         )
-    devices["magnetic"] = EmulatedMagneticTracker(
-        scenario,
-        t0_ns=t0_ns,
-        rng=np.random.default_rng(seeds[1]),
-        baudrate=opts.magnetic_baud,
-        noise=opts.line_noise,
-        truth=truth,
-        name="magnetic",
-        executor=executor,
-    )
-    return scenario, devices
+    for w in workers:
+        devices[w.device] = EmulatedMagneticTracker(
+            w.scenario,
+            t0_ns=t0_ns,
+            rng=np.random.default_rng(seeds[1 if w.index == 1 else len(pairs) + w.index - 1]),
+            baudrate=opts.magnetic_baud,
+            timing=w.magnetic_timing,
+            noise=opts.line_noise,
+            truth=truth,
+            name=w.device,
+            executor=executor,
+        )
+    return workers, devices
 
 
 def header_event(
     opts: ShopFloorOptions,
-    scenario: Scenario,
+    workers: list[Worker],
     devices: dict[str, Device],
     t0_ns: int,
     ports: dict[str, str],
 ) -> dict[str, object]:
+    """The truth's first line. Its one-worker fields (`seed`, `pt_ids`, `outages`, ...) are
+    worker 1's; `workers` describes every worker."""
     laser = devices["laser"]
     magnetic = devices["magnetic"]
     assert isinstance(laser, EmulatedLaserController)
     assert isinstance(magnetic, EmulatedMagneticTracker)
+    scenario = workers[0].scenario
     site = scenario.site
     return {
         "type": "header",
@@ -112,7 +130,7 @@ def header_event(
         "T_world_beacon": matrix(site.T_world_beacon),
         "X_fixture_refrx": matrix(site.X_fixture_refrx),
         "fixture_pts_m": scenario.fixture_pts_m.round(9).tolist(),
-        "pt_ids": list(laser.pt_ids),
+        "pt_ids": list(workers[0].pt_ids),
         "receivers": {str(a): component_name(a) for a in scenario.addresses},
         "laser": {
             "baud": opts.laser_baud,
@@ -139,18 +157,40 @@ def header_event(
         "outages": [[o.start_s, o.end_s] for o in scenario.outages],
         "partials": [[p.start_s, p.end_s, list(p.hidden), p.status] for p in scenario.partials],
         "stations": [list(w) for w in scenario.station_windows_s],
+        **({"workers": [_worker_entry(w, devices) for w in workers]} if len(workers) > 1 else {}),
     }
 
 
-def pose_events(scenario: Scenario, t0_ns: int, t_s: np.ndarray) -> list[dict[str, object]]:
-    """Ground-truth `pose` events at scenario times `t_s`."""
-    parts = scenario.body(t_s)
-    names = ["fixture", "transmitter", *(f"rx{a}" for a in scenario.addresses)]
+def _worker_entry(w: Worker, devices: dict[str, Device]) -> dict[str, object]:
+    magnetic = devices[w.device]
+    assert isinstance(magnetic, EmulatedMagneticTracker)
+    return {
+        "name": w.name,
+        "seed": w.scenario.seed,
+        "lead_s": w.scenario.lead_s,
+        "pt_ids": list(w.pt_ids),
+        "device": w.device,
+        "body_prefix": w.body_prefix,
+        "crystal_ppm": magnetic.timing.crystal_ppm,
+        "outages": [[o.start_s, o.end_s] for o in w.scenario.outages],
+        "partials": [[p.start_s, p.end_s, list(p.hidden), p.status] for p in w.scenario.partials],
+    }
+
+
+def pose_events(workers: list[Worker], t0_ns: int, t_s: np.ndarray) -> list[dict[str, object]]:
+    """Ground-truth `pose` events at scenario times `t_s`: every worker's bodies, named with
+    the worker's `body_prefix`."""
+    bodies: dict[str, list[list[float]]] = {}
+    for w in workers:
+        parts = w.scenario.body(t_s)
+        names = ["fixture", "transmitter", *(f"rx{a}" for a in w.scenario.addresses)]
+        for n in names:
+            bodies[w.body_prefix + n] = [pose7(T) for T in parts[n]]
     return [
         {
             "type": "pose",
             "t_ns": t0_ns + round(float(t) * 1e9),
-            **{n: pose7(parts[n][i]) for n in names},
+            **{n: poses[i] for n, poses in bodies.items()},
         }
         for i, t in enumerate(t_s)
     ]
@@ -167,10 +207,11 @@ class ShopFloor:
         self.truth = TruthWriter(self.truth_path)
         # sampling and truth poses run here, off the loop that paces the devices
         self._executor = ThreadPoolExecutor(1, thread_name_prefix="hybridd-sim")
-        self.scenario, self.devices = build_devices(opts, self.t0_ns, self.truth, self._executor)
+        self.workers, self.devices = build_devices(opts, self.t0_ns, self.truth, self._executor)
+        self.scenario = self.workers[0].scenario
         self.links = {name: PtyLink(opts.directory / name) for name in self.devices}
         self.ports = {name: str(link.path) for name, link in self.links.items()}
-        self.truth.write(header_event(opts, self.scenario, self.devices, self.t0_ns, self.ports))
+        self.truth.write(header_event(opts, self.workers, self.devices, self.t0_ns, self.ports))
         self._pending: dict[str, list[tuple[int, int, bytes]]] = {n: [] for n in self.devices}
         self._wake: dict[str, asyncio.Event] = {}
         self._counter = itertools.count()
@@ -267,7 +308,7 @@ class ShopFloor:
             if k_end > k:
                 t_s = np.arange(k, k_end) * step_s
                 events = await loop.run_in_executor(
-                    self._executor, pose_events, self.scenario, self.t0_ns, t_s
+                    self._executor, pose_events, self.workers, self.t0_ns, t_s
                 )
                 for ev in events:
                     self.truth.write(ev)

@@ -20,6 +20,7 @@ import numpy as np
 
 from hybridd.drivers import DriverOptions, make_driver
 from hybridd.emulator.beacons import OVERLAP_M
+from hybridd.emulator.crew import magnetic_device
 from hybridd.emulator.offline import Capture, capture
 from hybridd.emulator.shopfloor import ShopFloorOptions
 from hybridd.fusion.estimator import EstimatorConfig
@@ -52,9 +53,12 @@ def emulated_session(
     magnetic_baud: int = 115200,
     beacon_pairs: int = 1,
     beacon_overlap_m: float = OVERLAP_M,
+    workers: int = 1,
 ) -> Session:
     """`beacon_pairs` 2: the floor split between two laser controllers (ports `laser` and
-    `laser2`, `hybridd.emulator.beacons`), their stretches `beacon_overlap_m` apart."""
+    `laser2`, `hybridd.emulator.beacons`), their stretches `beacon_overlap_m` apart.
+    `workers` > 1: a crew (`hybridd.emulator.crew`), magnetic ports `magnetic`,
+    `magnetic2`, ..."""
     opts = ShopFloorOptions(
         scenario=scenario,
         seconds=seconds,
@@ -64,14 +68,14 @@ def emulated_session(
         beacon_overlap_m=beacon_overlap_m,
         laser_baud=laser_baud,
         magnetic_baud=magnetic_baud,
+        workers=workers,
     )
     addresses = tuple(range(1, receivers + 1))
     lasers = ["laser", "laser2"][:beacon_pairs]
+    magnetic = DriverOptions("ascension", baudrate=magnetic_baud, addresses=addresses, settle_s=0.0)
     options = {
         **{name: DriverOptions("lbt1", baudrate=laser_baud) for name in lasers},
-        "magnetic": DriverOptions(
-            "ascension", baudrate=magnetic_baud, addresses=addresses, settle_s=0.0
-        ),
+        **{magnetic_device(k): magnetic for k in range(1, workers + 1)},
     }
     drivers = {k: make_driver(o) for k, o in options.items()}
     cap = capture(
@@ -132,6 +136,30 @@ def specs_for_truth(
     return lasers, obj
 
 
+def objects_for_truth(header: dict, config: EstimatorConfig | None = None) -> list[ObjectSpec]:
+    """The emulated site's tracked objects: its one worker (`OBJECT`, as `specs_for_truth`),
+    or a crew's (the header's `workers`, named as in the emulated configuration), each with
+    its own PTs and magnetic port; `config` is every worker's estimator, but for its PTs."""
+    _, obj = specs_for_truth(header, config)
+    crew = header.get("workers")
+    if not crew:
+        return [obj]
+    out = []
+    for w in crew:
+        pt_ids = tuple(int(i) for i in w["pt_ids"])  # type: ignore[index]
+        geo = replace(obj.estimator.fixture, ids=pt_ids)
+        out.append(
+            replace(
+                obj,
+                name=str(w["name"]),  # type: ignore[index]
+                magnetic_port=str(w["device"]),  # type: ignore[index]
+                pt_ids=pt_ids,
+                estimator=replace(obj.estimator, fixture=geo),
+            )
+        )
+    return out
+
+
 def tracker_for_truth(
     header: dict,
     config: EstimatorConfig | None = None,
@@ -140,10 +168,11 @@ def tracker_for_truth(
 ) -> Tracker:
     """The emulated site's tracker; `mode` picks the estimator ("hybridd", "paper", "hold"),
     `options` a baseline's settings."""
-    lasers, obj = specs_for_truth(header, config)
+    lasers, _ = specs_for_truth(header, config)
+    objects = objects_for_truth(header, config)
     if mode == "hybridd" and options is None:
-        return Tracker(lasers, [obj])
-    return ModeTracker(lasers, [obj], mode, options)
+        return Tracker(lasers, objects)
+    return ModeTracker(lasers, objects, mode, options)
 
 
 def smoothed(session: Session, config: EstimatorConfig | None = None) -> list[PoseEstimate]:
