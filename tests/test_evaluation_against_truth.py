@@ -12,8 +12,8 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from hybridd.cli import main
-from hybridd.emulator.scenario import Scenario
 from hybridd.emulator.crew import Worker
+from hybridd.emulator.scenario import Scenario
 from hybridd.emulator.shopfloor import pose_events
 from hybridd.evaluation.against_truth import (
     Alignment,

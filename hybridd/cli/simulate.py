@@ -22,7 +22,7 @@ from typing import get_args
 
 from hybridd.cli._loop import run as run_loop
 from hybridd.config.model import Baud
-from hybridd.emulator.crew import CREW_LASER_BAUD, MAX_WORKERS
+from hybridd.emulator.crew import MAX_WORKERS, default_laser_baud
 from hybridd.emulator.line import LineNoise
 from hybridd.emulator.shopfloor import ShopFloor, ShopFloorOptions
 
@@ -142,7 +142,7 @@ def options_from_args(args: argparse.Namespace, directory: Path) -> ShopFloorOpt
         receivers=args.receivers,
         workers=args.workers,
         beacon_pairs=args.beacon_pairs,
-        laser_baud=args.laser_baud or (115200 if args.workers == 1 else CREW_LASER_BAUD),
+        laser_baud=args.laser_baud or default_laser_baud(args.workers),
         magnetic_baud=args.magnetic_baud,
         line_noise=LineNoise(insert=p, drop=p, flip=p),
         directory=directory,

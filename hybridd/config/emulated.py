@@ -22,7 +22,13 @@ import numpy as np
 from hybridd.calibration.calfile import transform_tables
 from hybridd.config.specs import transform_table
 from hybridd.emulator.beacons import beacon_pairs
-from hybridd.emulator.crew import magnetic_device, worker_name, worker_pt_ids, workers_in
+from hybridd.emulator.crew import (
+    default_laser_baud,
+    magnetic_device,
+    worker_name,
+    worker_pt_ids,
+    workers_in,
+)
 from hybridd.emulator.scenario import component_name, default_site, fixture_points_m
 from hybridd.tomltext import table
 
@@ -55,15 +61,17 @@ def emulated_config(
     status_hz: float = 1.0,
     site: str = "shopfloor",
     key_prefix: str = "hybridd",
-    laser_baud: int = 115200,
+    laser_baud: int | None = None,
     magnetic_baud: int = 115200,
     camera_calibration: str | None = None,
 ) -> dict[str, object]:
     """A configuration document (the TOML's dict) for the emulated floor: an object per
     worker whose magnetic port `ports` has (`magnetic`, `magnetic2`, ...); with
-    `camera_calibration` (a file's path) a camera named `CAMERA` on worker 1's fixture."""
+    `camera_calibration` (a file's path) a camera named `CAMERA` on worker 1's fixture.
+    `laser_baud` defaults to the emulator's for the crew (`crew.default_laser_baud`)."""
     s = default_site()
     pts = fixture_points_m()
+    laser_baud = laser_baud or default_laser_baud(workers_in(ports))
     addresses = list(range(1, receivers + 1))
     doc: dict[str, object] = {
         "site": {"name": site},

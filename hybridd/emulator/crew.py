@@ -71,6 +71,12 @@ class Worker:
         return MagneticTiming(crystal_ppm=base.crystal_ppm + 13.0 * (self.index - 1))
 
 
+def default_laser_baud(workers: int) -> int:
+    """The emulated controller's line speed: the LBT-1's default for one worker, faster for
+    a crew."""
+    return 115200 if workers == 1 else CREW_LASER_BAUD
+
+
 def worker_name(index: int) -> str:
     """Worker `index`'s tracked object's name in the emulated configuration."""
     return f"worker{index}"

@@ -106,20 +106,25 @@ def bodies_for(
     named `OBJECT/COMPONENT`, one named as the component, the object's fixture
     component (`fixture_components`: object -> component) as the emulator's
     `fixture`, and a receiver's component (`receivers`: object -> address ->
-    component; else the truth header's names) as the emulator's `rx<address>`.
-    A component with none of them is left out (`unmatched`).
+    component; else the truth header's names) as the emulator's `rx<address>`
+    (for a crew, the emulator's bodies of the worker the object is named after,
+    `worker2/fixture`, ...). A component with none of them is left out
+    (`unmatched`).
     """
     out = {}
     for obj, comp in poses.tracks:
         body = overrides.get(f"{obj}/{comp}") or overrides.get(comp)
         if body is None:
             rx = receivers.get(obj) or truth.receivers
-            by_rx = {name: f"rx{a}" for a, name in rx.items()}
+            crew = truth.body_prefixes  # a crew's truth: each object's bodies are prefixed
+            prefix = crew.get(obj, "")
+            by_rx = {name: f"{prefix}rx{a}" for a, name in rx.items()}
             candidates = [f"{obj}/{comp}", comp]
-            if fixture_components.get(obj, HEAD) == comp:
-                candidates.append(FIXTURE)
-            if comp in by_rx:
-                candidates.append(by_rx[comp])
+            if obj in crew or not crew:  # not another worker's body under a missing prefix
+                if fixture_components.get(obj, HEAD) == comp:
+                    candidates.append(prefix + FIXTURE)
+                if comp in by_rx:
+                    candidates.append(by_rx[comp])
             body = next((b for b in candidates if b in truth.tracks), None)
         if body is not None:
             out[(obj, comp)] = body

@@ -6,7 +6,8 @@ own kinematics) written in the same form. Only two kinds of line matter
 here, every other is skipped:
 
 - `{"type": "header", ...}` (optional, first): the emulator's, whose
-  `receivers` names the component on each magnetic receiver;
+  `receivers` names the component on each magnetic receiver (and, for a
+  crew, `workers` each worker's `body_prefix`);
 - `{"type": "pose", "t_ns": NS, BODY: [x, y, z, qw, qx, qy, qz], ...}`:
   bodies' world poses at one instant (m; any bodies, any of them may be
   missing from a line where the reference lost it), `t_ns` on the host's
@@ -117,6 +118,19 @@ class Truth:
         """The emulator's header: magnetic receiver address -> component name."""
         rx = (self.header or {}).get("receivers") or {}
         return {int(a): str(n) for a, n in rx.items()} if isinstance(rx, dict) else {}
+
+    @property
+    def body_prefixes(self) -> dict[str, str]:
+        """The emulator's header of a crew: worker (object) name -> the prefix of their
+        bodies' names (`worker2/`; worker 1's are unprefixed). Empty for one worker."""
+        crew = (self.header or {}).get("workers") or []
+        if not isinstance(crew, list):
+            return {}
+        return {
+            str(w["name"]): str(w.get("body_prefix", ""))
+            for w in crew
+            if isinstance(w, dict) and "name" in w
+        }
 
 
 def read_truth_file(path: str | Path) -> Truth:

@@ -1,0 +1,84 @@
+"""End to end, a crew: the emulator with three workers on ptys (one laser controller reporting
+nine PTs, three magnetic trackers), `hybridd run` reading four ports and publishing every
+worker's head and hands, a subscriber in another process, and `hybridd evaluate` holding each
+worker's recorded poses against their own ground truth."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+import time
+
+import numpy as np
+import uvloop
+from e2e_helpers import record_emulated_session
+
+WORKERS = 3
+RUN_S = 16.0
+COMPONENTS = ("head", "left_hand", "right_hand")
+
+
+def test_the_daemon_tracks_every_worker_of_a_crew(tmp_path):
+    capture = tmp_path / "session.jsonl"  # what record_emulated_session writes
+    rc, truth = uvloop.run(record_emulated_session(
+        tmp_path, ["--seconds", "60", "--seed", "1", "--workers", str(WORKERS)],
+        lambda sim: time.monotonic_ns() > sim.t0_ns + int(RUN_S * 1e9), RUN_S + 15.0,
+        "the crew's session",
+    ))  # fmt: skip
+    assert rc == 0
+    with open(truth) as fh:
+        header = json.loads(fh.readline())
+    assert [w["name"] for w in header["workers"]] == ["worker1", "worker2", "worker3"]
+    assert header["laser"]["baud"] == 460800  # the crew's controller, as configured
+    assert set(header["ports"]) == {"laser", "magnetic", "magnetic2", "magnetic3"}
+
+    # every component of every worker published, at its receivers' rate
+    stamps: dict[tuple[str, str], list[int]] = {}
+    with open(capture) as fh:
+        for line in fh:
+            d = json.loads(line)
+            if d.get("type") == "pose":
+                stamps.setdefault((d["object"], d["component"]), []).append(d["t_ns"])
+    want = {(f"worker{k}", c) for k in range(1, WORKERS + 1) for c in COMPONENTS}
+    assert set(stamps) == want
+    for key, t in stamps.items():
+        span_s = (t[-1] - t[0]) / 1e9
+        assert span_s > RUN_S - 8.0, key  # the daemon's start-up takes a few seconds
+        # three receivers in 5 ms slots: each hand at 67 Hz; the head at least as often
+        assert len(t) / span_s > 0.9 * 1e3 / (3 * 5.0), (key, len(t) / span_s)
+
+    errors = tmp_path / "errors.jsonl"
+    ev = subprocess.run(
+        [sys.executable, "-m", "hybridd", "evaluate", str(capture), "--truth", str(truth),
+         "--errors", str(errors), "--json", "-"],
+        capture_output=True, text=True, timeout=120,
+    )  # fmt: skip
+    assert ev.returncode == 0, ev.stderr
+    doc = json.loads(ev.stdout)
+    # each worker held against their own bodies (the emulator's crew prefixes)
+    bodies = ("fixture", "rx2", "rx3")
+    assert doc["bodies"] == {
+        f"worker{k}/{c}": ("" if k == 1 else f"worker{k}/") + b
+        for k in range(1, WORKERS + 1)
+        for c, b in zip(COMPONENTS, bodies, strict=True)
+    }
+    # each worker's own occlusions (the header's), and 0.5 s after each: the reacquisition
+    hidden = {
+        w["name"]: [(a, b + 0.5) for a, b, *_ in (*w["outages"], *w["partials"])]
+        for w in header["workers"]
+    }
+    by_key: dict[tuple[str, str], list[float]] = {}
+    for d in map(json.loads, errors.read_text().splitlines()):
+        key = (d["object"], d["component"])
+        t_s = (d["t_ns"] - header["t0_ns"]) / 1e9
+        settled = d["t_ns"] > stamps[key][0] + 3_000_000_000  # the filters' first 3 s
+        in_sight = not any(a <= t_s < b for a, b in hidden[d["object"]])
+        if d["group"] == "laser" and settled and in_sight:
+            by_key.setdefault(key, []).append(d["pos_err_mm"])
+    assert set(by_key) == want
+    for (obj, comp), err in sorted(by_key.items()):
+        rms = float(np.sqrt(np.mean(np.square(err))))
+        assert len(err) > 150, (obj, comp)
+        # the fusion's figures with the laser in sight (head ~0.5 mm, hands ~8 mm)
+        assert rms < (1.5 if comp == "head" else 15.0), (obj, comp, rms)
