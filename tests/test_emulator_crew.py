@@ -167,3 +167,37 @@ def test_each_worker_is_fused_from_their_own_pts_and_tracker(two_workers):
         for o in motion
     }
     assert bridged["worker1"] and bridged["worker2"] and bridged["worker1"] != bridged["worker2"]
+
+
+def test_a_tracker_started_into_an_outage_neither_flies_off_nor_stays_lost():
+    # worker 4 of four stops and bends out of the laser's sight 2.1-12.1 s in (their 10 s
+    # outage); their magnetic tracker's stream reaches the daemon only from 2.5 s, as when it
+    # starts up later than the laser's: the transmitter is placed in the outage, from a head
+    # extrapolated since its last fix, and found far off when the laser sees the head again
+    session = emulated_session(seconds=16.0, seed=1, workers=4, laser_baud=460800)
+    t0 = session.capture.t0_ns
+    chunks = session.capture.chunks
+    chunks["magnetic4"] = [(t, d) for t, d in chunks["magnetic4"] if t > t0 + 2_500_000_000]
+    tracker = tracker_for_truth(session.header)
+    poses = replay(session, tracker)
+    (w4,) = [w for w in crew("default", seconds=16.0, seed=1, receivers=3, workers=4)][3:]
+    (outage,) = [o for o in w4.scenario.outages if o.start_s < 3.0]
+    assert outage.seconds == pytest.approx(10.0)
+
+    def errors(comp: str, part: str, a_s: float, b_s: float) -> tuple[np.ndarray, list]:
+        mine = [p for p in poses if p.object == "worker4" and p.component == comp]
+        mine = [p for p in mine if a_s <= (p.t_ns - t0) / 1e9 < b_s]
+        t_s = np.array([(p.t_ns - t0) / 1e9 for p in mine])
+        true = w4.scenario.body(t_s)[part][:, :3, 3]
+        return np.linalg.norm(np.array([p.p_world_m for p in mine]) - true, axis=1), mine
+
+    # in the outage: metres at worst (the head's extrapolation), never flown off at the
+    # extrapolated velocity (5 m/s down, 2 m/s along, before), and flagged throughout
+    err, mine = errors("head", "fixture", 3.0, outage.end_s)
+    assert len(mine) > 200 and err.max() < 1.5
+    assert not any(p.accuracy_ok for p in mine)
+    # back in the laser's sight: the transmitter re-anchored, the hands with the head within
+    # half a second (they stayed 1-2 m off for three seconds, taken for a distortion)
+    assert tracker.estimators["worker4"].stats.tx_reanchored >= 1
+    err, _ = errors("left_hand", "rx2", outage.end_s + 0.5, 16.0)
+    assert len(err) > 100 and np.sqrt(np.mean(err**2)) < 0.02

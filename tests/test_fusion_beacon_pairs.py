@@ -22,7 +22,7 @@ from hybridd.evaluation.replay import (
     tracker_for_truth,
 )
 from hybridd.evaluation.truth import scenario_for
-from hybridd.fusion.object_filter import TX0, ObjectFilter, ProcessNoise
+from hybridd.fusion.object_filter import T_V, TX0, ObjectFilter, ProcessNoise
 
 LO_X, HI_X = SPLIT_X_M - OVERLAP_M / 2, SPLIT_X_M + OVERLAP_M / 2
 
@@ -143,6 +143,14 @@ def test_an_outage_walks_on_only_if_it_began_walking():
     f = ObjectFilter(np.eye(4), n)
     f.init_fixture(0, np.eye(3), np.zeros(3), np.eye(6) * 1e-8)
     f.init_transmitter(np.eye(3), np.array([0.3, 0.0, 0.0]), 1e-3, 1e-3)
+    unknown = ObjectFilter(np.eye(4), n)
+    unknown.restore(f.snapshot())  # its velocity's prior, 1 m/s: no reading has told it yet
+    unknown.x[36:39] = (2.0, 0.0, -1.0)  # what a bending fixture's extrapolation leaves
+    unknown.freeze_motion = True
+    unknown.predict(1_000_000_000)
+    assert unknown.in_outage and unknown.walk == 0.0
+    assert np.hypot(*unknown.x[36:38]) < 0.1  # coming to rest, as after a stop
+    f.P[T_V, T_V] = np.eye(3) * 0.15**2  # known, as walking it is (0.1-0.2 m/s)
     rest = ObjectFilter(np.eye(4), n)
     rest.restore(f.snapshot())
     rest.x[36:39] = (0.0, 0.0, 0.05)

@@ -120,6 +120,7 @@ class EstimatorStats:
     laser_cycles: int = 0
     laser_pts_rejected: int = 0
     reacquisitions: int = 0
+    tx_reanchored: int = 0  # the transmitter found lost with the laser in sight, placed anew
     refrx_readings: int = 0
     refrx_downweighted: int = 0
     component_readings: int = 0
@@ -412,6 +413,11 @@ class ObjectEstimator:
             f.init_transmitter(obs.R_tx_rx, obs.p_tx_rx_m, sig_p, sig_r)
             return [self._head_estimate(obs.t_ns)] if publish else []
         f.predict(obs.t_ns)
+        source, _ = self.source_at(obs.t_ns)
+        if source == "laser" and f.tx_lost(obs.R_tx_rx, obs.p_tx_rx_m):
+            f.init_transmitter(obs.R_tx_rx, obs.p_tx_rx_m, sig_p, sig_r)  # re-anchored
+            self.stats.tx_reanchored += count
+            return [self._head_estimate(obs.t_ns)] if publish else []
         if self.config.gait_prior:
             self._gait(obs.t_ns)
         gate = f.refrx(obs.R_tx_rx, obs.p_tx_rx_m, sig_p, sig_r, robust=True)
@@ -419,7 +425,6 @@ class ObjectEstimator:
             st = self.stats
             st.refrx_readings += 1
             st.refrx_downweighted += gate.inflation > 1.0
-            source, _ = self.source_at(obs.t_ns)
             if source == "laser":  # disagreement with the laser: the field is bent here
                 st.distortion_level = 0.98 * st.distortion_level + 0.02 * (gate.inflation - 1.0)
         if publish and obs.t_ns > self.last_head_ns:

@@ -56,6 +56,12 @@ T_POSE, T_VEL = slice(TX0, TX0 + 6), slice(TX0 + 6, TX0 + 12)
 FIX, TX = slice(0, FIX_DIM), slice(TX0, DIM)
 
 CHI2_3_999 = 16.266  # 3 degrees of freedom, 99.9 %
+# A reference reading this far from the state's prediction, while the laser sees the fixture,
+# says the transmitter is lost, not the field bent (the metal zone bends it by centimetres
+# and degrees); this many in a row re-anchor it (`tx_lost`): one garbled reading does not
+TX_LOST_M = 0.25
+TX_LOST_RAD = math.radians(15.0)
+TX_LOST_READINGS = 3
 
 
 @dataclass(frozen=True, slots=True)
@@ -156,6 +162,7 @@ class ObjectFilter:
         self.walk_heading_xy = (1.0, 0.0)
         self.outage_s = 0.0
         self.walk_cov_xy = np.zeros((2, 2))
+        self.tx_lost_readings = 0  # reference readings in a row that say it is lost
 
     # ------------------------------------------------------------ state
 
@@ -216,11 +223,13 @@ class ObjectFilter:
             self.drift_pos_var,
             (self.in_outage, self.walk, self.walk_rate_per_s, self.walk_speed_m_s,
              self.walk_heading_xy, self.outage_s, self.walk_cov_xy.copy()),
+            self.tx_lost_readings,
         )  # fmt: skip
 
     def restore(self, snap: tuple) -> None:
         x, P, self._has_fixture, self._has_tx, self.t_ns, self.tx_moving = snap[:6]
-        self.freeze_motion, self.drift_rot_var, self.drift_pos_var, walk = snap[6:]
+        self.freeze_motion, self.drift_rot_var, self.drift_pos_var, walk = snap[6:10]
+        self.tx_lost_readings = snap[10]
         self.in_outage, self.walk, self.walk_rate_per_s, self.walk_speed_m_s = walk[:4]
         self.walk_heading_xy, self.outage_s, self.walk_cov_xy = walk[4], walk[5], walk[6].copy()
         self.x[:] = x
@@ -249,7 +258,13 @@ class ObjectFilter:
     def init_transmitter(
         self, R_tx_refrx: np.ndarray, p_tx_refrx: np.ndarray, sig_p: float, sig_r: float
     ) -> None:
-        """Place the transmitter from one reference reading and the current fixture."""
+        """Place the transmitter from one reference reading and the current fixture.
+
+        It starts with the fixture's velocity (a worker walks with their head) while the
+        laser sees the fixture; at rest in an outage (the first reading of a tracker that
+        started late, the fixture hidden since): the fixture's velocity there is its last
+        fix's extrapolated, metres a second after a bend, and the transmitter's would carry
+        it through the outage unseen."""
         self.version += 1
         assert self.fixture is not None
         f = self.fixture
@@ -257,7 +272,9 @@ class ObjectFilter:
         p_w_refrx = f.p + f.R @ self.p_X
         R_wt = R_w_refrx @ R_tx_refrx.T
         p_wt = p_w_refrx - R_wt @ p_tx_refrx
-        self.tx = Body(R_wt, p_wt, f.v.copy(), np.zeros(3))
+        v = np.zeros(3) if self.freeze_motion else f.v.copy()
+        self.tx = Body(R_wt, p_wt, v, np.zeros(3))
+        self.tx_lost_readings = 0
         lever = float(np.linalg.norm(p_tx_refrx))
         self.P[TX, :] = 0.0
         self.P[:, TX] = 0.0
@@ -296,7 +313,14 @@ class ObjectFilter:
         vx, vy = float(self.x[36]), float(self.x[37])  # the transmitter's, world xy
         speed = math.hypot(vx, vy)
         lo = self.noise.tx_walking_speed_m_s
-        self.walk = min(1.0, max(0.0, (speed - lo) / lo))
+        # only a velocity the filter knows better than walking from standing: one that has
+        # had no reference reading yet (its prior is 1 m/s) holds whatever the fixture's
+        # last motion left in it, and a worker bending over as a late-started tracker's
+        # first readings came would walk on at metres a second, unseen (walking, it is
+        # known to 0.1-0.2 m/s)
+        v_var = self.P[T_V, T_V][:2, :2]
+        known = math.sqrt(max(float(np.linalg.eigvalsh(v_var)[-1]), 0.0)) < lo
+        self.walk = min(1.0, max(0.0, (speed - lo) / lo)) if known else 0.0
         self.walk_speed_m_s = speed
         self.walk_heading_xy = (vx / speed, vy / speed) if speed > 0 else (1.0, 0.0)
         self.outage_s = 0.0
@@ -415,6 +439,24 @@ class ObjectFilter:
         R_hat = t.R.T @ f.R @ self.R_X
         p_hat = t.R.T @ (f.p + f.R @ self.p_X - t.p)
         return R_hat, p_hat
+
+    def tx_lost(self, R_tx_refrx: np.ndarray, p_tx_refrx: np.ndarray) -> bool:
+        """Is the transmitter lost? True at the `TX_LOST_READINGS`th reading in a row that
+        is further than `TX_LOST_M` or `TX_LOST_RAD` from the state's prediction; for the
+        caller to ask only while the laser pins the fixture.
+
+        After a long outage the transmitter can be metres and tens of degrees off (it was
+        placed from an extrapolated head, or walked on where the worker stopped); the
+        laser's first fix then corrects the fixture, and the transmitter through their
+        correlation only in part, while its covariance shrinks to centimetres. The robust
+        gate would take the readings that follow for a distortion and down-weight them:
+        the hands stayed metres off for seconds. The caller re-anchors instead."""
+        R_hat, p_hat = self.predicted_refrx()
+        dp = float(np.linalg.norm(p_hat - p_tx_refrx))
+        cos = (float(np.trace(R_hat.T @ R_tx_refrx)) - 1.0) / 2.0
+        far = dp > TX_LOST_M or math.acos(max(-1.0, min(1.0, cos))) > TX_LOST_RAD
+        self.tx_lost_readings = self.tx_lost_readings + 1 if far else 0
+        return self.tx_lost_readings >= TX_LOST_READINGS
 
     def refrx_model(
         self, R_tx_refrx: np.ndarray, p_tx_refrx: np.ndarray
