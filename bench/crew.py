@@ -12,11 +12,17 @@ here; once every component's poses arrive, it measures for `--seconds`:
   against what the daemon decoded (its capture);
 - the daemon's CPU (user + system, /proc) as a share of one core;
 - the accuracy (`hybridd evaluate` on the capture, against each worker's
-  truth): head and hands, RMS, with the laser (partial occlusions included)
-  and over everything.
+  truth): head and hands, RMS and median, with the laser (partial
+  occlusions included) and over everything;
+- records the estimator had to drop as too late (older than its 250 ms
+  history when they arrived: a stalled writer; from a replay of the capture,
+  which gives the live poses bit for bit).
 
 The figures are what a site with W workers gets from one PC; the daemon
-shares the 2-core machine with the emulator, whose Python is the heavier.
+shares the 2-core machine with the emulator, whose Python is the heavier:
+its stalls (a port's writes held up behind the sampling of 24 receivers'
+readings) show as late records and as bursts in the RMS, which the medians
+do not follow.
 
     .venv/bin/python bench/crew.py [--workers 4] [--receivers 6] [--seconds 30]
 """
@@ -41,8 +47,10 @@ import zenoh
 
 from hybridd.config.emulated import emulated_config
 from hybridd.config.toml_out import dumps
+from hybridd.fusion.tracker import Tracker
 from hybridd.output.keys import split_pose_key
 from hybridd.output.zenoh_config import loopback_peer
+from hybridd.recording.capture import plan_of, read_capture, record_from_json
 
 
 def free_port() -> int:
@@ -105,6 +113,34 @@ def sent_in(truth: Path, t0_ns: int, t1_ns: int) -> Counter[str]:
             if whole and t0_ns <= d["t_write_ns"] < t1_ns:
                 n[d["device"]] += 1
     return n
+
+
+def laser_medians(capture: Path, truth: Path) -> dict[tuple[str, str], float]:
+    """Each component's median position error (mm) over its poses with the laser."""
+    with tempfile.NamedTemporaryFile(suffix=".jsonl") as errors:
+        subprocess.run(
+            [sys.executable, "-m", "hybridd", "evaluate", str(capture), "--truth", str(truth),
+             "--errors", errors.name], capture_output=True, check=True, timeout=600,
+        )  # fmt: skip
+        err: dict[tuple[str, str], list[float]] = {}
+        with open(errors.name) as fh:
+            for line in fh:
+                d = json.loads(line)
+                if d["group"] == "laser":
+                    err.setdefault((d["object"], d["component"]), []).append(d["pos_err_mm"])
+    return {k: float(np.median(v)) for k, v in err.items()}
+
+
+def late_records(capture: Path) -> int:
+    """Observations the estimators dropped as older than their history, replaying `capture`
+    (its poses are the live ones, bit for bit)."""
+    header, events = read_capture(capture)
+    _, site = plan_of(header, str(capture))
+    tracker = Tracker(site.lasers, site.objects)
+    for d in events:
+        if d["type"] in ("laser", "magnetic"):
+            tracker.on_record(d["port"], record_from_json(d), maybe_lost=d.get("lost", False))
+    return sum(est.stats.too_late for est in tracker.estimators.values())
 
 
 def main() -> int:
@@ -170,36 +206,38 @@ def main() -> int:
         raise SystemExit(f"evaluate failed: {ev.stderr}")
     groups = json.loads(ev.stdout)["groups"]
     stats = {(g["object"], g["component"], g["group"]): g for g in groups}
+    medians = laser_medians(capture, truth)
+    too_late = late_records(capture)
 
     sensors = 3 * args.workers + args.workers * args.receivers
     print(f"crew: {args.workers} workers x ({args.receivers} receivers + 3 PTs) = {sensors} "
           f"sensors; {len(components)} components published; {window_s:.1f} s window; "
           f"Python {sys.version.split()[0]}, cores {os.cpu_count()}")  # fmt: skip
-    print(f"{'component':<22} {'Hz':>6} {'laser RMS mm':>13} {'deg':>6} {'all RMS mm':>11}")
+    print(f"{'component':<22} {'Hz':>6} {'laser: RMS mm':>14} {'median mm':>10} "
+          f"{'RMS deg':>8} {'all: RMS mm':>12}")  # fmt: skip
+    nan = float("nan")
     for obj, comp in sorted(components):
         laser, every = stats.get((obj, comp, "laser")), stats.get((obj, comp, "all"))
         print(f"{obj + '/' + comp:<22} {rates[(obj, comp)]:6.1f} "
-              f"{laser['pos_rms_mm'] if laser else float('nan'):13.2f} "
-              f"{laser['rot_rms_deg'] if laser else float('nan'):6.3f} "
-              f"{every['pos_rms_mm'] if every else float('nan'):11.2f}")  # fmt: skip
+              f"{laser['pos_rms_mm'] if laser else nan:14.2f} "
+              f"{medians.get((obj, comp), nan):10.2f} "
+              f"{laser['rot_rms_deg'] if laser else nan:8.3f} "
+              f"{every['pos_rms_mm'] if every else nan:12.2f}")  # fmt: skip
     print("records sent / decoded per device: "
           + ", ".join(f"{d} {sent[d]}/{got[p]}" for d, p in ports.items()))  # fmt: skip
     cpu = (c1 - c0) / window_s * 100
-    print(f"daemon CPU {cpu:.1f} % of one core over the window")
-    heads = [stats[(o, "head", "laser")]["pos_rms_mm"] for o, c in components if c == "head"]
-    hands = [
-        stats[(o, c, "laser")]["pos_rms_mm"]
-        for o, c in components
-        if c != "head" and (o, c, "laser") in stats
-    ]
+    print(f"daemon CPU {cpu:.1f} % of one core over the window; records too late for the "
+          f"estimator's history: {too_late}")  # fmt: skip
+    heads = [m for (o, c), m in medians.items() if c == "head"]
+    hands = [m for (o, c), m in medians.items() if c != "head"]
     rate = np.array(list(rates.values()))
     worst_lost = max(lost.values())
     print(
         f"summary: {sensors} sensors ({args.workers} workers) live on ptys: pose rates "
         f"{rate.min():.0f}-{rate.max():.0f} Hz per component (median {np.median(rate):.0f}), "
-        f"head {np.median(heads):.2f} mm and hands {np.median(hands):.1f} mm RMS with the "
-        f"laser (medians over workers), records lost {max(worst_lost, 0)} "
-        f"(+-1 at the window's edges), daemon CPU {cpu:.0f} % of a core"
+        f"median error with the laser: heads {np.median(heads):.2f} mm, the other components "
+        f"{np.median(hands):.1f} mm; records lost {max(worst_lost, 0)} "
+        f"(+-1 at the window's edges), too late {too_late}; daemon CPU {cpu:.0f} % of a core"
     )
     return 0
 

@@ -169,35 +169,66 @@ def test_each_worker_is_fused_from_their_own_pts_and_tracker(two_workers):
     assert bridged["worker1"] and bridged["worker2"] and bridged["worker1"] != bridged["worker2"]
 
 
-def test_a_tracker_started_into_an_outage_neither_flies_off_nor_stays_lost():
+def test_a_tracker_started_into_an_outage_waits_for_the_laser():
     # worker 4 of four stops and bends out of the laser's sight 2.1-12.1 s in (their 10 s
     # outage); their magnetic tracker's stream reaches the daemon only from 2.5 s, as when it
-    # starts up later than the laser's: the transmitter is placed in the outage, from a head
-    # extrapolated since its last fix, and found far off when the laser sees the head again
+    # starts up later than the laser's. Its transmitter is placed only once the laser sees the
+    # head again: placed from the head extrapolated 0.4 s past its last fix, through a bend,
+    # worker 4 flew 12 m off (then, placed at rest, was 0.3 m and half a turn off), and their
+    # hands stayed 1-2 m off for seconds after the laser was back
     session = emulated_session(seconds=16.0, seed=1, workers=4, laser_baud=460800)
     t0 = session.capture.t0_ns
     chunks = session.capture.chunks
     chunks["magnetic4"] = [(t, d) for t, d in chunks["magnetic4"] if t > t0 + 2_500_000_000]
-    tracker = tracker_for_truth(session.header)
-    poses = replay(session, tracker)
-    (w4,) = [w for w in crew("default", seconds=16.0, seed=1, receivers=3, workers=4)][3:]
+    poses = replay(session, tracker_for_truth(session.header))
+    w4 = crew("default", seconds=16.0, seed=1, receivers=3, workers=4)[3]
     (outage,) = [o for o in w4.scenario.outages if o.start_s < 3.0]
     assert outage.seconds == pytest.approx(10.0)
+    mine = [p for p in poses if p.object == "worker4"]
+    t_s = np.array([(p.t_ns - t0) / 1e9 for p in mine])
+    assert not ((t_s > outage.start_s + 0.2) & (t_s < outage.end_s)).any()  # nothing to anchor
+    assert (t_s < outage.start_s).sum() > 10  # the head, from the laser, before it
+    # from the first fixes on (their velocity still unknown for a few cycles), as tracked
+    for comp, part, rms_m in (("head", "fixture", 0.002), ("left_hand", "rx2", 0.015)):
+        after = [p for p, t in zip(mine, t_s, strict=True) if t > outage.end_s + 0.3]
+        after = [p for p in after if p.component == comp]
+        t_a = np.array([(p.t_ns - t0) / 1e9 for p in after])
+        true = w4.scenario.body(t_a)[part][:, :3, 3]
+        err = np.linalg.norm(np.array([p.p_world_m for p in after]) - true, axis=1)
+        assert len(err) > 100 and np.sqrt(np.mean(err**2)) < rms_m, (comp, err.max())
+        assert err.max() < 20 * rms_m, comp
 
-    def errors(comp: str, part: str, a_s: float, b_s: float) -> tuple[np.ndarray, list]:
-        mine = [p for p in poses if p.object == "worker4" and p.component == comp]
-        mine = [p for p in mine if a_s <= (p.t_ns - t0) / 1e9 < b_s]
-        t_s = np.array([(p.t_ns - t0) / 1e9 for p in mine])
-        true = w4.scenario.body(t_s)[part][:, :3, 3]
-        return np.linalg.norm(np.array([p.p_world_m for p in mine]) - true, axis=1), mine
 
-    # in the outage: metres at worst (the head's extrapolation), never flown off at the
-    # extrapolated velocity (5 m/s down, 2 m/s along, before), and flagged throughout
-    err, mine = errors("head", "fixture", 3.0, outage.end_s)
-    assert len(mine) > 200 and err.max() < 1.5
-    assert not any(p.accuracy_ok for p in mine)
-    # back in the laser's sight: the transmitter re-anchored, the hands with the head within
-    # half a second (they stayed 1-2 m off for three seconds, taken for a distortion)
-    assert tracker.estimators["worker4"].stats.tx_reanchored >= 1
-    err, _ = errors("left_hand", "rx2", outage.end_s + 0.5, 16.0)
-    assert len(err) > 100 and np.sqrt(np.mean(err**2)) < 0.02
+def test_a_lost_state_is_placed_anew_when_the_laser_is_back():
+    # half-way through the 5 s outage the object's state is turned half round about the
+    # vertical (what a divergence leaves): at the reacquisition the fixture is placed from
+    # the rigid fix and the transmitter from the readings, within a tenth of a second
+    session = emulated_session(seconds=64.0, seed=1)
+    header = session.header
+    tracker = tracker_for_truth(header)
+    est = tracker.estimators["worker"]
+    scenario = crew("default", seconds=64.0, seed=1, receivers=3, workers=1)[0].scenario
+    (outage,) = [o for o in scenario.outages if o.seconds == pytest.approx(5.0)]
+    t0 = int(header["t0_ns"])
+    turned = []
+    flip = np.diag([-1.0, -1.0, 1.0])
+
+    def turn(p):
+        f = est.filter
+        if not turned and (p.t_ns - t0) / 1e9 > outage.start_s + 2.5:
+            for body in (f.fixture, f.tx):
+                body.R[:] = flip @ body.R
+                body.p[:2] = 2 * body.p[:2].mean() - body.p[:2]  # moved a metre or so too
+            turned.append(p.t_ns)
+
+    poses = replay(session, tracker, on_pose=turn)
+    assert turned
+    assert est.stats.fixture_reanchored == 1 and est.stats.tx_reanchored == 1
+    for comp, part, rms_m in (("head", "fixture", 0.002), ("left_hand", "rx2", 0.015)):
+        after = [p for p in poses if p.component == comp]
+        after = [p for p in after if outage.end_s + 0.3 < (p.t_ns - t0) / 1e9 < outage.end_s + 3]
+        t_a = np.array([(p.t_ns - t0) / 1e9 for p in after])
+        true = scenario.body(t_a)[part][:, :3, 3]
+        err = np.linalg.norm(np.array([p.p_world_m for p in after]) - true, axis=1)
+        assert len(err) > 100 and np.sqrt(np.mean(err**2)) < rms_m, (comp, err.max())
+        assert err.max() < 20 * rms_m, comp

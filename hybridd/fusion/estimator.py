@@ -121,6 +121,7 @@ class EstimatorStats:
     laser_pts_rejected: int = 0
     reacquisitions: int = 0
     tx_reanchored: int = 0  # the transmitter found lost with the laser in sight, placed anew
+    fixture_reanchored: int = 0  # the fixture found far off at a reacquisition, placed anew
     refrx_readings: int = 0
     refrx_downweighted: int = 0
     component_readings: int = 0
@@ -313,7 +314,15 @@ class ObjectEstimator:
             self.stats.reacquisitions += count and absent
             if count:
                 self._disagreement(obs, s, pts)
-            f.laser_points(s, pts, cfg.laser_sigma_m, gate=False)
+            fix = self._register(s, pts) if absent else None
+            if fix is not None and f.fixture_lost(*fix[:2]):
+                # back from an absence far from where the state has the fixture: a linearised
+                # update would take many cycles to turn it round; placed anew, its velocity
+                # unknown (the transmitter then re-anchors if it is lost too, `tx_lost`)
+                f.init_fixture(obs.t_ns, *fix)
+                self.stats.fixture_reanchored += count
+            else:
+                f.laser_points(s, pts, cfg.laser_sigma_m, gate=False)
             self.last_full_fix_ns = obs.t_ns
             self.last_full_fix_laser = obs.laser
             self._laser_only(obs.t_ns, s, pts)
@@ -409,6 +418,11 @@ class ObjectEstimator:
             return []
         sig_p, sig_r = self.config.magnetic.sigmas(obs.p_tx_rx_m)
         if f.tx is None:
+            # placed only with the laser on the fixture: a tracker whose first readings come
+            # in an outage would anchor it to the fixture extrapolated from its last fix (after
+            # a bend, metres and half a turn off); its object waits for the laser instead
+            if self.source_at(obs.t_ns)[0] != "laser":
+                return []
             f.predict(obs.t_ns)
             f.init_transmitter(obs.R_tx_rx, obs.p_tx_rx_m, sig_p, sig_r)
             return [self._head_estimate(obs.t_ns)] if publish else []

@@ -58,7 +58,8 @@ FIX, TX = slice(0, FIX_DIM), slice(TX0, DIM)
 CHI2_3_999 = 16.266  # 3 degrees of freedom, 99.9 %
 # A reference reading this far from the state's prediction, while the laser sees the fixture,
 # says the transmitter is lost, not the field bent (the metal zone bends it by centimetres
-# and degrees); this many in a row re-anchor it (`tx_lost`): one garbled reading does not
+# and degrees); this many in a row re-anchor it (`tx_lost`): one garbled reading does not.
+# A fixture this far from a rigid fix at a reacquisition is lost too (`fixture_lost`)
 TX_LOST_M = 0.25
 TX_LOST_RAD = math.radians(15.0)
 TX_LOST_READINGS = 3
@@ -258,13 +259,8 @@ class ObjectFilter:
     def init_transmitter(
         self, R_tx_refrx: np.ndarray, p_tx_refrx: np.ndarray, sig_p: float, sig_r: float
     ) -> None:
-        """Place the transmitter from one reference reading and the current fixture.
-
-        It starts with the fixture's velocity (a worker walks with their head) while the
-        laser sees the fixture; at rest in an outage (the first reading of a tracker that
-        started late, the fixture hidden since): the fixture's velocity there is its last
-        fix's extrapolated, metres a second after a bend, and the transmitter's would carry
-        it through the outage unseen."""
+        """Place the transmitter from one reference reading and the current fixture (with
+        the fixture's velocity: a worker walks with their head)."""
         self.version += 1
         assert self.fixture is not None
         f = self.fixture
@@ -272,8 +268,7 @@ class ObjectFilter:
         p_w_refrx = f.p + f.R @ self.p_X
         R_wt = R_w_refrx @ R_tx_refrx.T
         p_wt = p_w_refrx - R_wt @ p_tx_refrx
-        v = np.zeros(3) if self.freeze_motion else f.v.copy()
-        self.tx = Body(R_wt, p_wt, v, np.zeros(3))
+        self.tx = Body(R_wt, p_wt, f.v.copy(), np.zeros(3))
         self.tx_lost_readings = 0
         lever = float(np.linalg.norm(p_tx_refrx))
         self.P[TX, :] = 0.0
@@ -439,6 +434,16 @@ class ObjectFilter:
         R_hat = t.R.T @ f.R @ self.R_X
         p_hat = t.R.T @ (f.p + f.R @ self.p_X - t.p)
         return R_hat, p_hat
+
+    def fixture_lost(self, R_wf: np.ndarray, p_wf: np.ndarray) -> bool:
+        """Is the fixture's state `TX_LOST_M` or `TX_LOST_RAD` from a rigid registration
+        (R_wf, p_wf)? Asked at a reacquisition: nothing in an outage bounds the fixture's
+        error but the transmitter's, and a lost transmitter takes the fixture with it."""
+        f = self.fixture
+        assert f is not None
+        cos = (float(np.trace(f.R.T @ R_wf)) - 1.0) / 2.0
+        far_rad = math.acos(max(-1.0, min(1.0, cos)))
+        return float(np.linalg.norm(f.p - p_wf)) > TX_LOST_M or far_rad > TX_LOST_RAD
 
     def tx_lost(self, R_tx_refrx: np.ndarray, p_tx_refrx: np.ndarray) -> bool:
         """Is the transmitter lost? True at the `TX_LOST_READINGS`th reading in a row that
