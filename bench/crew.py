@@ -6,8 +6,7 @@ reporting 3 W PTs, W magnetic trackers of R receivers each) and `hybridd run
 --record` on its ports, each in its own process, and a Zenoh subscriber
 here; once every component's poses arrive, it measures for `--seconds`:
 
-- per component, the rate of poses at the subscriber (Hz), and their count
-  against the capture's (every pose the tracker made reached the subscriber?);
+- per component, the rate of poses at the subscriber (Hz);
 - records lost: what each emulated device sent in the window (its truth)
   against what the daemon decoded (its capture);
 - the daemon's CPU (user + system, /proc) as a share of one core;
