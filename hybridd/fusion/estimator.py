@@ -427,14 +427,16 @@ class ObjectEstimator:
             f.init_transmitter(obs.R_tx_rx, obs.p_tx_rx_m, sig_p, sig_r)
             return [self._head_estimate(obs.t_ns)] if publish else []
         f.predict(obs.t_ns)
-        source, _ = self.source_at(obs.t_ns)
-        if source == "laser" and f.tx_lost(obs.R_tx_rx, obs.p_tx_rx_m):
-            f.init_transmitter(obs.R_tx_rx, obs.p_tx_rx_m, sig_p, sig_r)  # re-anchored
-            self.stats.tx_reanchored += count
-            return [self._head_estimate(obs.t_ns)] if publish else []
         if self.config.gait_prior:
             self._gait(obs.t_ns)
         gate = f.refrx(obs.R_tx_rx, obs.p_tx_rx_m, sig_p, sig_r, robust=True)
+        source, _ = self.source_at(obs.t_ns)
+        # only a reading the gate down-weighted can say the transmitter is lost
+        suspect = gate.inflation > 1.0 and source == "laser"
+        if f.tx_lost(obs.R_tx_rx, obs.p_tx_rx_m, suspect):
+            f.init_transmitter(obs.R_tx_rx, obs.p_tx_rx_m, sig_p, sig_r)  # re-anchored
+            self.stats.tx_reanchored += count
+            return [self._head_estimate(obs.t_ns)] if publish else []
         if count:
             st = self.stats
             st.refrx_readings += 1

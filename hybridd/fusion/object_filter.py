@@ -445,10 +445,12 @@ class ObjectFilter:
         far_rad = math.acos(max(-1.0, min(1.0, cos)))
         return float(np.linalg.norm(f.p - p_wf)) > TX_LOST_M or far_rad > TX_LOST_RAD
 
-    def tx_lost(self, R_tx_refrx: np.ndarray, p_tx_refrx: np.ndarray) -> bool:
+    def tx_lost(self, R_tx_refrx: np.ndarray, p_tx_refrx: np.ndarray, suspect: bool) -> bool:
         """Is the transmitter lost? True at the `TX_LOST_READINGS`th reading in a row that
-        is further than `TX_LOST_M` or `TX_LOST_RAD` from the state's prediction; for the
-        caller to ask only while the laser pins the fixture.
+        is `suspect` (down-weighted by the gate, the laser on the fixture: the caller's
+        to say) and, after its update, further than `TX_LOST_M` or `TX_LOST_RAD` from the
+        state's prediction (a down-weighted update moves the state to the gate's edge
+        only: a gross error stays gross). Readings the gate took cost nothing here.
 
         After a long outage the transmitter can be metres and tens of degrees off (it was
         placed from an extrapolated head, or walked on where the worker stopped); the
@@ -456,6 +458,9 @@ class ObjectFilter:
         correlation only in part, while its covariance shrinks to centimetres. The robust
         gate would take the readings that follow for a distortion and down-weight them:
         the hands stayed metres off for seconds. The caller re-anchors instead."""
+        if not suspect:
+            self.tx_lost_readings = 0
+            return False
         R_hat, p_hat = self.predicted_refrx()
         dp = float(np.linalg.norm(p_hat - p_tx_refrx))
         cos = (float(np.trace(R_hat.T @ R_tx_refrx)) - 1.0) / 2.0
