@@ -9,10 +9,11 @@ import json
 import subprocess
 import sys
 import time
+import tomllib
 
 import numpy as np
 import uvloop
-from e2e_helpers import record_emulated_session
+from e2e_helpers import record_emulated_session, start_simulator
 
 WORKERS = 3
 RUN_S = 16.0
@@ -82,3 +83,34 @@ def test_the_daemon_tracks_every_worker_of_a_crew(tmp_path):
         assert len(err) > 150, (obj, comp)
         # the fusion's figures with the laser in sight (head ~0.5 mm, hands ~8 mm)
         assert rms < (1.5 if comp == "head" else 15.0), (obj, comp, rms)
+
+
+def test_simulate_writes_the_daemons_configuration_for_its_crew(tmp_path):
+    cfg = tmp_path / "crew.toml"
+
+    async def start_and_stop():
+        sim = await start_simulator(
+            tmp_path / "sim", "--workers", "2", "--seconds", "30", "--write-config", str(cfg)
+        )
+        await sim.stop()
+        return sim
+
+    sim = uvloop.run(start_and_stop())
+    assert set(sim.ports) == {"laser", "magnetic", "magnetic2"}
+    with open(sim.truth_path) as fh:
+        header = json.loads(fh.readline())
+    assert header["laser"]["baud"] == 460800 and header["laser"]["pt_ids"] == [1, 2, 3, 4, 5, 6]
+    doc = tomllib.loads(cfg.read_text())
+    assert [o["name"] for o in doc["object"]] == ["worker1", "worker2"]
+    assert [o["magnetic"]["port"] for o in doc["object"]] == [
+        sim.ports["magnetic"],
+        sim.ports["magnetic2"],
+    ]
+    assert doc["laser"][0]["baud"] == 460800  # the emulator's, not the example file's 115200
+    check = subprocess.run(
+        [sys.executable, "-m", "hybridd", "check-config", str(cfg), "--allow-missing-ports"],
+        capture_output=True, text=True, timeout=60,
+    )  # fmt: skip
+    assert check.returncode == 0, check.stderr
+    assert "2 object(s), 6 component(s)" in check.stdout
+    assert ".baud" not in check.stderr  # 460800 carries six PTs: no warning (the ports are gone)

@@ -35,7 +35,7 @@ from rich.table import Table
 from scipy.spatial.transform import Rotation
 
 from hybridd.cli._loop import run as run_loop
-from hybridd.cli.simulate import add_scenario_arguments, options_from_args
+from hybridd.cli.simulate import add_scenario_arguments, check_scenario_arguments, options_from_args
 from hybridd.config.emulated import emulated_config, write_camera_calibration
 from hybridd.config.load import load_config
 from hybridd.config.toml_out import dumps
@@ -183,6 +183,7 @@ async def _main(args: argparse.Namespace) -> int:
 
     seconds = args.seconds
     args.seconds = seconds if seconds is not None else DEFAULT_SCENARIO_S
+    check_scenario_arguments(args)
     directory = Path(tempfile.mkdtemp(prefix="hybridd-demo-"))
     opts = options_from_args(args, directory)
     stop = asyncio.Event()

@@ -1,7 +1,9 @@
 """`hybridd simulate`: the emulated shop floor on pseudo-terminals, in real time.
 
-Prints one JSON line on stdout first, `{"ports": {...}, "truth": ...}`, so a
-script can find the ports; then a line per port for people. With
+Prints one JSON line on stdout first, `{"ports": {...}, "truth": ...,
+"laser_baud": ..., "magnetic_baud": ...}`, so a script can find the ports;
+then a line per port for people. `--write-config FILE` writes the daemon's
+configuration for the floor (`hybridd run --config FILE`). With
 `--control stdin` it reads commands, one a line: `unplug NAME`, `replug
 NAME` (the pty goes away and comes back), `mute NAME`, `unmute NAME` (the
 device hangs: the port stays open, nothing comes out; it comes back stopped,
@@ -21,7 +23,9 @@ from pathlib import Path
 from typing import get_args
 
 from hybridd.cli._loop import run as run_loop
+from hybridd.config.emulated import emulated_config
 from hybridd.config.model import Baud
+from hybridd.config.toml_out import dumps
 from hybridd.emulator.crew import MAX_WORKERS, default_laser_baud
 from hybridd.emulator.line import LineNoise
 from hybridd.emulator.shopfloor import ShopFloor, ShopFloorOptions
@@ -45,6 +49,14 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         "--truth", type=Path, default=None, help="ground-truth file (default: DIR/truth.jsonl)"
     )
     p.add_argument("--ports-file", type=Path, default=None, help="also write the ports JSON here")
+    p.add_argument(
+        "--write-config",
+        type=Path,
+        default=None,
+        metavar="FILE",
+        help="write the daemon's configuration for this floor (its ports, an object per "
+        "worker, the line speeds; Zenoh as in the example file) for `hybridd run --config`",
+    )
     p.add_argument(
         "--control",
         choices=["none", "stdin"],
@@ -129,11 +141,16 @@ def add_scenario_arguments(
     )
 
 
-def options_from_args(args: argparse.Namespace, directory: Path) -> ShopFloorOptions:
+def check_scenario_arguments(args: argparse.Namespace) -> None:
+    """The combinations argparse cannot refuse: exit 2 with one line."""
     if args.workers > 1 and args.scenario != "default":
         print(f"hybridd: --workers {args.workers}: the {args.scenario} scenario has one "
               "fixture, so one worker", file=sys.stderr)  # fmt: skip
         raise SystemExit(2)
+
+
+def options_from_args(args: argparse.Namespace, directory: Path) -> ShopFloorOptions:
+    check_scenario_arguments(args)
     p = args.line_noise
     return ShopFloorOptions(
         scenario=args.scenario,
@@ -174,6 +191,13 @@ async def _control(floor: ShopFloor, stop: asyncio.Event) -> None:
 
 
 async def _main(args: argparse.Namespace) -> int:
+    check_scenario_arguments(args)
+    if args.write_config is not None:
+        try:  # an unwritable file: one line now, not once the floor is up
+            args.write_config.touch()
+        except OSError as e:
+            print(f"hybridd: --write-config {args.write_config}: {e.strerror}", file=sys.stderr)
+            return 2
     directory = args.dir or Path(tempfile.mkdtemp(prefix="hybridd-sim-"))
     opts = options_from_args(args, directory)
     stop = asyncio.Event()
@@ -181,12 +205,30 @@ async def _main(args: argparse.Namespace) -> int:
     for sig in (signal.SIGINT, signal.SIGTERM):
         loop.add_signal_handler(sig, stop.set)
     async with ShopFloor(opts) as floor:
-        info = {"ports": floor.ports, "truth": str(floor.truth_path), "t0_ns": floor.t0_ns}
+        info = {
+            "ports": floor.ports,
+            "truth": str(floor.truth_path),
+            "t0_ns": floor.t0_ns,
+            "laser_baud": opts.laser_baud,
+            "magnetic_baud": opts.magnetic_baud,
+        }
+        if args.write_config:  # before the ports line: a script that read it finds the file
+            doc = emulated_config(
+                floor.ports,
+                receivers=opts.receivers,
+                scouting=True,
+                laser_baud=opts.laser_baud,
+                magnetic_baud=opts.magnetic_baud,
+            )
+            args.write_config.write_text(dumps(doc), encoding="utf-8")
+            print(f"# configuration: {args.write_config}", file=sys.stderr, flush=True)
         print(json.dumps(info), flush=True)
         if args.ports_file:
             args.ports_file.write_text(json.dumps(info) + "\n")
+        bauds = {name: opts.laser_baud if name.startswith("laser") else opts.magnetic_baud
+                 for name in floor.ports}  # fmt: skip
         for name, path in floor.ports.items():
-            print(f"# {name}: {path}", file=sys.stderr, flush=True)
+            print(f"# {name}: {path} ({bauds[name]} baud)", file=sys.stderr, flush=True)
         tasks = [asyncio.create_task(floor.run_until_done()), asyncio.create_task(stop.wait())]
         if args.control == "stdin":
             tasks.append(asyncio.create_task(_control(floor, stop)))

@@ -8,14 +8,15 @@ and field. Every worker's fixture carries three PTs with ids of their own
 (1-3, 4-6, ...), all reported by the floor's laser controller(s) in one
 sentence; every worker has their own magnetic tracker on their own port
 (`magnetic`, `magnetic2`, ...) with its own crystal. Worker 1 is the
-one-worker floor exactly: same seed, same streams, same bytes.
+one-worker floor's: the same motion, and their tracker's bytes the same
+(the controller's sentences carry every worker's PTs, so its bytes are not).
 
 An LBT-1 sentence holds at most 16 transponders in 512 bytes, and twelve
 always fit (`hybridd.protocols.lbt1.budget`), so the emulated floor has four
 workers at most; and the line must carry a cycle's sentence within the
 period: at 115200 baud a second worker's PTs already overrun it at the far
-end of the laser's range, and lengthen every cycle's delay, so a crew wants
-the controller at 230400 baud or faster.
+end of the laser's range (on the emulated floor, from a third), and
+lengthen every cycle's delay, so a crew wants the controller faster.
 
 Magnetic trackers of workers who come close interfere (pulsed-DC
 transmitters must be synchronised); that is not emulated.

@@ -134,6 +134,7 @@ def header_event(
         "receivers": {str(a): component_name(a) for a in scenario.addresses},
         "laser": {
             "baud": opts.laser_baud,
+            "pt_ids": list(laser.pt_ids),  # every worker's: what each cycle reports
             "period_us": laser.timing.period_us,
             "latency_ns": laser.timing.latency_ns,
             "drift_ppm": laser.timing.drift_ppm,

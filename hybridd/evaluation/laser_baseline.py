@@ -38,7 +38,7 @@ from scipy.spatial.transform import Rotation
 
 from hybridd.emulator.scenario import LASER_SIGMA_M, Scenario
 from hybridd.evaluation.metrics import stat
-from hybridd.evaluation.truth import one_beacon_pair
+from hybridd.evaluation.truth import one_beacon_pair, one_worker
 from hybridd.geometry.fixture import FixtureGeometry
 
 JERK_PSDS_POS = (10.0, 30.0, 100.0, 300.0, 1000.0)  # (m/s^3)^2/Hz
@@ -71,6 +71,7 @@ class BaselineErrors:
 def laser_fixes(truth: Sequence[dict], header: dict, scenario: Scenario) -> LaserFixes:
     """Register every fully seen cycle of a capture's truth log into a world fixture pose."""
     one_beacon_pair(header)
+    one_worker(header)
     t0 = int(header["t0_ns"])
     n_pts = len(scenario.fixture_pts_m)
     geo = FixtureGeometry(np.asarray(header["fixture_pts_m"], float), tuple(header["pt_ids"]))

@@ -27,7 +27,7 @@ import numpy as np
 
 from hybridd.emulator.scenario import Scenario
 from hybridd.evaluation.replay import OBJECT, Session
-from hybridd.evaluation.truth import FIXTURE, one_beacon_pair, scenario_s
+from hybridd.evaluation.truth import FIXTURE, one_beacon_pair, one_worker, scenario_s
 from hybridd.fusion.estimator import EstimatorConfig
 from hybridd.fusion.observations import PoseEstimate
 from hybridd.geometry.chain import A_refrx_motion, T_world_rx, los_recovery
@@ -85,6 +85,7 @@ def oracle_estimates(
     """The oracle's poses at the session's laser epochs (head) and magnetic instants."""
     header = session.header
     one_beacon_pair(header)
+    one_worker(header)
     laser = [e for e in session.capture.truth if e["type"] == "laser"]
     mags = [e for e in session.capture.truth if e["type"] == "magnetic"]
     t_laser_ns = np.array([e["t_ns"] for e in laser], dtype=np.int64)

@@ -20,7 +20,7 @@ import numpy as np
 
 from hybridd.drivers import DriverOptions, make_driver
 from hybridd.emulator.beacons import OVERLAP_M
-from hybridd.emulator.crew import magnetic_device
+from hybridd.emulator.crew import default_laser_baud, magnetic_device
 from hybridd.emulator.offline import Capture, capture
 from hybridd.emulator.shopfloor import ShopFloorOptions
 from hybridd.fusion.estimator import EstimatorConfig
@@ -49,7 +49,7 @@ def emulated_session(
     seed: int = 1,
     receivers: int = 3,
     scenario: str = "default",
-    laser_baud: int = 115200,
+    laser_baud: int | None = None,
     magnetic_baud: int = 115200,
     beacon_pairs: int = 1,
     beacon_overlap_m: float = OVERLAP_M,
@@ -58,7 +58,9 @@ def emulated_session(
     """`beacon_pairs` 2: the floor split between two laser controllers (ports `laser` and
     `laser2`, `hybridd.emulator.beacons`), their stretches `beacon_overlap_m` apart.
     `workers` > 1: a crew (`hybridd.emulator.crew`), magnetic ports `magnetic`,
-    `magnetic2`, ..."""
+    `magnetic2`, ...; `laser_baud` defaults to the emulator's for the crew (115200 for
+    one worker)."""
+    laser_baud = laser_baud or default_laser_baud(workers)
     opts = ShopFloorOptions(
         scenario=scenario,
         seconds=seconds,
@@ -177,8 +179,8 @@ def tracker_for_truth(
 
 def smoothed(session: Session, config: EstimatorConfig | None = None) -> list[PoseEstimate]:
     """The session's poses from the offline smoother (`hybridd replay --smooth`)."""
-    lasers, obj = specs_for_truth(session.header, config)
-    smoother = SessionSmoother(lasers, [obj])
+    lasers, _ = specs_for_truth(session.header, config)
+    smoother = SessionSmoother(lasers, objects_for_truth(session.header, config))
     return replay(session, smoother) + smoother.finish()
 
 

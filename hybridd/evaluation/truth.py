@@ -18,7 +18,8 @@ FIXTURE = "fixture"
 
 
 def scenario_for(header: dict) -> Scenario:
-    """The `Scenario` a session's truth header describes (same name, seed, length, receivers)."""
+    """The `Scenario` a session's truth header describes (same name, seed, length, receivers;
+    of a crew, worker 1's)."""
     return Scenario(
         header["scenario"],
         seconds=float(header["seconds"]),
@@ -38,6 +39,14 @@ def one_beacon_pair(header: dict) -> None:
     pairs = header.get("beacon_pairs") or []
     if len(pairs) > 1:
         raise ValueError(f"a floor of {len(pairs)} beacon pairs: this takes one")
+
+
+def one_worker(header: dict) -> None:
+    """The baselines and references of the accuracy bench read the truth's laser cycles as
+    one fixture's PTs: refuse a crew (ValueError)."""
+    crew = header.get("workers") or []
+    if len(crew) > 1:
+        raise ValueError(f"a crew of {len(crew)} workers: this takes one")
 
 
 def truth_bodies(config: EstimatorConfig) -> dict[str, str]:

@@ -315,10 +315,10 @@ class ObjectEstimator:
             if count:
                 self._disagreement(obs, s, pts)
             fix = self._register(s, pts) if absent else None
-            if fix is not None and f.fixture_lost(*fix[:2]):
-                # back from an absence far from where the state has the fixture: a linearised
-                # update would take many cycles to turn it round; placed anew, its velocity
-                # unknown (the transmitter then re-anchors if it is lost too, `tx_lost`)
+            if fix is not None and f.fixture_lost(fix[0]):
+                # back from an absence turned far from where the state has the fixture: a
+                # linearised update would take many cycles to turn it round; placed anew, its
+                # velocity unknown (the transmitter then re-anchors if lost too, `tx_lost`)
                 f.init_fixture(obs.t_ns, *fix)
                 self.stats.fixture_reanchored += count
             else:

@@ -59,7 +59,7 @@ CHI2_3_999 = 16.266  # 3 degrees of freedom, 99.9 %
 # A reference reading this far from the state's prediction, while the laser sees the fixture,
 # says the transmitter is lost, not the field bent (the metal zone bends it by centimetres
 # and degrees); this many in a row re-anchor it (`tx_lost`): one garbled reading does not.
-# A fixture this far from a rigid fix at a reacquisition is lost too (`fixture_lost`)
+# A fixture turned this far from a rigid fix at a reacquisition is lost too (`fixture_lost`)
 TX_LOST_M = 0.25
 TX_LOST_RAD = math.radians(15.0)
 TX_LOST_READINGS = 3
@@ -435,15 +435,18 @@ class ObjectFilter:
         p_hat = t.R.T @ (f.p + f.R @ self.p_X - t.p)
         return R_hat, p_hat
 
-    def fixture_lost(self, R_wf: np.ndarray, p_wf: np.ndarray) -> bool:
-        """Is the fixture's state `TX_LOST_M` or `TX_LOST_RAD` from a rigid registration
-        (R_wf, p_wf)? Asked at a reacquisition: nothing in an outage bounds the fixture's
-        error but the transmitter's, and a lost transmitter takes the fixture with it."""
+    def fixture_lost(self, R_wf: np.ndarray) -> bool:
+        """Is the fixture's orientation `TX_LOST_RAD` from a rigid registration's (R_wf)?
+        Asked at a reacquisition: nothing in an outage bounds the fixture's error but the
+        transmitter's, and a lost transmitter takes the fixture with it. Its position is
+        not asked: however far off, the PTs' update corrects it at once (it enters them
+        linearly), and placing the fixture anew would forget its velocity (a walk through
+        a gap between two beacon pairs came back metres off and was then 1-3 mm worse
+        over its first 40 poses); an orientation tens of degrees off is not linear."""
         f = self.fixture
         assert f is not None
         cos = (float(np.trace(f.R.T @ R_wf)) - 1.0) / 2.0
-        far_rad = math.acos(max(-1.0, min(1.0, cos)))
-        return float(np.linalg.norm(f.p - p_wf)) > TX_LOST_M or far_rad > TX_LOST_RAD
+        return math.acos(max(-1.0, min(1.0, cos))) > TX_LOST_RAD
 
     def tx_lost(self, R_tx_refrx: np.ndarray, p_tx_refrx: np.ndarray, suspect: bool) -> bool:
         """Is the transmitter lost? True at the `TX_LOST_READINGS`th reading in a row that
