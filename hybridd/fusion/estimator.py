@@ -430,17 +430,18 @@ class ObjectEstimator:
         if self.config.gait_prior:
             self._gait(obs.t_ns)
         gate = f.refrx(obs.R_tx_rx, obs.p_tx_rx_m, sig_p, sig_r, robust=True)
-        source, _ = self.source_at(obs.t_ns)
-        # only a reading the gate down-weighted can say the transmitter is lost
-        suspect = gate.inflation > 1.0 and source == "laser"
-        if f.tx_lost(obs.R_tx_rx, obs.p_tx_rx_m, suspect):
-            f.init_transmitter(obs.R_tx_rx, obs.p_tx_rx_m, sig_p, sig_r)  # re-anchored
-            self.stats.tx_reanchored += count
-            return [self._head_estimate(obs.t_ns)] if publish else []
+        if gate.inflation > 1.0 or f.tx_lost_readings:
+            # only a reading the gate down-weighted can say the transmitter is lost
+            suspect = gate.inflation > 1.0 and self.source_at(obs.t_ns)[0] == "laser"
+            if f.tx_lost(obs.R_tx_rx, obs.p_tx_rx_m, suspect):
+                f.init_transmitter(obs.R_tx_rx, obs.p_tx_rx_m, sig_p, sig_r)  # re-anchored
+                self.stats.tx_reanchored += count
+                return [self._head_estimate(obs.t_ns)] if publish else []
         if count:
             st = self.stats
             st.refrx_readings += 1
             st.refrx_downweighted += gate.inflation > 1.0
+            source, _ = self.source_at(obs.t_ns)
             if source == "laser":  # disagreement with the laser: the field is bent here
                 st.distortion_level = 0.98 * st.distortion_level + 0.02 * (gate.inflation - 1.0)
         if publish and obs.t_ns > self.last_head_ns:
