@@ -97,3 +97,25 @@ def test_stations_from_the_emulator_calibrate_x(calibration_run):
     assert rot_deg < 0.3 and trans_mm < 1.5
     assert rot_deg < 3 * r.sigma_rot_deg and trans_mm < 3 * r.sigma_trans_mm
     assert not r.outlier.any()
+
+
+def test_smoothed_speeds_are_those_of_scipys_rotation_mean(calibration_run):
+    """The running-sum means give, grid point by grid point, what `Rotation.mean` and a
+    plain position mean over each half window give."""
+    from hybridd.calibration.still import _smoothed_speeds
+
+    _, (t_l, T_bf, _, _) = calibration_run
+    half = 500_000_000
+    grid = np.arange(t_l[0], t_l[-1], 250_000_000)
+    rot, lin = _smoothed_speeds(t_l, T_bf, grid, half)
+    assert np.isfinite(rot).sum() > 0.9 * len(grid)
+    for k in range(0, len(grid), 7):
+        lo, mid, hi = np.searchsorted(t_l, [grid[k] - half, grid[k], grid[k] + half])
+        if mid - lo < 2 or hi - mid < 2:
+            assert np.isinf(rot[k]) and np.isinf(lin[k])
+            continue
+        Rb = Rotation.from_matrix(T_bf[lo:mid, :3, :3]).mean()
+        Ra = Rotation.from_matrix(T_bf[mid:hi, :3, :3]).mean()
+        dp = T_bf[mid:hi, :3, 3].mean(0) - T_bf[lo:mid, :3, 3].mean(0)
+        assert rot[k] == pytest.approx((Rb.inv() * Ra).magnitude() / 0.5, abs=1e-9)
+        assert lin[k] == pytest.approx(np.linalg.norm(dp) / 0.5, abs=1e-9)

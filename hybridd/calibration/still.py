@@ -43,22 +43,34 @@ class StillWindow:
 def _smoothed_speeds(
     t_ns: np.ndarray, T_a_b: np.ndarray, grid_ns: np.ndarray, half_ns: int
 ) -> tuple[np.ndarray, np.ndarray]:
-    """(rad/s, m/s) on the grid between poses averaged over [g - half, g) and [g, g + half)."""
+    """(rad/s, m/s) on the grid between poses averaged over [g - half, g) and [g, g + half).
+
+    The rotation mean is scipy's (`Rotation.mean`: the principal eigenvector of
+    the summed quaternion outer products), taken for every grid point at once
+    from running sums: the live collector asks again every second over the
+    whole session, and one `Rotation.mean` per grid point cost a second of the
+    event loop per call after 45 s.
+    """
     rot = np.full(len(grid_ns), np.inf)
     lin = np.full(len(grid_ns), np.inf)
     lo = np.searchsorted(t_ns, grid_ns - half_ns)
     mid = np.searchsorted(t_ns, grid_ns)
     hi = np.searchsorted(t_ns, grid_ns + half_ns)
+    ok = (mid - lo >= 2) & (hi - mid >= 2)
+    if not ok.any():
+        return rot, lin
+    lo, mid, hi = lo[ok], mid[ok], hi[ok]
+    q = Rotation.from_matrix(T_a_b[:, :3, :3]).as_quat()
+    sum_qq = np.concatenate([np.zeros((1, 4, 4)), np.cumsum(q[:, :, None] * q[:, None, :], 0)])
+    sum_p = np.concatenate([np.zeros((1, 3)), np.cumsum(T_a_b[:, :3, 3], 0)])
+    q_before = np.linalg.eigh(sum_qq[mid] - sum_qq[lo])[1][..., -1]
+    q_after = np.linalg.eigh(sum_qq[hi] - sum_qq[mid])[1][..., -1]
+    cos_half = np.minimum(np.abs(np.einsum("ij,ij->i", q_before, q_after)), 1.0)
     dt_s = half_ns / 1e9
-    for k in range(len(grid_ns)):
-        if mid[k] - lo[k] < 2 or hi[k] - mid[k] < 2:
-            continue
-        before = T_a_b[lo[k] : mid[k]]
-        after = T_a_b[mid[k] : hi[k]]
-        Rb = Rotation.from_matrix(before[:, :3, :3]).mean()
-        Ra = Rotation.from_matrix(after[:, :3, :3]).mean()
-        rot[k] = (Rb.inv() * Ra).magnitude() / dt_s
-        lin[k] = np.linalg.norm(after[:, :3, 3].mean(0) - before[:, :3, 3].mean(0)) / dt_s
+    rot[ok] = 2.0 * np.arccos(cos_half) / dt_s
+    p_before = (sum_p[mid] - sum_p[lo]) / (mid - lo)[:, None]
+    p_after = (sum_p[hi] - sum_p[mid]) / (hi - mid)[:, None]
+    lin[ok] = np.linalg.norm(p_after - p_before, axis=1) / dt_s
     return rot, lin
 
 
