@@ -32,7 +32,7 @@ from hybridd.emulator.magnetic import EmulatedMagneticTracker
 from hybridd.emulator.measurements import LaserScene
 from hybridd.emulator.pty_link import PtyLink
 from hybridd.emulator.scenario import ScenarioName, component_name
-from hybridd.emulator.truth import TruthWriter, matrix, pose7
+from hybridd.emulator.truth import TruthWriter, matrix, pose7_stack
 
 POSE_RATE_HZ = 100.0
 
@@ -186,7 +186,7 @@ def pose_events(workers: list[Worker], t0_ns: int, t_s: np.ndarray) -> list[dict
         parts = w.scenario.body(t_s)
         names = ["fixture", "transmitter", *(f"rx{a}" for a in w.scenario.addresses)]
         for n in names:
-            bodies[w.body_prefix + n] = [pose7(T) for T in parts[n]]
+            bodies[w.body_prefix + n] = pose7_stack(parts[n])
     return [
         {
             "type": "pose",
@@ -206,8 +206,11 @@ class ShopFloor:
         self.t0_ns = time.monotonic_ns()
         self.truth_path = opts.truth_path or opts.directory / "truth.jsonl"
         self.truth = TruthWriter(self.truth_path)
-        # sampling and truth poses run here, off the loop that paces the devices
+        # the devices' sampling runs here, off the loop that paces the devices; the truth
+        # poses on a thread of their own: queued behind them, a device's next block kept
+        # the loop waiting (stalls of 0.2-0.4 s every 2 s with three workers on a slow host)
         self._executor = ThreadPoolExecutor(1, thread_name_prefix="hybridd-sim")
+        self._truth_executor = ThreadPoolExecutor(1, thread_name_prefix="hybridd-sim-truth")
         self.workers, self.devices = build_devices(opts, self.t0_ns, self.truth, self._executor)
         self.scenario = self.workers[0].scenario
         self.links = {name: PtyLink(opts.directory / name) for name in self.devices}
@@ -309,7 +312,7 @@ class ShopFloor:
             if k_end > k:
                 t_s = np.arange(k, k_end) * step_s
                 events = await loop.run_in_executor(
-                    self._executor, pose_events, self.workers, self.t0_ns, t_s
+                    self._truth_executor, pose_events, self.workers, self.t0_ns, t_s
                 )
                 for ev in events:
                     self.truth.write(ev)
@@ -339,6 +342,7 @@ class ShopFloor:
                 loop.remove_reader(link.master_fd)
             link.close()
         self._executor.shutdown(wait=True, cancel_futures=True)
+        self._truth_executor.shutdown(wait=True, cancel_futures=True)
         self.truth.close()
 
     async def run_until_done(self) -> None:

@@ -29,10 +29,16 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 
-def pose7(T: np.ndarray) -> list[float]:
-    """`[x, y, z, qw, qx, qy, qz]` of a 4x4 transform, rounded to 1e-9."""
-    q = Rotation.from_matrix(T[:3, :3]).as_quat(canonical=True, scalar_first=True)
-    return [round(float(v), 9) for v in (*T[:3, 3], *q)]
+def pose7_stack(T: np.ndarray) -> list[list[float]]:
+    """`[x, y, z, qw, qx, qy, qz]` of each of a stack of 4x4 transforms, rounded to 1e-9: one
+    rotation conversion for all (the real-time emulator writes hundreds a second; a scipy call
+    each cost 0.2 ms)."""
+    T = np.asarray(T, float).reshape(-1, 4, 4)
+    if not len(T):
+        return []
+    q = Rotation.from_matrix(T[:, :3, :3]).as_quat(canonical=True, scalar_first=True)
+    rows = np.concatenate([T[:, :3, 3], q], axis=1)
+    return [[round(float(v), 9) for v in row] for row in rows]
 
 
 def matrix(T: np.ndarray) -> list[list[float]]:
