@@ -100,7 +100,10 @@ def test_replay_of_a_recorded_session_gives_the_live_poses(tmp_path):
     # calibrate-camera and reconstruct
     head = [p for p in smoothed if p["component"] == "head"]
     mid = head[len(head) // 2]
-    instants = {"on_a_pose": mid["t_ns"], "between": (head[10]["t_ns"] + head[11]["t_ns"]) // 2,
+    # "between": two live head poses (the smoother's own can start earlier, before the live
+    # estimator's first, where the replay without --smooth has none)
+    live_head = sorted(p["t_ns"] for p in poses if p["component"] == "head")
+    instants = {"on_a_pose": mid["t_ns"], "between": (live_head[10] + live_head[11]) // 2,
                 "before": head[0]["t_ns"] - 1_000_000_000}  # fmt: skip
     images = tmp_path / "images.jsonl"
     lines = [json.dumps({"image": k, "t_ns": v}) for k, v in instants.items()]
@@ -128,23 +131,41 @@ def test_replay_of_a_recorded_session_gives_the_live_poses(tmp_path):
     A = np.kron(np.eye(2), R)  # the fixture-frame covariance turned back into the world
     np.testing.assert_allclose(A @ on.cov_fixture @ A.T, np.array(mid["cov"]).reshape(6, 6),
                                rtol=1e-9, atol=1e-18)  # fmt: skip
-    a, b = (np.array(head[k]["p_m"]) for k in (10, 11))
+    k = next(i for i, h in enumerate(head) if h["t_ns"] > instants["between"])  # around it
+    a, b = (np.array(head[i]["p_m"]) for i in (k - 1, k))
     between = got["between"].T_frame_fixture[:3, 3]
     assert np.linalg.norm(between - (a + b) / 2) < 1e-3
-    # the live poses and the smoothed ones against the emulator's ground truth
-    figures = {}
+    # the live poses and the smoothed ones against the emulator's ground truth; the head
+    # with the whole fixture in sight (a slow host starts the daemon seconds into the
+    # scenario, in or before a partial occlusion: poses there are `laser` poses too, and the
+    # hands 0.1-0.3 m off in one before the transmitter's heading is learnt)
+    with open(truth) as fh:
+        scenario = json.loads(fh.readline())
+    hidden = [(a, b + 0.5) for a, b, *_ in (*scenario["outages"], *scenario["partials"])]
+    figures, in_sight_mm = {}, {}
     for name, poses_file in (("live", capture), ("smoothed", tmp_path / "smooth.jsonl")):
-        ev = _hybridd("evaluate", poses_file, "--truth", truth, "--json", "-")
+        errors = tmp_path / f"{name}_errors.jsonl"
+        ev = _hybridd("evaluate", poses_file, "--truth", truth, "--errors", errors, "--json", "-")
         assert ev.returncode == 0, ev.stderr
         doc = json.loads(ev.stdout)
         if name == "live":  # the capture's configuration says which receiver is which
             assert doc["bodies"] == {"worker1/head": "fixture", "worker1/left_hand": "rx2",
                                      "worker1/right_hand": "rx3"}  # fmt: skip
         figures[name] = {(g["component"], g["group"]): g for g in doc["groups"]}
-    live, smoothed = figures["live"], figures["smoothed"]
-    assert live[("head", "laser")]["pos_rms_mm"] < 5.0
-    assert live[("left_hand", "all")]["pos_rms_mm"] < 30.0
-    assert smoothed[("head", "laser")]["pos_rms_mm"] < live[("head", "laser")]["pos_rms_mm"]
+        for comp in ("head", "left_hand"):
+            err = [
+                d["pos_err_mm"]
+                for d in map(json.loads, errors.read_text().splitlines())
+                if d["component"] == comp and d["group"] == "laser"
+                and not any(a <= (d["t_ns"] - scenario["t0_ns"]) / 1e9 < b for a, b in hidden)
+            ]  # fmt: skip
+            assert len(err) > 100, (name, comp)
+            in_sight_mm[name, comp] = float(np.sqrt(np.mean(np.square(err))))
+    live = figures["live"]
+    assert live[("head", "laser")]["pos_rms_mm"] < 15.0  # partial occlusions included
+    assert in_sight_mm["live", "head"] < 2.0  # the fusion's ~0.9 mm
+    assert in_sight_mm["live", "left_hand"] < 15.0  # ~8 mm
+    assert in_sight_mm["smoothed", "head"] < in_sight_mm["live", "head"]
 
 
 def test_smooth_refuses_to_be_checked_against_the_live_poses(tmp_path):
