@@ -88,7 +88,7 @@ def test_live_calibration_against_the_emulated_stations(tmp_path):
             "--max-seconds",
             "45",
             "--min-stations",
-            "12",
+            "6",  # done at the sixth station if the accuracy is reached by then
             stdout=asyncio.subprocess.PIPE,
             stderr=asyncio.subprocess.PIPE,
         )

@@ -232,3 +232,27 @@ def test_a_lost_state_is_placed_anew_when_the_laser_is_back():
         err = np.linalg.norm(np.array([p.p_world_m for p in after]) - true, axis=1)
         assert len(err) > 100 and np.sqrt(np.mean(err**2)) < rms_m, (comp, err.max())
         assert err.max() < 20 * rms_m, comp
+
+
+def test_a_tracker_started_into_a_partial_occlusion_waits_for_a_rigid_fix():
+    # seed 12: from 3.87 s to 4.59 s the laser sees one PT of the fixture. The magnetic
+    # tracker's stream reaches the daemon only from 4.0 s. Its transmitter is placed at the
+    # first reading with the whole fixture in sight: placed from a fixture turned unseen
+    # about its one visible PT (24 deg in 0.5 s), the hands were 0.1-0.36 m off until then
+    session = emulated_session(seconds=8.0, seed=12)
+    t0 = session.capture.t0_ns
+    chunks = session.capture.chunks
+    chunks["magnetic"] = [(t, d) for t, d in chunks["magnetic"] if t > t0 + 4_000_000_000]
+    scenario = crew("default", seconds=8.0, seed=12, receivers=3, workers=1)[0].scenario
+    (partial,) = [p for p in scenario.partials if p.start_s < 4.0 < p.end_s]
+    assert len(partial.hidden) == 2  # one PT in sight
+    poses = replay(session, tracker_for_truth(session.header))
+    hands = [p for p in poses if p.component == "left_hand"]
+    t_s = np.array([(p.t_ns - t0) / 1e9 for p in hands])
+    assert t_s[0] > partial.end_s  # no transmitter before the fixture is seen whole
+    near = t_s < partial.end_s + 0.5
+    true = scenario.body(t_s[near])["rx2"][:, :3, 3]
+    err = np.linalg.norm(np.array([p.p_world_m for p in hands])[near] - true, axis=1)
+    # the first few readings settle the transmitter's last degrees (64 mm at the first)
+    rms_m = float(np.sqrt(np.mean(err**2)))
+    assert near.sum() > 10 and rms_m < 0.02 and err.max() < 0.1, (rms_m, err.max())

@@ -418,10 +418,12 @@ class ObjectEstimator:
             return []
         sig_p, sig_r = self.config.magnetic.sigmas(obs.p_tx_rx_m)
         if f.tx is None:
-            # placed only with the laser on the fixture: a tracker whose first readings come
+            # placed only with the whole fixture in sight: a tracker whose first readings come
             # in an outage would anchor it to the fixture extrapolated from its last fix (after
-            # a bend, metres and half a turn off); its object waits for the laser instead
-            if self.source_at(obs.t_ns)[0] != "laser":
+            # a bend, metres and half a turn off), in a partial occlusion to a fixture turned
+            # unseen about its visible PT (started in one: 24 deg, the hands 0.36 m off); its
+            # object waits for a rigid fix instead
+            if not self._fully_seen(obs.t_ns):
                 return []
             f.predict(obs.t_ns)
             f.init_transmitter(obs.R_tx_rx, obs.p_tx_rx_m, sig_p, sig_r)
