@@ -88,7 +88,7 @@ def test_live_calibration_against_the_emulated_stations(tmp_path):
             "--max-seconds",
             "45",
             "--min-stations",
-            "6",  # done at the sixth station if the accuracy is reached by then
+            "8",  # of the scenario's 9: the later ones are what a stalled loop lost
             stdout=asyncio.subprocess.PIPE,
             stderr=asyncio.subprocess.PIPE,
         )
@@ -99,7 +99,7 @@ def test_live_calibration_against_the_emulated_stations(tmp_path):
     rc, out, err, truth = uvloop.run(main())
     assert rc == 0, err
     counts = [int(n) for n in re.findall(r"station (\d+) captured", out)]
-    assert counts and max(counts) >= 6, out  # the subprocesses start a station or so late
+    assert counts and max(counts) >= 7, out  # the subprocesses start a station or so late
     cal = calfile.read(tmp_path / "cal.toml")
     X_true = np.array(truth[0]["X_fixture_refrx"])
     rot, trans = _X_error(cal.X_fixture_refrx, X_true)

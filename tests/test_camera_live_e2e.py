@@ -174,10 +174,10 @@ def test_a_camera_on_the_fixture_is_published_and_answers_pose_at(tmp_path):
     heads = {m.t_mono_ns: m for m in out["heads"]}
     cams = [m for m in out["cams"] if min(heads) <= m.t_mono_ns <= max(heads)]
     matched = [(heads[m.t_mono_ns], m) for m in cams if m.t_mono_ns in heads]
-    # over the span both cover (the two snapshots are taken one after the other: a slow
+    # up to the last camera pose (the two snapshots are taken one after the other: a slow
     # host lets a few more head poses in between)
-    t_first, t_last = min(m.t_mono_ns for m in cams), max(m.t_mono_ns for m in cams)
-    heads_in_span = [t for t in heads if t_first <= t <= t_last]
+    t_last = max(m.t_mono_ns for m in cams)
+    heads_in_span = [t for t in heads if t <= t_last]
     assert len(matched) >= 0.99 * len(cams) and len(cams) >= 0.99 * len(heads_in_span)
     recent = cams[-300:]  # streaming steadily by then
     rate_hz = (len(recent) - 1) / ((recent[-1].t_mono_ns - recent[0].t_mono_ns) / 1e9)

@@ -132,6 +132,7 @@ def test_replay_of_a_recorded_session_gives_the_live_poses(tmp_path):
     np.testing.assert_allclose(A @ on.cov_fixture @ A.T, np.array(mid["cov"]).reshape(6, 6),
                                rtol=1e-9, atol=1e-18)  # fmt: skip
     k = next(i for i, h in enumerate(head) if h["t_ns"] > instants["between"])  # around it
+    assert k > 0
     a, b = (np.array(head[i]["p_m"]) for i in (k - 1, k))
     between = got["between"].T_frame_fixture[:3, 3]
     assert np.linalg.norm(between - (a + b) / 2) < 1e-3

@@ -65,9 +65,9 @@ def _smoothed_speeds(
     sum_p = np.concatenate([np.zeros((1, 3)), np.cumsum(T_a_b[:, :3, 3], 0)])
     q_before = np.linalg.eigh(sum_qq[mid] - sum_qq[lo])[1][..., -1]
     q_after = np.linalg.eigh(sum_qq[hi] - sum_qq[mid])[1][..., -1]
-    cos_half = np.minimum(np.abs(np.einsum("ij,ij->i", q_before, q_after)), 1.0)
     dt_s = half_ns / 1e9
-    rot[ok] = 2.0 * np.arccos(cos_half) / dt_s
+    turn = Rotation.from_quat(q_before).inv() * Rotation.from_quat(q_after)
+    rot[ok] = turn.magnitude() / dt_s  # scipy's own angle (arccos loses it near still)
     p_before = (sum_p[mid] - sum_p[lo]) / (mid - lo)[:, None]
     p_after = (sum_p[hi] - sum_p[mid]) / (hi - mid)[:, None]
     lin[ok] = np.linalg.norm(p_after - p_before, axis=1) / dt_s

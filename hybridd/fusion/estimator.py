@@ -418,11 +418,11 @@ class ObjectEstimator:
             return []
         sig_p, sig_r = self.config.magnetic.sigmas(obs.p_tx_rx_m)
         if f.tx is None:
-            # placed only with the whole fixture in sight: a tracker whose first readings come
-            # in an outage would anchor it to the fixture extrapolated from its last fix (after
-            # a bend, metres and half a turn off), in a partial occlusion to a fixture turned
-            # unseen about its visible PT (started in one: 24 deg, the hands 0.36 m off); its
-            # object waits for a rigid fix instead
+            # placed only with a fresh rigid fix (three or more PTs in sight): a tracker
+            # whose first readings come in an outage would anchor it to the fixture
+            # extrapolated from its last fix (after a bend, metres and half a turn off), in a
+            # partial occlusion to a fixture turned unseen about its visible PT (started in
+            # one: 24 deg, the hands 0.36 m off); its object waits for a rigid fix instead
             if not self._fully_seen(obs.t_ns):
                 return []
             f.predict(obs.t_ns)
@@ -434,7 +434,9 @@ class ObjectEstimator:
         gate = f.refrx(obs.R_tx_rx, obs.p_tx_rx_m, sig_p, sig_r, robust=True)
         if gate.inflation > 1.0 or f.tx_lost_readings:
             # only a reading the gate down-weighted can say the transmitter is lost
-            suspect = gate.inflation > 1.0 and self.source_at(obs.t_ns)[0] == "laser"
+            # and with a rigid fix in sight: in a partial occlusion the fixture itself can
+            # have turned unseen, and a transmitter placed anew on it would be as far off
+            suspect = gate.inflation > 1.0 and self._fully_seen(obs.t_ns)
             if f.tx_lost(obs.R_tx_rx, obs.p_tx_rx_m, suspect):
                 f.init_transmitter(obs.R_tx_rx, obs.p_tx_rx_m, sig_p, sig_r)  # re-anchored
                 self.stats.tx_reanchored += count

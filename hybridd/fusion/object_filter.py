@@ -450,8 +450,8 @@ class ObjectFilter:
 
     def tx_lost(self, R_tx_refrx: np.ndarray, p_tx_refrx: np.ndarray, suspect: bool) -> bool:
         """Is the transmitter lost? True at the `TX_LOST_READINGS`th reading in a row that
-        is `suspect` (down-weighted by the gate, the laser on the fixture: the caller's
-        to say) and, after its update, further than `TX_LOST_M` or `TX_LOST_RAD` from the
+        is `suspect` (down-weighted by the gate, with a fresh rigid fix of the fixture: the
+        caller's to say) and, after its update, further than `TX_LOST_M` or `TX_LOST_RAD` from the
         state's prediction (a down-weighted update moves the state to the gate's edge
         only: a gross error stays gross). Readings the gate took cost nothing here.
 
