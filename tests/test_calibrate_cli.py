@@ -9,6 +9,7 @@ import subprocess
 import sys
 
 import numpy as np
+import pytest
 import uvloop
 from e2e_helpers import start_simulator
 from scipy.spatial.transform import Rotation
@@ -67,6 +68,7 @@ def test_offline_bad_file_exits_2_naming_the_line(tmp_path):
     assert "bad.jsonl:1" in out.stderr
 
 
+@pytest.mark.e2e
 def test_live_calibration_against_the_emulated_stations(tmp_path):
     """Against the configured devices: the daemon's configuration names ports and fixture."""
 
@@ -108,6 +110,7 @@ def test_live_calibration_against_the_emulated_stations(tmp_path):
     assert rot < 0.3 and trans < 2.0
 
 
+@pytest.mark.e2e
 def test_live_time_offset_of_the_emulated_streams(tmp_path):
     """The emulator's latencies are what the clocks assume: the offset is near 0.
 

@@ -64,6 +64,7 @@ def test_decode_missing_file_is_a_clear_error(tmp_path):
     assert "nope.bin" in out.stderr.decode()
 
 
+@pytest.mark.e2e
 def test_probe_identifies_both_emulated_devices(tmp_path):
     async def main():
         sim = await start_simulator(tmp_path, "--seconds", "30")
@@ -102,6 +103,7 @@ def test_probe_of_a_missing_port_exits_1_with_the_reason(tmp_path):
     assert "ttyNOPE" in out.stderr.decode()
 
 
+@pytest.mark.e2e
 def test_demo_runs_the_shop_floor_and_stops_by_itself():
     out = hybridd("demo", "--seconds", "3", "--plain", "--no-scouting", "--beacon-pairs", "2",
                   timeout=60)  # fmt: skip

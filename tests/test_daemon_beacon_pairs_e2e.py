@@ -10,11 +10,14 @@ import sys
 import time
 
 import numpy as np
+import pytest
 import uvloop
 from e2e_helpers import record_emulated_session
 
 from hybridd.emulator.beacons import OVERLAP_M, SPLIT_X_M
 from hybridd.evaluation.truth import scenario_for
+
+pytestmark = pytest.mark.e2e
 
 # the worker reaches the second pair's own stretch (x > 42 m) 14.5 s into the default
 # scenario (seed 1) and is at x = 48 m by 19 s

@@ -12,8 +12,11 @@ import time
 import tomllib
 
 import numpy as np
+import pytest
 import uvloop
 from e2e_helpers import record_emulated_session, start_simulator
+
+pytestmark = pytest.mark.e2e
 
 WORKERS = 3
 RUN_S = 16.0

@@ -8,6 +8,7 @@ import sys
 from pathlib import Path
 
 import numpy as np
+import pytest
 import uvloop
 from e2e_helpers import record_emulated_session, replay_checked
 
@@ -40,6 +41,7 @@ def _hybridd(*args: object) -> subprocess.CompletedProcess:
     )  # fmt: skip
 
 
+@pytest.mark.e2e
 def test_replay_of_a_recorded_session_gives_the_live_poses(tmp_path):
     capture = tmp_path / "session.jsonl"
 
