@@ -83,9 +83,10 @@ def test_the_daemon_tracks_every_worker_of_a_crew(tmp_path):
     assert set(by_key) == want
     for (obj, comp), err in sorted(by_key.items()):
         rms = float(np.sqrt(np.mean(np.square(err))))
-        # worker3 hides for 10 s from 10.4 s: from the daemon's start (4-5 s on a slow host)
-        # and its filters' 3 s, 1.5 s of in-sight poses at 67 Hz are what is sure to be left
-        assert len(err) > 1.5 * 1e3 / 15.0, (obj, comp)
+        # worker3 hides for 10 s from 10.4 s: after the daemon's start (4-6 s on a slow
+        # host) and its filters' 3 s, 0.7 s of in-sight poses at 67 Hz are what is sure
+        # to be left (1.0 s seen on a host slowed by a third)
+        assert len(err) > 0.7 * 1e3 / 15.0, (obj, comp)
         # the fusion's figures with the laser in sight (head ~0.5 mm, hands ~8 mm); worker1
         # walks past the metal zone at 13-16 s, where the readings themselves are 15-20 mm
         # and 2-3 deg off (the hands' RMS 11-17 mm there), so the hands by their median
