@@ -69,6 +69,16 @@ async def hybridd_run(
                 await daemon.wait()
 
 
+def occluded_spans_s(scene: dict) -> list[tuple[float, float]]:
+    """A truth header's (or one crew worker's) outages and partial occlusions, in seconds of
+    the session, each to 0.5 s past its end: the reacquisition is the occlusion's doing."""
+    return [(start, end + 0.5) for start, end, *_ in (*scene["outages"], *scene["partials"])]
+
+
+def occluded(t_s: float, spans: list[tuple[float, float]]) -> bool:
+    return any(start <= t_s < end for start, end in spans)
+
+
 def replay_checked(capture: Path, out: Path) -> tuple[subprocess.CompletedProcess, list[dict]]:
     """`hybridd replay CAPTURE --check --out OUT` as a child process: it and the poses it
     wrote (one JSON document a line)."""

@@ -14,7 +14,7 @@ import tomllib
 import numpy as np
 import pytest
 import uvloop
-from e2e_helpers import record_emulated_session, start_simulator
+from e2e_helpers import occluded, occluded_spans_s, record_emulated_session, start_simulator
 
 pytestmark = pytest.mark.e2e
 
@@ -68,16 +68,13 @@ def test_the_daemon_tracks_every_worker_of_a_crew(tmp_path):
         for c, b in zip(COMPONENTS, bodies, strict=True)
     }
     # each worker's own occlusions (the header's), and 0.5 s after each: the reacquisition
-    hidden = {
-        w["name"]: [(a, b + 0.5) for a, b, *_ in (*w["outages"], *w["partials"])]
-        for w in header["workers"]
-    }
+    hidden = {w["name"]: occluded_spans_s(w) for w in header["workers"]}
     by_key: dict[tuple[str, str], list[float]] = {}
     for d in map(json.loads, errors.read_text().splitlines()):
         key = (d["object"], d["component"])
         t_s = (d["t_ns"] - header["t0_ns"]) / 1e9
         settled = d["t_ns"] > stamps[key][0] + 3_000_000_000  # the filters' first 3 s
-        in_sight = not any(a <= t_s < b for a, b in hidden[d["object"]])
+        in_sight = not occluded(t_s, hidden[d["object"]])
         if d["group"] == "laser" and settled and in_sight:
             by_key.setdefault(key, []).append(d["pos_err_mm"])
     assert set(by_key) == want

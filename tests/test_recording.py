@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import uvloop
-from e2e_helpers import record_emulated_session, replay_checked
+from e2e_helpers import occluded, occluded_spans_s, record_emulated_session, replay_checked
 
 from hybridd.camera.poses import read_poses
 from hybridd.config.emulated import emulated_config
@@ -144,7 +144,7 @@ def test_replay_of_a_recorded_session_gives_the_live_poses(tmp_path):
     # hands 0.1-0.3 m off in one before the transmitter's heading is learnt)
     with open(truth) as fh:
         scenario = json.loads(fh.readline())
-    hidden = [(a, b + 0.5) for a, b, *_ in (*scenario["outages"], *scenario["partials"])]
+    hidden = occluded_spans_s(scenario)
     figures, in_sight_mm = {}, {}
     for name, poses_file in (("live", capture), ("smoothed", tmp_path / "smooth.jsonl")):
         errors = tmp_path / f"{name}_errors.jsonl"
@@ -155,12 +155,13 @@ def test_replay_of_a_recorded_session_gives_the_live_poses(tmp_path):
             assert doc["bodies"] == {"worker1/head": "fixture", "worker1/left_hand": "rx2",
                                      "worker1/right_hand": "rx3"}  # fmt: skip
         figures[name] = {(g["component"], g["group"]): g for g in doc["groups"]}
+        rows = [json.loads(line) for line in errors.read_text().splitlines()]
         for comp in ("head", "left_hand"):
             err = [
                 d["pos_err_mm"]
-                for d in map(json.loads, errors.read_text().splitlines())
+                for d in rows
                 if d["component"] == comp and d["group"] == "laser"
-                and not any(a <= (d["t_ns"] - scenario["t0_ns"]) / 1e9 < b for a, b in hidden)
+                and not occluded((d["t_ns"] - scenario["t0_ns"]) / 1e9, hidden)
             ]  # fmt: skip
             assert len(err) > 100, (name, comp)
             in_sight_mm[name, comp] = float(np.sqrt(np.mean(np.square(err))))
