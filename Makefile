@@ -20,9 +20,13 @@ venv: $(STAMP)
 demo: $(STAMP)
 	$(BIN)/hybridd demo $(DEMO_ARGS)
 
+# Two passes: the tests that do not run in real time on both cores at once, then the
+# real-time end-to-end ones (marker e2e) alone, since emulator, daemon and subscriber
+# need both cores. Exit status 5 is "no test selected" (a PYTEST_ARGS that picks one pass).
 test: $(STAMP)
 	$(BIN)/ruff check hybridd tests bench
-	$(BIN)/python -m pytest -q $(PYTEST_ARGS)
+	$(BIN)/python -m pytest -q -m 'not e2e' -n 2 $(PYTEST_ARGS) || [ $$? -eq 5 ]
+	$(BIN)/python -m pytest -q -m e2e $(PYTEST_ARGS) || [ $$? -eq 5 ]
 
 lint: $(STAMP)
 	$(BIN)/ruff check hybridd tests bench
