@@ -130,3 +130,6 @@ def test_estimator_mode_picks_the_estimator(tmp_path, mode, cls):
     assert type(est).__name__ == cls
     doc = daemon.status()  # the status document copes with every estimator
     assert doc["objects"]["worker1"]["los"] in ("laser", "bridged", "magnetic-only", "unknown")
+    # nothing seen yet: hybridd's estimator waits for the laser, a baseline does not say
+    placement = "awaiting-laser" if mode == "hybrid" else "unknown"
+    assert doc["objects"]["worker1"]["placement"] == placement

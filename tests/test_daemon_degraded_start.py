@@ -80,6 +80,7 @@ def test_ready_without_an_unplugged_tracker_then_it_joins(tmp_path):
     status = out["ready_status"]
     assert status.startswith("STATUS=degraded (ports not streaming: worker1/magnetic"), status
     assert "ports streaming 1/2" in status, status
+    assert "worker1: laser (awaiting-transmitter)" in status, status  # why no hands
     assert out["later_status"].startswith("STATUS=degraded (ports not streaming"), out
     assert "without everything" in daemon_log and "worker1/magnetic" in daemon_log
     assert out["rc"] == 0

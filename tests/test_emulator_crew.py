@@ -246,10 +246,16 @@ def test_a_tracker_started_into_a_partial_occlusion_waits_for_a_rigid_fix():
     scenario = crew("default", seconds=8.0, seed=12, receivers=3, workers=1)[0].scenario
     (partial,) = [p for p in scenario.partials if p.start_s < 4.0 < p.end_s]
     assert len(partial.hidden) == 2  # one PT in sight
-    poses = replay(session, tracker_for_truth(session.header))
+    tracker = tracker_for_truth(session.header)
+    poses = replay(session, tracker)
     hands = [p for p in poses if p.component == "left_hand"]
     t_s = np.array([(p.t_ns - t0) / 1e9 for p in hands])
     assert t_s[0] > partial.end_s  # no transmitter before the fixture is seen whole
+    # ... and the status says why the hands were absent: the readings it set aside
+    (est,) = tracker.estimators.values()
+    waited_s = partial.end_s - 4.0
+    assert est.placement == "placed"
+    assert 0.8 * waited_s * 66.7 < est.stats.refrx_awaiting_fix < 1.2 * waited_s * 66.7 + 3
     near = t_s < partial.end_s + 0.5
     true = scenario.body(t_s[near])["rx2"][:, :3, 3]
     err = np.linalg.norm(np.array([p.p_world_m for p in hands])[near] - true, axis=1)

@@ -9,6 +9,7 @@ Version 1, JSON:
                       ..., "sources": {SRC: {"rate_hz", "jitter_ms"}}}},
      "objects": {OBJ: {"los": "laser"|"bridged"|"magnetic-only",
                        "outage_ms": float|null,   # since the laser last saw it; 0 in LOS
+                       "placement": "awaiting-laser"|"awaiting-transmitter"|"placed",
                        "poses": int, "estimator": {...EstimatorStats},
                        "components": {COMP: {"published", "rate_hz", "source",
                                              "accuracy_ok", "age_ms"}},
@@ -77,6 +78,7 @@ def status_document(d: Daemon, now_ns: int, cpu: Mapping[str, float]) -> dict[st
         objects[spec.name] = {
             "los": los,
             "outage_ms": _finite(outage_ms),
+            "placement": getattr(est, "placement", "unknown"),
             "poses": d.tracker.stats.per_object.get(spec.name, 0),
             "estimator": (
                 dataclasses.asdict(est.stats)
@@ -133,7 +135,11 @@ def summary(doc: Mapping[str, object]) -> str:
     streaming = sum(1 for p in ports.values() if p["state"] == "streaming")
     objects = doc["objects"]
     assert isinstance(objects, dict)
-    los = ", ".join(f"{k}: {v['los']}" for k, v in objects.items())
+    los = ", ".join(
+        f"{k}: {v['los']}"
+        + ("" if v.get("placement") in ("placed", "unknown") else f" ({v['placement']})")
+        for k, v in objects.items()
+    )
     out = doc["output"]
     assert isinstance(out, dict)
     return f"ports streaming {streaming}/{len(ports)}; {los}; published {out['published']}"

@@ -24,6 +24,7 @@ from __future__ import annotations
 import math
 from collections import deque
 from dataclasses import dataclass, field
+from typing import Literal
 
 import numpy as np
 
@@ -52,6 +53,7 @@ def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 
 HEAD = "head"
+Placement = Literal["awaiting-laser", "awaiting-transmitter", "placed"]
 DISAGREEMENT_WINDOW_NS = 5_000_000
 
 
@@ -124,6 +126,9 @@ class EstimatorStats:
     fixture_reanchored: int = 0  # the fixture found far off at a reacquisition, placed anew
     refrx_readings: int = 0
     refrx_downweighted: int = 0
+    # reference readings set aside while the transmitter waits for its first rigid fix
+    # (three or more PTs in sight): meanwhile the object's components are not published
+    refrx_awaiting_fix: int = 0
     component_readings: int = 0
     component_downweighted: int = 0
     replayed: int = 0
@@ -225,6 +230,17 @@ class ObjectEstimator:
         if age_ns > self.config.max_bridge_s * 1e9:
             return "magnetic-only", age_ns / 1e6
         return "bridged", age_ns / 1e6
+
+    @property
+    def placement(self) -> Placement:
+        """How far the object is placed: `awaiting-laser` (no fixture yet: nothing is
+        published), `awaiting-transmitter` (the head is; its components wait for the
+        transmitter, placed at the first reference reading with three or more PTs in
+        sight: `stats.refrx_awaiting_fix` counts the readings that came without), `placed`
+        (both bodies)."""
+        if self.filter.fixture is None:
+            return "awaiting-laser"
+        return "awaiting-transmitter" if self.filter.tx is None else "placed"
 
     def _fully_seen(self, t_ns: int) -> bool:
         """Has a rigid fix of three or more PTs come within `laser_fresh_ns` before `t_ns`?"""
@@ -424,6 +440,7 @@ class ObjectEstimator:
             # partial occlusion to a fixture turned unseen about its visible PT (started in
             # one: 24 deg, the hands 0.36 m off); its object waits for a rigid fix instead
             if not self._fully_seen(obs.t_ns):
+                self.stats.refrx_awaiting_fix += count
                 return []
             f.predict(obs.t_ns)
             f.init_transmitter(obs.R_tx_rx, obs.p_tx_rx_m, sig_p, sig_r)
