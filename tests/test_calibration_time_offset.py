@@ -119,3 +119,33 @@ def test_smoothed_speeds_are_those_of_scipys_rotation_mean(calibration_run):
         dp = T_bf[mid:hi, :3, 3].mean(0) - T_bf[lo:mid, :3, 3].mean(0)
         assert rot[k] == pytest.approx((Rb.inv() * Ra).magnitude() / 0.5, abs=1e-9)
         assert lin[k] == pytest.approx(np.linalg.norm(dp) / 0.5, abs=1e-9)
+
+
+def test_the_live_collectors_stations_are_those_of_the_whole_streams(calibration_run):
+    """Asked every second, the collector searches only past its settled stations and gives,
+    at every look, bit for bit the windows of the whole streams collected so far."""
+    from hybridd.calibration.live import StationCollector
+
+    sc, (t_l, T_bf, t_m, T_tr) = calibration_run
+    collector = StationCollector(FixtureGeometry(sc.fixture_pts_m, (1, 2, 3)))
+    looks = np.arange(T0_NS + 2_000_000_000, t_l[-1] + 1_000_000_000, 1_000_000_000)
+    kl = km = 0
+    for k, now in enumerate(looks):
+        nl, nm = np.searchsorted(t_l, now), np.searchsorted(t_m, now)
+        collector.t_laser_ns += t_l[kl:nl].tolist()
+        collector.T_beacon_fixture += list(T_bf[kl:nl])
+        collector.t_magnetic_ns += t_m[km:nm].tolist()
+        collector.T_transmitter_refrx += list(T_tr[km:nm])
+        kl, km = nl, nm
+        live = collector.stations()
+        if k % 4 and k != len(looks) - 1:
+            continue  # the whole streams' search, every fourth look and at the end
+        whole = still_windows(t_l[:nl], T_bf[:nl], t_m[:nm], T_tr[:nm])
+        assert [(w.start_ns, w.end_ns, w.n_laser, w.n_magnetic) for w in live] == [
+            (w.start_ns, w.end_ns, w.n_laser, w.n_magnetic) for w in whole
+        ], now
+        for a, b in zip(live, whole, strict=True):
+            assert np.array_equal(a.T_beacon_fixture, b.T_beacon_fixture)
+            assert np.array_equal(a.T_transmitter_refrx, b.T_transmitter_refrx)
+    assert len(collector.stations()) == len(sc.station_windows_s)
+    assert len(collector._settled) == len(sc.station_windows_s) - 1  # searched past them

@@ -55,6 +55,8 @@ class StationCollector:
     T_beacon_fixture: list[np.ndarray] = field(default_factory=list)
     t_magnetic_ns: list[int] = field(default_factory=list)
     T_transmitter_refrx: list[np.ndarray] = field(default_factory=list)
+    # stations followed by another: final (`stations`); looked for again only after them
+    _settled: list[StillWindow] = field(default_factory=list)
 
     def add_laser(self, t_ns: int, pts_by_id: dict[int, tuple[float, float, float]]) -> bool:
         """One laser cycle's valid PTs (beacon frame, m); True if it gave a fixture pose."""
@@ -80,21 +82,35 @@ class StationCollector:
             self.t_magnetic_ns.append(t_ns)
             self.T_transmitter_refrx.append(T_tx_rx)
 
-    def stations(self, since_ns: int | None = None) -> list[StillWindow]:
+    def stations(self) -> list[StillWindow]:
+        """The still windows of everything collected so far: those `still_windows` finds in
+        the whole streams, at a cost that does not grow with the session.
+
+        The CLI asks every second. A station followed by another cannot change
+        any more (the grid points that end it have all their samples), so it is
+        kept, and only the streams from its end on are searched again: from
+        there on, on the whole streams' grid, the same windows come out (the
+        grid points between its trimmed end and its last still point, whose
+        speeds the shorter streams change, give a span of negative length).
+        """
         if len(self.t_laser_ns) < 40 or len(self.t_magnetic_ns) < 40:
             return []
+        origin = max(self.t_laser_ns[0], self.t_magnetic_ns[0])
+        since = self._settled[-1].end_ns if self._settled else origin
         tl = np.array(self.t_laser_ns)
         tm = np.array(self.t_magnetic_ns)
-        kl = 0 if since_ns is None else int(np.searchsorted(tl, since_ns))
-        km = 0 if since_ns is None else int(np.searchsorted(tm, since_ns))
+        kl, km = int(np.searchsorted(tl, since)), int(np.searchsorted(tm, since))
         if len(tl) - kl < 40 or len(tm) - km < 40:
-            return []
-        return still_windows(
+            return list(self._settled)
+        fresh = still_windows(
             tl[kl:],
             np.array(self.T_beacon_fixture[kl:]),
             tm[km:],
             np.array(self.T_transmitter_refrx[km:]),
+            grid_origin_ns=origin,
         )
+        self._settled += fresh[:-1]
+        return self._settled + fresh[-1:]
 
     def solve(self, windows: list[StillWindow]) -> HandEyeResult:
         """X from the stations; raises `CalibrationError` saying what motion to add."""

@@ -47,9 +47,9 @@ def _smoothed_speeds(
 
     The rotation mean is scipy's (`Rotation.mean`: the principal eigenvector of
     the summed quaternion outer products), taken for every grid point at once
-    from running sums: the live collector asks again every second over the
-    whole session, and one `Rotation.mean` per grid point cost a second of the
-    event loop per call after 45 s.
+    from running sums: the live collector asks every second, and one
+    `Rotation.mean` per grid point cost it a second of the event loop per look
+    at 45 s of data (it now also searches only past its settled stations).
     """
     rot = np.full(len(grid_ns), np.inf)
     lin = np.full(len(grid_ns), np.inf)
@@ -84,12 +84,20 @@ def still_windows(
     max_speed_mm_s: float = 5.0,
     min_still_s: float = 1.0,
     smooth_s: float = 1.0,
+    grid_origin_ns: int | None = None,
 ) -> list[StillWindow]:
-    """Spans where both streams are still for `min_still_s`, with their averaged poses."""
+    """Spans where both streams are still for `min_still_s`, with their averaged poses.
+
+    `grid_origin_ns`: the streams are the tail of longer ones that started there; the
+    grid keeps their phase, so that a window a half smoothing span or more past the tail's
+    start is the one the whole streams give, bit for bit (the live collector's rescans).
+    """
     tl = np.asarray(t_laser_ns, np.int64)
     tm = np.asarray(t_magnetic_ns, np.int64)
     lo, hi = max(tl[0], tm[0]), min(tl[-1], tm[-1])
     step = round(1e9 / GRID_HZ)
+    if grid_origin_ns is not None:
+        lo = grid_origin_ns + -(-(lo - grid_origin_ns) // step) * step  # the next grid point
     grid = np.arange(lo, hi, step, dtype=np.int64)
     half = round(smooth_s * 1e9 / 2)
     rl, vl = _smoothed_speeds(tl, T_beacon_fixture, grid, half)
