@@ -107,6 +107,18 @@ CASES = [
     ),
     ("estimator.max_bridge_s", math.inf, "estimator.max_bridge_s", "finite number"),
     ("object.0.fixture.pts_m.1", [0.1, math.inf, 0.0], "object[0].fixture.pts_m[1][1]", "finite"),
+    (
+        "estimator.distortion_zone.0.sigma_m",
+        0.0,
+        "estimator.distortion_zone[0].sigma_m",
+        "greater than 0",
+    ),
+    (
+        "estimator.distortion_zone.0.centre_m",
+        [44.0, -8.6],
+        "estimator.distortion_zone[0].centre_m",
+        "at least 3",
+    ),
 ]
 
 

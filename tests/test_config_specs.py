@@ -14,7 +14,7 @@ from hybridd.config import load_config, parse_config, plan
 from hybridd.config.calibration import CalibrationFileError, load_calibration
 from hybridd.config.emulated import emulated_config
 from hybridd.config.toml_out import dumps
-from hybridd.emulator.scenario import default_site
+from hybridd.emulator.scenario import MagneticNoise, default_site
 from hybridd.fusion.tracker import Tracker
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -40,6 +40,11 @@ def test_the_example_becomes_the_emulated_site_in_si_units():
     assert est.limits["left_hand"].pos_m == pytest.approx(0.010)
     assert est.limits["head"].rot_rad == pytest.approx(math.radians(2.0))
     assert est.laser_fresh_ns == 50_000_000
+    # the emulated press's metal zone, as the emulator bends the field there
+    (zone,) = est.distortion_zones
+    assert zone.centre_world_m == tuple(site.metal_zone_m) and zone.sigma_m == 1.2
+    assert zone.pos_m == pytest.approx(MagneticNoise().metal_pos_m)
+    assert zone.rot_rad == pytest.approx(MagneticNoise().metal_rot_rad)
     assert [(x.role, x.settings.name, x.driver.protocol) for x in p.ports] == [
         ("laser", "laser", "lbt1"),
         ("magnetic", "worker1/magnetic", "ascension"),

@@ -15,6 +15,7 @@ the fixture's true pose composed with it.
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
 import numpy as np
@@ -29,7 +30,12 @@ from hybridd.emulator.crew import (
     worker_pt_ids,
     workers_in,
 )
-from hybridd.emulator.scenario import component_name, default_site, fixture_points_m
+from hybridd.emulator.scenario import (
+    MagneticNoise,
+    component_name,
+    default_site,
+    fixture_points_m,
+)
 from hybridd.tomltext import table
 
 CAMERA = "camera"  # the emulated camera's component name
@@ -48,6 +54,17 @@ def write_camera_calibration(path: str | Path, T_fixture_camera: np.ndarray | No
     p = Path(path)
     p.write_text("\n".join(lines), encoding="utf-8")
     return p
+
+
+def emulated_distortion_zone() -> dict[str, object]:
+    """The emulated floor's metal zone as a survey would give it (a configuration table)."""
+    s, m = default_site(), MagneticNoise()
+    return {
+        "centre_m": [float(x) for x in s.metal_zone_m],
+        "sigma_m": s.metal_zone_sigma_m,
+        "pos_mm": m.metal_pos_m * 1e3,
+        "rot_deg": round(math.degrees(m.metal_rot_rad), 9),
+    }
 
 
 def emulated_config(
@@ -117,6 +134,7 @@ def emulated_config(
             "scouting": scouting,
             "key_prefix": key_prefix,
         },
+        "estimator": {"distortion_zone": [emulated_distortion_zone()]},
         "output": {"encoding": encoding, "status_hz": status_hz},
     }
     if camera_calibration is not None:

@@ -193,6 +193,18 @@ class MagneticNoise(Strict):
     rot_floor_deg: float = Field(default=0.03, ge=0, description="the same for orientation")
 
 
+class DistortionZone(Strict):
+    """A place where metal near a machine bends the magnetic field (see fusion.distortion)."""
+
+    centre_m: Vec3 = Field(description="its centre, world frame, metres")
+    sigma_m: float = Field(
+        gt=0,
+        description="its falloff: at distance d the bias is exp(-d^2 / (2 sigma^2)) of its peak",
+    )
+    pos_mm: float = Field(ge=0, description="a reading's position bias at the centre, mm")
+    rot_deg: float = Field(ge=0, le=90, description="a reading's orientation bias at the centre")
+
+
 class Estimator(Strict):
     mode: Literal["hybrid", "paper", "hold"] = Field(
         default="hybrid",
@@ -208,6 +220,11 @@ class Estimator(Strict):
     )
     magnetic: MagneticNoise = Field(
         default_factory=MagneticNoise, description="[estimator.magnetic]: reading noise vs range"
+    )
+    distortion_zone: list[DistortionZone] = Field(
+        default_factory=list,
+        description="[[estimator.distortion_zone]]: where a survey found the field bent; "
+        "components' published covariances grow there",
     )
 
 

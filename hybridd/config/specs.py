@@ -21,8 +21,9 @@ import numpy as np
 from hybridd.config.calibration import load_calibration
 from hybridd.config.camera import load_camera_mount
 from hybridd.config.checks import resolve
-from hybridd.config.model import HybriddConfig, Object, Transform
+from hybridd.config.model import DistortionZone, HybriddConfig, Object, Transform
 from hybridd.drivers import DriverOptions
+from hybridd.fusion import distortion
 from hybridd.fusion.estimator import AccuracyLimit, EstimatorConfig
 from hybridd.fusion.noise import MagneticNoiseModel
 from hybridd.fusion.rigid_mount import RigidMount
@@ -146,6 +147,15 @@ def estimator_config(cfg: HybriddConfig, obj: Object, base_dir: Path) -> Estimat
         limits=limits,
         laser_fresh_ns=round(est.laser_fresh_ms * 1e6),
         max_bridge_s=est.max_bridge_s,
+        distortion_zones=tuple(distortion_zone(z) for z in est.distortion_zone),
+    )
+
+
+def distortion_zone(z: DistortionZone) -> distortion.DistortionZone:
+    """A configured zone in the estimator's units."""
+    c = z.centre_m
+    return distortion.DistortionZone(
+        (c[0], c[1], c[2]), z.sigma_m, z.pos_mm / 1e3, math.radians(z.rot_deg)
     )
 
 

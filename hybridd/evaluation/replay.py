@@ -18,6 +18,9 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
+from hybridd.config.emulated import emulated_distortion_zone
+from hybridd.config.model import DistortionZone
+from hybridd.config.specs import distortion_zone
 from hybridd.drivers import DriverOptions, make_driver
 from hybridd.emulator.beacons import OVERLAP_M
 from hybridd.emulator.crew import default_laser_baud, magnetic_device
@@ -103,6 +106,8 @@ def estimator_config_for_truth(
         fixture=geo,
         reference_address=1,
         components={a: n for a, n in receivers.items() if a != 1},
+        # as the emulated floor's configuration has it (`config.emulated`)
+        distortion_zones=(distortion_zone(DistortionZone(**emulated_distortion_zone())),),
     )
     return replace(cfg, **overrides) if overrides else cfg
 

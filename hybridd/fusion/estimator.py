@@ -30,6 +30,7 @@ import numpy as np
 
 from hybridd.fusion import kernels
 from hybridd.fusion.component_filter import ComponentFilter
+from hybridd.fusion.distortion import DistortionZone, component_bias_var
 from hybridd.fusion.noise import MagneticNoiseModel
 from hybridd.fusion.object_filter import FIX, ObjectFilter, ProcessNoise
 from hybridd.fusion.observations import (
@@ -103,6 +104,9 @@ class EstimatorConfig:
     gait_v_tau_s: float = 0.5  # the walking direction: the transmitter velocity smoothed
     gait_corr_s: float = 0.1  # the sway's correlation time (the prior's noise is inflated
     # by it over the reading interval: one reading's worth of information per correlation time)
+    # where a site survey found the field bent (`fusion.distortion`): components' published
+    # covariances grow there by what the bias may add
+    distortion_zones: tuple[DistortionZone, ...] = ()
     head_process: ProcessNoise = field(
         default_factory=lambda: ProcessNoise(
             fixture_accel=0.003, fixture_angacc=0.01, fixture_jerk=30.0, fixture_angjerk=80.0
@@ -606,6 +610,10 @@ class ObjectEstimator:
             drift = self.filter.drift_cov(p)
             if drift is not None:
                 cov = cov + drift
+        zones = self.config.distortion_zones
+        if zones and name != self.config.head_name and self.filter.fixture is not None:
+            pos_var, rot_var = component_bias_var(zones, p, self.filter.fixture.p)
+            cov = cov + np.diag([rot_var, rot_var, rot_var, pos_var, pos_var, pos_var])
         pos_var, rot_var = self._limit_var[name]  # `AccuracyLimit.admits`, squared once
         d = cov.diagonal().tolist()
         ok = d[3] + d[4] + d[5] <= pos_var and d[0] + d[1] + d[2] <= rot_var

@@ -45,7 +45,10 @@ reading interval, 15 ms of free hand motion, would throw away what the
 reading says of the hand relative to the transmitter (the hands' error
 doubles). Velocities are the plain mean of the two passes' (published
 poses carry no velocity covariance). Where only one pass has a pose (the
-first and last instants), that pose is kept as it is.
+first and last instants), that pose is kept as it is. A surveyed
+distortion zone's bias (`fusion.distortion`) is the same bias on both
+passes, not two independent errors: the passes run without the zones and
+each smoothed component pose gets the zone's share once, after the fusion.
 
 Pure and deterministic, like the estimator.
 """
@@ -60,6 +63,7 @@ from operator import attrgetter
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+from hybridd.fusion.distortion import component_bias_var
 from hybridd.fusion.estimator import AccuracyLimit, EstimatorConfig, ObjectEstimator
 from hybridd.fusion.observations import SOURCE_RANK, LaserObservation, Observation, PoseEstimate
 from hybridd.fusion.tracker import LaserSpec, ObjectSpec, Tracker
@@ -162,7 +166,7 @@ class SessionSmoother:
 
         def log_for(name: str, config: EstimatorConfig) -> ObservationLog:
             log = ObservationLog(name, config)
-            self._objects.append(_Object(log, ObjectEstimator(name, config)))
+            self._objects.append(_Object(log, ObjectEstimator(name, without_zones(config))))
             return log
 
         self.tracker = Tracker(lasers, objects, estimator_factory=log_for)
@@ -315,7 +319,7 @@ def fused_segment(
     mirror_ns = 0
     if observations:
         mirror_ns = observations[0].t_ns + observations[-1].t_ns
-        backward = ObjectEstimator(name, config)
+        backward = ObjectEstimator(name, without_zones(config))
         for o in mirrored(observations, mirror_ns):
             if isinstance(o, LaserObservation) or o.address == ref:
                 # the head: the backward pass's prior, what the observations after this say
@@ -335,7 +339,40 @@ def fused_segment(
             pairs.append((f, b))
     both = [(f, b) for f, b in pairs if b is not None]
     it = iter(fuse([f for f, _ in both], [b for _, b in both], config.limits))  # type: ignore[misc]
-    return [f if b is None else next(it) for f, b in pairs]
+    poses = [f if b is None else next(it) for f, b in pairs]
+    return with_zones(poses, config) if config.distortion_zones else poses
+
+
+def without_zones(config: EstimatorConfig) -> EstimatorConfig:
+    """The passes' configuration: a zone's bias is added once, to the fused poses."""
+    return replace(config, distortion_zones=()) if config.distortion_zones else config
+
+
+def with_zones(poses: Sequence[PoseEstimate], config: EstimatorConfig) -> list[PoseEstimate]:
+    """`poses` (one object's, in time-stamp order) with the surveyed zones' bias added to
+    each component's covariance, as the live estimator adds it, the head taken where its
+    nearest pose in time has it (a few ms away: millimetres, beside a metre's falloff)."""
+    head = config.head_name
+    heads = [p for p in poses if p.component == head]
+    if not heads:
+        return list(poses)
+    head_t = np.array([p.t_ns for p in heads])
+    default = AccuracyLimit()
+    out = []
+    for p in poses:
+        if p.component == head:
+            out.append(p)
+            continue
+        k = int(np.searchsorted(head_t, p.t_ns))
+        if k == len(heads) or (k > 0 and p.t_ns - head_t[k - 1] < head_t[k] - p.t_ns):
+            k -= 1
+        pos_var, rot_var = component_bias_var(
+            config.distortion_zones, p.p_world_m, heads[k].p_world_m
+        )
+        cov = p.cov + np.diag([rot_var, rot_var, rot_var, pos_var, pos_var, pos_var])
+        ok = config.limits.get(p.component, default).admits(cov)
+        out.append(replace(p, cov=cov, accuracy_ok=ok))
+    return out
 
 
 def fuse(

@@ -1,0 +1,60 @@
+"""Known places where metal bends the magnetic field: what they add to a component's covariance.
+
+Near a machine the field is bent by centimetres and degrees, smoothly over a
+metre or two, and the same every time a worker passes: a bias, not noise.
+The estimator cannot see it on a component: nothing but its own reading
+says where a hand is. Nor on the transmitter: the reference receiver's
+bent readings, with the laser on the fixture, look like the transmitter
+swaying, so its estimate takes the head's distortion in and hands it to
+every component (rotated about the head, by the head-to-component lever).
+Where a site's survey has marked such a zone, the published covariance of
+each component there grows by what the bias may add, so that its accuracy
+flag tells; the poses themselves stay as they are (averaging a bias as
+noise would only make them lag). The head is left as it is: with the laser
+in sight it does not use the magnetic readings, and bridged it carries the
+offset learnt where the laser left it, where the field was bent the same.
+
+A zone's bias falls off as a Gaussian of the distance from its centre, to
+`pos_m` and `rot_rad` at the centre; zones add.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass(frozen=True, slots=True)
+class DistortionZone:
+    centre_world_m: tuple[float, float, float]
+    sigma_m: float  # the falloff: the bias is exp(-d^2 / (2 sigma^2)) of its peak at d
+    pos_m: float  # a reading's position bias at the centre
+    rot_rad: float  # ... and orientation bias
+
+    def weight(self, p_world_m: np.ndarray) -> float:
+        c = self.centre_world_m
+        d2 = (p_world_m[0] - c[0]) ** 2 + (p_world_m[1] - c[1]) ** 2 + (p_world_m[2] - c[2]) ** 2
+        return math.exp(-0.5 * d2 / self.sigma_m**2)
+
+
+def component_bias_var(
+    zones: Sequence[DistortionZone], p_component_m: np.ndarray, p_head_m: np.ndarray
+) -> tuple[float, float]:
+    """(position m^2, rotation rad^2) per axis that the zones may add to a component at
+    `p_component_m` (world) of an object whose head (its reference receiver) is at
+    `p_head_m`: its own reading's bias, and the transmitter's, taken in at the head."""
+    own_p = own_r = head_p = head_r = 0.0
+    for z in zones:
+        w, wh = z.weight(p_component_m), z.weight(p_head_m)
+        own_p += w * z.pos_m
+        own_r += w * z.rot_rad
+        head_p += wh * z.pos_m
+        head_r += wh * z.rot_rad
+    lever_m = math.dist(p_component_m, p_head_m)
+    # a bias of this size in a random direction: a third of its square on each axis
+    pos_var = (own_p**2 + head_p**2 + (head_r * lever_m) ** 2) / 3.0
+    rot_var = (own_r**2 + head_r**2) / 3.0
+    return pos_var, rot_var
