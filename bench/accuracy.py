@@ -59,6 +59,7 @@ ORACLE_FACTOR, ORACLE_MM = 1.1, 1.0
 NEES_GOAL = 0.90
 FLAG_GOAL = 0.95
 NEES_MEDIAN_6 = float(chi2.median(6))  # a consistent filter's: 5.35 (the mean is 6)
+METAL_WEIGHT = 0.3
 PROBE_LIMIT = AccuracyLimit(pos_m=0.005, rot_rad=math.radians(1.0))  # informative only
 
 
@@ -259,6 +260,30 @@ def print_consistency(runs: Sequence[SeedRun]) -> None:
         print(f"  {m:8s} {s.describe()}  median delay {s.median_delay_s * 1e3:+.0f} ms")
 
 
+def print_metal_zone(runs: Sequence[SeedRun]) -> None:
+    """Informative: the hands where the emulated press bends the field (its weight over
+    `METAL_WEIGHT` at the hand), laser in sight; the floor's configuration marks it as a
+    distortion zone, so their covariance should say their error there."""
+    err, pred, over, flagged = [], [], 0, 0
+    for r in runs:
+        for c in r.components:
+            s = r.runs["hybridd"].series[c]
+            m = (s.phase == "visible") & (r.metal_weight[c] > METAL_WEIGHT)
+            e_mm = s.pos_mm[m]
+            err.append(e_mm)
+            pred.append(1e3 * np.sqrt(np.trace(s.cov[m][:, 3:, 3:], axis1=1, axis2=2)))
+            beyond = e_mm > r.limits[c].pos_m * 1e3
+            over += int(beyond.sum())
+            flagged += int((~s.accuracy_ok[m][beyond]).sum())
+    e, p = np.concatenate(err), np.concatenate(pred)
+    print(
+        f"\nhands in the metal zone (its bias over {METAL_WEIGHT:g} of its peak, laser in sight; "
+        f"a surveyed distortion zone): error RMS {np.sqrt(np.mean(e**2)):.1f} mm, predicted "
+        f"RMS {np.sqrt(np.mean(p**2)):.1f} mm (n {len(e)}); {over} poses over the limit, "
+        f"{flagged} of them flagged ({100 * flagged / max(over, 1):.0f} %)"
+    )
+
+
 def print_smoother(runs: Sequence[SeedRun]) -> None:
     """The offline smoother against the live estimator: RMS over each phase and at the
     outages' ends, and the head's NEES."""
@@ -409,6 +434,7 @@ def main() -> None:
     )
     print_table(runs)
     print_consistency(runs)
+    print_metal_zone(runs)
     print_smoother(runs)
     gl = goals(runs)
     print("\ngoals (hybridd):")
