@@ -149,3 +149,57 @@ def test_the_live_collectors_stations_are_those_of_the_whole_streams(calibration
             assert np.array_equal(a.T_transmitter_refrx, b.T_transmitter_refrx)
     assert len(collector.stations()) == len(sc.station_windows_s)
     assert len(collector._settled) == len(sc.station_windows_s) - 1  # searched past them
+
+
+def _stop_and_go(t_s: np.ndarray, moves_s: list[tuple[float, float]]) -> np.ndarray:
+    """Fixture poses at `t_s`: still, but for a 0.3 rad turn and a 5 cm step in each
+    (start, end) of `moves_s` (noise-free)."""
+    turned = np.zeros(len(t_s))
+    for k, (a, b) in enumerate(moves_s):
+        turned += np.clip((t_s - a) / (b - a), 0.0, 1.0) * (1 + k % 2)
+    axis = np.array([0.3, 0.5, 0.8]) / np.linalg.norm([0.3, 0.5, 0.8])
+    R = Rotation.from_rotvec(0.3 * turned[:, None] * axis).as_matrix()
+    return T_from_Rp(R, 0.05 * turned[:, None] * np.array([1.0, 0.0, 0.0]))
+
+
+@pytest.mark.parametrize(
+    ("laser_hz", "laser_from_s", "magnetic_from_s", "moves_s", "stations"),
+    [
+        # the laser streams a second before the tracker does, moving until 0.95 s
+        (45.0, 0.0, 1.0, [(0.5, 0.95), (5.0, 5.4), (9.0, 9.4), (13.0, 13.4)], 4),
+        # a sparse laser, stations 3.5 s apart: 28 cycles past a settled station
+        (8.0, 0.0, 0.0, [(2.6, 2.8), (6.1, 6.3), (9.6, 9.8), (13.1, 13.3)], 5),
+    ],
+)
+def test_the_live_collector_agrees_with_the_whole_search_on_odd_streams(
+    laser_hz, laser_from_s, magnetic_from_s, moves_s, stations
+):
+    from hybridd.calibration.live import StationCollector
+
+    end_s = moves_s[-1][1] + 3.0
+    t_l = np.arange(laser_from_s, end_s, 1 / laser_hz)
+    t_m = np.arange(magnetic_from_s, end_s, 1 / MAGNETIC_HZ)
+    T_bf, T_tr = _stop_and_go(t_l, moves_s), _stop_and_go(t_m, moves_s)
+    t_l = T0_NS + np.round(t_l * 1e9).astype(np.int64)
+    t_m = T0_NS + np.round(t_m * 1e9).astype(np.int64)
+    collector = StationCollector(FixtureGeometry(np.eye(3), (1, 2, 3)))
+    kl = km = 0
+    seen = []
+    for now in T0_NS + np.arange(1.5e9, end_s * 1e9 + 0.25e9, 0.25e9).astype(np.int64):
+        nl, nm = np.searchsorted(t_l, now), np.searchsorted(t_m, now)
+        collector.t_laser_ns += t_l[kl:nl].tolist()
+        collector.T_beacon_fixture += list(T_bf[kl:nl])
+        collector.t_magnetic_ns += t_m[km:nm].tolist()
+        collector.T_transmitter_refrx += list(T_tr[km:nm])
+        kl, km = nl, nm
+        live = collector.stations()
+        if nl < 40 or nm < 40:
+            assert live == []
+            continue
+        whole = still_windows(t_l[:nl], T_bf[:nl], t_m[:nm], T_tr[:nm])
+        assert [(w.start_ns, w.end_ns, w.n_laser, w.n_magnetic) for w in live] == [
+            (w.start_ns, w.end_ns, w.n_laser, w.n_magnetic) for w in whole
+        ], (now - T0_NS) / 1e9
+        seen.append(len(live))
+    # never fewer at a later look; every still span long enough is a station
+    assert seen == sorted(seen) and seen[-1] == stations, seen

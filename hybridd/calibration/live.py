@@ -88,19 +88,24 @@ class StationCollector:
 
         The CLI asks every second. A station followed by another cannot change
         any more (the grid points that end it have all their samples), so it is
-        kept, and only the streams from its end on are searched again: from
-        there on, on the whole streams' grid, the same windows come out (the
-        grid points between its trimmed end and its last still point, whose
-        speeds the shorter streams change, give a span of negative length).
+        kept, and only the streams from its end on are searched again, on the
+        whole streams' grid. The grid points between its trimmed end and its
+        last still point, whose smoothing windows the shorter streams cut, give
+        a span of negative length; from the next one on each smoothing window
+        is whole, so the same windows come out (the running sums start
+        elsewhere: a speed within rounding of a threshold could tip, none has).
         """
         if len(self.t_laser_ns) < 40 or len(self.t_magnetic_ns) < 40:
             return []
         origin = max(self.t_laser_ns[0], self.t_magnetic_ns[0])
-        since = self._settled[-1].end_ns if self._settled else origin
         tl = np.array(self.t_laser_ns)
         tm = np.array(self.t_magnetic_ns)
-        kl, km = int(np.searchsorted(tl, since)), int(np.searchsorted(tm, since))
-        if len(tl) - kl < 40 or len(tm) - km < 40:
+        kl = km = 0  # the first search: everything (a stream's samples before the other's
+        # first still count in the smoothing windows after it)
+        if self._settled:
+            since = self._settled[-1].end_ns
+            kl, km = int(np.searchsorted(tl, since)), int(np.searchsorted(tm, since))
+        if kl == len(tl) or km == len(tm):
             return list(self._settled)
         fresh = still_windows(
             tl[kl:],

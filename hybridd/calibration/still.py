@@ -89,8 +89,9 @@ def still_windows(
     """Spans where both streams are still for `min_still_s`, with their averaged poses.
 
     `grid_origin_ns`: the streams are the tail of longer ones that started there; the
-    grid keeps their phase, so that a window a half smoothing span or more past the tail's
-    start is the one the whole streams give, bit for bit (the live collector's rescans).
+    grid keeps their phase, so that a window whose first still point comes after a
+    moving point at least half a smoothing span past the tail's start is the one the
+    whole streams give (the live collector's searches past its settled stations).
     """
     tl = np.asarray(t_laser_ns, np.int64)
     tm = np.asarray(t_magnetic_ns, np.int64)
