@@ -22,11 +22,13 @@ demo: $(STAMP)
 
 # Two passes: the tests that do not run in real time on both cores at once, then the
 # real-time end-to-end ones (marker e2e) alone, since emulator, daemon and subscriber
-# need both cores. Exit status 5 is "no test selected" (a PYTEST_ARGS that picks one pass).
+# need both cores. Exit status 5 is "no test selected": fine for one pass (a PYTEST_ARGS
+# that picks one file), not for both.
 test: $(STAMP)
 	$(BIN)/ruff check hybridd tests bench
-	$(BIN)/python -m pytest -q -m 'not e2e' -n 2 $(PYTEST_ARGS) || [ $$? -eq 5 ]
-	$(BIN)/python -m pytest -q -m e2e $(PYTEST_ARGS) || [ $$? -eq 5 ]
+	@none=0; \
+	$(BIN)/python -m pytest -q -m 'not e2e' -n 2 $(PYTEST_ARGS) || { rc=$$?; [ $$rc -eq 5 ] || exit $$rc; none=1; }; \
+	$(BIN)/python -m pytest -q -m e2e $(PYTEST_ARGS) || { rc=$$?; [ $$rc -eq 5 ] || exit $$rc; [ $$none -eq 0 ] || { echo "no test selected"; exit 5; }; }
 
 lint: $(STAMP)
 	$(BIN)/ruff check hybridd tests bench

@@ -38,6 +38,7 @@ from hybridd.evaluation.accuracy import (
     MODES,
     SMOOTHED,
     TX_TRUTH,
+    UNSURVEYED,
     SeedRun,
     at_laser_epoch,
     ends,
@@ -262,26 +263,32 @@ def print_consistency(runs: Sequence[SeedRun]) -> None:
 
 def print_metal_zone(runs: Sequence[SeedRun]) -> None:
     """Informative: the hands where the emulated press bends the field (its weight over
-    `METAL_WEIGHT` at the hand), laser in sight; the floor's configuration marks it as a
-    distortion zone, so their covariance should say their error there."""
-    err, pred, over, flagged = [], [], 0, 0
-    for r in runs:
-        for c in r.components:
-            s = r.runs["hybridd"].series[c]
-            m = (s.phase == "visible") & (r.metal_weight[c] > METAL_WEIGHT)
-            e_mm = s.pos_mm[m]
-            err.append(e_mm)
-            pred.append(1e3 * np.sqrt(np.trace(s.cov[m][:, 3:, 3:], axis1=1, axis2=2)))
-            beyond = e_mm > r.limits[c].pos_m * 1e3
-            over += int(beyond.sum())
-            flagged += int((~s.accuracy_ok[m][beyond]).sum())
-    e, p = np.concatenate(err), np.concatenate(pred)
+    `METAL_WEIGHT` at the hand), laser in sight, with the floor's distortion zone surveyed
+    in its configuration and without: does their covariance say their error there?"""
     print(
-        f"\nhands in the metal zone (its bias over {METAL_WEIGHT:g} of its peak, laser in sight; "
-        f"a surveyed distortion zone): error RMS {np.sqrt(np.mean(e**2)):.1f} mm, predicted "
-        f"RMS {np.sqrt(np.mean(p**2)):.1f} mm (n {len(e)}); {over} poses over the limit, "
-        f"{flagged} of them flagged ({100 * flagged / max(over, 1):.0f} %)"
+        f"\nhands in the metal zone (its bias over {METAL_WEIGHT:g} of its peak at the hand, "
+        "laser in sight):"
     )
+    for mode, label in (("hybridd", "zone surveyed"), (UNSURVEYED, "not surveyed")):
+        if mode not in runs[0].runs:
+            continue
+        err, pred, over, flagged = [], [], 0, 0
+        for r in runs:
+            for c in r.components:
+                s = r.runs[mode].series[c]
+                m = (s.phase == "visible") & (r.metal_weight[c] > METAL_WEIGHT)
+                e_mm = s.pos_mm[m]
+                err.append(e_mm)
+                pred.append(1e3 * np.sqrt(np.trace(s.cov[m][:, 3:, 3:], axis1=1, axis2=2)))
+                beyond = e_mm > r.limits[c].pos_m * 1e3
+                over += int(beyond.sum())
+                flagged += int((~s.accuracy_ok[m][beyond]).sum())
+        e, p = np.concatenate(err), np.concatenate(pred)
+        print(
+            f"  {label:14s} error RMS {np.sqrt(np.mean(e**2)):5.1f} mm, predicted RMS "
+            f"{np.sqrt(np.mean(p**2)):5.1f} mm (n {len(e)}); {over} poses over the limit, "
+            f"{flagged} of them flagged ({100 * flagged / max(over, 1):.0f} %)"
+        )
 
 
 def print_smoother(runs: Sequence[SeedRun]) -> None:

@@ -116,3 +116,28 @@ def test_the_smoother_adds_a_zones_bias_once_not_once_per_pass(metal_crossing):
         np.testing.assert_allclose(p.cov, q.cov + bias, rtol=1e-12, atol=1e-18)
         added += pos_var > 1e-6  # 1 mm^2 per axis
     assert added > 100
+
+
+def test_the_live_term_is_the_zones_bias_at_the_component_and_the_head(metal_crossing):
+    """Surveyed minus unsurveyed covariance: the rotation block's and the position block's
+    diagonals get the bias computed from where the component and its head are, nothing
+    else changes (the head taken from its nearest pose: the filter's own is some ms off, a
+    few per cent of the bias where the zone's falloff is steepest)."""
+    _, header, runs = metal_crossing
+    zones = estimator_config_for_truth(header).distortion_zones
+    heads = [p for p in runs["surveyed"] if p.component == "head"]
+    head_t = np.array([p.t_ns for p in heads])
+    checked = 0
+    for p, q in zip(runs["surveyed"], runs["unsurveyed"], strict=True):
+        if p.component == "head":
+            continue
+        k = int(np.argmin(np.abs(head_t - p.t_ns)))
+        pos_var, rot_var = component_bias_var(zones, p.p_world_m, heads[k].p_world_m)
+        diff = p.cov - q.cov
+        np.testing.assert_array_equal(diff - np.diag(np.diag(diff)), 0.0)
+        if pos_var < 1e-6:  # 1 mm^2 per axis
+            continue
+        np.testing.assert_allclose(np.diag(diff)[:3], rot_var, rtol=0.1)
+        np.testing.assert_allclose(np.diag(diff)[3:], pos_var, rtol=0.1)
+        checked += 1
+    assert checked > 100

@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -44,6 +44,8 @@ TX_TRUTH = "tx-truth"  # not an estimator: components from the true transmitter,
 # not live: the offline smoother on the whole session (replay --smooth), at the main mode's
 # stamps only (it also has the head at every laser epoch, where poses are more accurate)
 SMOOTHED = "smoothed"
+# the main mode without the floor's surveyed distortion zones: what the survey changes
+UNSURVEYED = "unsurveyed"
 
 
 @dataclass(frozen=True, slots=True)
@@ -109,6 +111,15 @@ def run_seed(
                 head_published_s = _head_published_s(poses, published, config.head_name, header)
         wall = time.perf_counter() - t0
         runs[mode] = ModeRun(mode, errors_against_truth(poses, scenario, header, config), wall)
+    if config.distortion_zones and modes[0] == "hybridd":
+        t0 = time.perf_counter()
+        bare = replace(config, distortion_zones=())
+        poses = replay(session, tracker_for_truth(header, bare))
+        runs[UNSURVEYED] = ModeRun(
+            UNSURVEYED,
+            errors_against_truth(poses, scenario, header, bare),
+            time.perf_counter() - t0,
+        )
     t0 = time.perf_counter()
     poses = true_transmitter_estimates(session, scenario, config)
     runs[TX_TRUTH] = ModeRun(

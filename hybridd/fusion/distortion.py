@@ -12,7 +12,9 @@ each component there grows by what the bias may add, so that its accuracy
 flag tells; the poses themselves stay as they are (averaging a bias as
 noise would only make them lag). The head is left as it is: with the laser
 in sight it does not use the magnetic readings, and bridged it carries the
-offset learnt where the laser left it, where the field was bent the same.
+offset learnt where the laser left it, right for a worker who bends out of
+sight where they stand; one who walks into a zone out of sight gets no
+share of it on the head (its walk-on covariance, metres, dwarfs it).
 
 A zone's bias falls off as a Gaussian of the distance from its centre, to
 `pos_m` and `rot_rad` at the centre; zones add.
