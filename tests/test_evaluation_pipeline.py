@@ -7,6 +7,7 @@ from hybridd.evaluation.accuracy import (
     MODES,
     SMOOTHED,
     TX_TRUTH,
+    UNSURVEYED,
     at_laser_epoch,
     ends,
     flags,
@@ -22,9 +23,9 @@ def run():
 
 
 def test_every_mode_publishes_every_component(run):
-    assert set(run.runs) == {*MODES, TX_TRUTH, SMOOTHED}
+    assert set(run.runs) == {*MODES, TX_TRUTH, SMOOTHED, UNSURVEYED}
     assert set(run.runs[TX_TRUTH].series) == {"left_hand", "right_hand"}
-    for m in (*MODES, SMOOTHED):
+    for m in (*MODES, SMOOTHED, UNSURVEYED):
         assert set(run.runs[m].series) == {"head", "left_hand", "right_hand"}
         for s in run.runs[m].series.values():
             assert np.all(np.diff(s.t_s) >= 0) and len(s.t_s) > 300
