@@ -124,3 +124,25 @@ def test_simulate_refuses_too_many_receivers():
     out = hybridd("simulate", "--receivers", "31", "--seconds", "1")
     assert out.returncode == 2
     assert "receivers" in out.stderr.decode()
+
+
+def test_the_demos_view_says_what_an_unpublished_component_waits_for():
+    """The live terminal view (rich) of a daemon that has seen nothing yet: every component
+    of the emulated floor's worker waits for the laser, and the view says so."""
+    from pathlib import Path
+
+    from rich.console import Console
+
+    from hybridd.cli.demo import Truth, _view
+    from hybridd.config.load import load_config
+    from hybridd.daemon.app import Daemon
+
+    example = Path(__file__).resolve().parents[1] / "config" / "hybridd.example.toml"
+    daemon = Daemon(load_config(example, ports_must_exist=False))
+    console = Console(record=True, width=200)
+    console.print(_view(daemon, Truth(None, {}), 0, example))  # type: ignore[arg-type]
+    text = console.export_text()
+    for comp in ("head", "left_hand", "right_hand"):
+        row = next(line for line in text.splitlines() if f"worker1/{comp}" in line)
+        assert "awaiting-laser" in row, row
+    assert "ports" in text and "worker1/magnetic" in text

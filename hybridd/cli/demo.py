@@ -124,6 +124,8 @@ def _view(daemon, truth: Truth, t0_ns: int, config_path: Path) -> Group:
         )
     for (obj, comp), cs in daemon.components.items():
         m = cs.last
+        # a component not published yet: what its object waits for (the laser, the transmitter)
+        waiting = status["objects"][obj]["placement"]  # type: ignore[index]
         e_pos, e_rot = truth.last.get((obj, comp), (math.nan, math.nan))
         pred = math.sqrt(max(sum(m.cov[i * 7] for i in range(3, 6)), 0.0)) * 1e3 if m else None
         colour = {"laser": "green", "bridged": "yellow", "magnetic-only": "red"}.get(
@@ -131,7 +133,7 @@ def _view(daemon, truth: Truth, t0_ns: int, config_path: Path) -> Group:
         )
         comps.add_row(
             f"{obj}/{comp}",
-            f"[{colour}]{m.source}[/]" if m else "-",
+            f"[{colour}]{m.source}[/]" if m else f"[dim]{waiting}[/]",
             _fmt(m.bridged_ms if m else None, ".0f"),
             " ".join(f"{v:8.3f}" for v in m.pos_m) if m else "-",
             _fmt(e_pos, ".1f"),
