@@ -2,8 +2,10 @@
 
 Subscribes to `<prefix>/<site>/<object>/*/pose` and draws, every 0.2 s, a
 top view (1 character = 5 cm) and a side view (10 cm) of the worker around the head,
-with the source of each pose (laser / bridged / magnetic-only) and the
-outage timer. It needs only the `eclipse-zenoh` package: the JSON payload is
+with the source of each pose (laser / bridged / magnetic-only), the
+outage timer, and each part whose predicted error is over its accuracy
+limit drawn in lower case (an avatar would fade that hand, a robot would
+not reach for it). It needs only the `eclipse-zenoh` package: the JSON payload is
 read with `json`, the binary one with the `struct` layout hybridd documents.
 
     python examples/avatar.py --connect tcp/127.0.0.1:7447 [--object worker1]
@@ -32,7 +34,8 @@ def decode(payload: bytes) -> dict:
     """The fields this consumer uses, from either encoding."""
     if payload[:1] == b"{":
         d = json.loads(payload)
-        return {k: d[k] for k in ("pos_m", "quat_wxyz", "source", "bridged_ms", "seq")}
+        keys = ("pos_m", "quat_wxyz", "source", "bridged_ms", "seq", "accuracy_ok")
+        return {k: d[k] for k in keys}
     f = BINARY.unpack(payload)
     bridged = f[19]
     return {
@@ -41,6 +44,7 @@ def decode(payload: bytes) -> dict:
         "source": SOURCES[f[1]],
         "bridged_ms": None if math.isnan(bridged) else bridged,
         "seq": f[3],
+        "accuracy_ok": bool(f[2] & 1),
     }
 
 
@@ -66,7 +70,8 @@ def render(parts: dict[str, dict], head: str = "head") -> str:
             col = HALF_W + round((p[axes[0]] - h[axes[0]]) / cell_m)
             row = HALF_H - round((p[axes[1]] - h[axes[1]]) / cell_m)
             if 0 <= row < len(grid) and 0 <= col < len(grid[0]):
-                grid[row][col] = marks.get(name, "o")
+                mark = marks.get(name, "o")
+                grid[row][col] = mark if part["accuracy_ok"] else mark.lower()
         if axes == (0, 1):  # the head's facing direction
             yaw = heading_rad(parts[head]["quat_wxyz"])
             col = HALF_W + round(3 * math.cos(yaw))
@@ -82,6 +87,7 @@ def render(parts: dict[str, dict], head: str = "head") -> str:
         lines.append(
             f"  {name:>11}: ({p[0]:8.3f}, {p[1]:8.3f}, {p[2]:6.3f}) m  "
             f"{part['source']:<13} {outage}  seq {part['seq']}"
+            + ("" if part["accuracy_ok"] else "  over its accuracy limit")
         )
     return "\n".join(lines)
 

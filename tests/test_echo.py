@@ -11,6 +11,7 @@ import json
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 from hybridd.cli.echo import line_of
 from hybridd.fusion.observations import PoseEstimate
@@ -19,7 +20,7 @@ from hybridd.output.payload import encode, message_of
 KEY = "hybridd/shopfloor/worker1/{}/pose"
 
 
-def _message(component: str, p: list[float], source: str = "laser"):
+def _message(component: str, p: list[float], source: str = "laser", ok: bool = True):
     est = PoseEstimate(
         object="worker1",
         component=component,
@@ -31,7 +32,7 @@ def _message(component: str, p: list[float], source: str = "laser"):
         cov=np.eye(6) * 1e-6,
         source=source,  # type: ignore[arg-type]
         bridged_ms=0.0,
-        accuracy_ok=True,
+        accuracy_ok=ok,
     )
     return message_of(est, "shopfloor", 7, 0)
 
@@ -77,3 +78,19 @@ def test_the_avatar_reads_both_encodings_and_draws_head_and_hands():
     row_of = {c: next(i for i, r in enumerate(grid) if c in r) for c in "HLR"}
     assert row_of["L"] < row_of["H"] < row_of["R"]  # +y is up in the top view
     assert "right_hand: (  10.100,    4.700,  0.900) m  laser" in frame
+    assert "over its accuracy limit" not in frame
+
+
+@pytest.mark.parametrize("enc", ["json", "binary"])
+def test_the_avatar_draws_a_hand_over_its_limit_in_lower_case(enc):
+    avatar = _avatar()
+    parts = {
+        "head": avatar.decode(encode(_message("head", [10.0, 5.0, 1.8]), enc)),
+        "left_hand": avatar.decode(encode(_message("left_hand", [10.1, 5.3, 0.9], ok=False), enc)),
+    }
+    assert parts["left_hand"]["accuracy_ok"] is False and parts["head"]["accuracy_ok"] is True
+    frame = avatar.render(parts)
+    top = frame.split("side view")[0]
+    assert top.count("l") == 1 and "L" not in top and top.count("H") == 1
+    line = next(x for x in frame.splitlines() if "left_hand:" in x)
+    assert line.endswith("over its accuracy limit"), line
