@@ -14,7 +14,7 @@ from hybridd.evaluation.replay import (
     tracker_for_truth,
 )
 from hybridd.evaluation.truth import scenario_for, scenario_s
-from hybridd.fusion.distortion import DistortionZone, component_bias_var
+from hybridd.fusion.distortion import REACH_SIGMAS, DistortionZone, component_bias_var
 
 ZONE = DistortionZone((10.0, 0.0, 1.0), sigma_m=1.0, pos_m=0.02, rot_rad=math.radians(3.0))
 
@@ -35,8 +35,11 @@ def test_the_bias_is_the_zones_own_and_the_transmitters_turned_about_the_head():
     w = math.exp(-0.5 * 0.7**2)
     lever = (math.radians(3.0) * 0.7) ** 2
     assert pos_var == pytest.approx(((0.02 * w) ** 2 + 0.02**2 + lever) / 3)
-    # far from every zone nothing is added; two zones add their biases
-    assert component_bias_var([ZONE], far, far) == pytest.approx((0.0, 0.0), abs=1e-30)
+    # far from every zone nothing is added (beyond REACH_SIGMAS, exactly nothing); two
+    # zones add their biases
+    assert component_bias_var([ZONE], far, far) == (0.0, 0.0)
+    inside, beyond = centre + [REACH_SIGMAS - 0.01, 0, 0], centre + [REACH_SIGMAS + 0.01, 0, 0]
+    assert 0.0 < ZONE.weight(inside) < 1.2e-4 and ZONE.weight(beyond) == 0.0
     pos2, _ = component_bias_var([ZONE, ZONE], centre, far)
     assert pos2 == pytest.approx(4 * 0.02**2 / 3)
 

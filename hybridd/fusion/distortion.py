@@ -28,6 +28,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
+# beyond this many sigmas a zone's bias is under 1e-4 of its peak: it adds nothing, and
+# a component far from every zone (most of the floor) costs a distance or two
+REACH_SIGMAS = 4.3
+
 
 @dataclass(frozen=True, slots=True)
 class DistortionZone:
@@ -36,10 +40,12 @@ class DistortionZone:
     pos_m: float  # a reading's position bias at the centre
     rot_rad: float  # ... and orientation bias
 
-    def weight(self, p_world_m: np.ndarray) -> float:
+    def weight(self, p_world_m: Sequence[float]) -> float:
+        """The share of the peak bias at `p_world_m` (0 beyond `REACH_SIGMAS`)."""
         c = self.centre_world_m
         d2 = (p_world_m[0] - c[0]) ** 2 + (p_world_m[1] - c[1]) ** 2 + (p_world_m[2] - c[2]) ** 2
-        return math.exp(-0.5 * d2 / self.sigma_m**2)
+        s2 = self.sigma_m**2
+        return 0.0 if d2 > REACH_SIGMAS**2 * s2 else math.exp(-0.5 * d2 / s2)
 
 
 def component_bias_var(
@@ -47,15 +53,19 @@ def component_bias_var(
 ) -> tuple[float, float]:
     """(position m^2, rotation rad^2) per axis that the zones may add to a component at
     `p_component_m` (world) of an object whose head (its reference receiver) is at
-    `p_head_m`: its own reading's bias, and the transmitter's, taken in at the head."""
+    `p_head_m`: its own reading's bias, and the transmitter's, taken in at the head.
+    (0, 0) far from every zone."""
+    pc, ph = p_component_m.tolist(), p_head_m.tolist()  # floats: a pose's budget is µs
     own_p = own_r = head_p = head_r = 0.0
     for z in zones:
-        w, wh = z.weight(p_component_m), z.weight(p_head_m)
+        w, wh = z.weight(pc), z.weight(ph)
         own_p += w * z.pos_m
         own_r += w * z.rot_rad
         head_p += wh * z.pos_m
         head_r += wh * z.rot_rad
-    lever_m = math.dist(p_component_m, p_head_m)
+    if not (own_p or own_r or head_p or head_r):
+        return 0.0, 0.0
+    lever_m = math.dist(pc, ph)
     # a bias of this size in a random direction: a third of its square on each axis
     pos_var = (own_p**2 + head_p**2 + (head_r * lever_m) ** 2) / 3.0
     rot_var = (own_r**2 + head_r**2) / 3.0

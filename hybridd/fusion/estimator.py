@@ -613,7 +613,8 @@ class ObjectEstimator:
         zones = self.config.distortion_zones
         if zones and name != self.config.head_name and self.filter.fixture is not None:
             pos_var, rot_var = component_bias_var(zones, p, self.filter.fixture.p)
-            cov = cov + np.diag([rot_var, rot_var, rot_var, pos_var, pos_var, pos_var])
+            if pos_var or rot_var:
+                cov = cov + np.diag([rot_var, rot_var, rot_var, pos_var, pos_var, pos_var])
         pos_var, rot_var = self._limit_var[name]  # `AccuracyLimit.admits`, squared once
         d = cov.diagonal().tolist()
         ok = d[3] + d[4] + d[5] <= pos_var and d[0] + d[1] + d[2] <= rot_var
