@@ -70,7 +70,7 @@ def render(parts: dict[str, dict], head: str = "head") -> str:
             col = HALF_W + round((p[axes[0]] - h[axes[0]]) / cell_m)
             row = HALF_H - round((p[axes[1]] - h[axes[1]]) / cell_m)
             if 0 <= row < len(grid) and 0 <= col < len(grid[0]):
-                mark = marks.get(name, "o")
+                mark = marks.get(name, "O")
                 grid[row][col] = mark if part["accuracy_ok"] else mark.lower()
         if axes == (0, 1):  # the head's facing direction
             yaw = heading_rad(parts[head]["quat_wxyz"])
