@@ -121,6 +121,25 @@ def test_smoothed_speeds_are_those_of_scipys_rotation_mean(calibration_run):
         assert lin[k] == pytest.approx(np.linalg.norm(dp) / 0.5, abs=1e-9)
 
 
+def _looks(collector, streams, looks_ns):
+    """At each look: the collector fed the streams' samples up to it; (look, laser and
+    magnetic samples so far, the collector's stations)."""
+    t_l, T_bf, t_m, T_tr = streams
+    kl = km = 0
+    for now in looks_ns:
+        nl, nm = int(np.searchsorted(t_l, now)), int(np.searchsorted(t_m, now))
+        collector.t_laser_ns += t_l[kl:nl].tolist()
+        collector.T_beacon_fixture += list(T_bf[kl:nl])
+        collector.t_magnetic_ns += t_m[km:nm].tolist()
+        collector.T_transmitter_refrx += list(T_tr[km:nm])
+        kl, km = nl, nm
+        yield now, nl, nm, collector.stations()
+
+
+def _spans(windows):
+    return [(w.start_ns, w.end_ns, w.n_laser, w.n_magnetic) for w in windows]
+
+
 def test_the_live_collectors_stations_are_those_of_the_whole_streams(calibration_run):
     """Asked every second, the collector searches only past its settled stations and gives,
     at every look, bit for bit the windows of the whole streams collected so far."""
@@ -129,21 +148,11 @@ def test_the_live_collectors_stations_are_those_of_the_whole_streams(calibration
     sc, (t_l, T_bf, t_m, T_tr) = calibration_run
     collector = StationCollector(FixtureGeometry(sc.fixture_pts_m, (1, 2, 3)))
     looks = np.arange(T0_NS + 2_000_000_000, t_l[-1] + 1_000_000_000, 1_000_000_000)
-    kl = km = 0
-    for k, now in enumerate(looks):
-        nl, nm = np.searchsorted(t_l, now), np.searchsorted(t_m, now)
-        collector.t_laser_ns += t_l[kl:nl].tolist()
-        collector.T_beacon_fixture += list(T_bf[kl:nl])
-        collector.t_magnetic_ns += t_m[km:nm].tolist()
-        collector.T_transmitter_refrx += list(T_tr[km:nm])
-        kl, km = nl, nm
-        live = collector.stations()
+    for k, (now, nl, nm, live) in enumerate(_looks(collector, (t_l, T_bf, t_m, T_tr), looks)):
         if k % 4 and k != len(looks) - 1:
             continue  # the whole streams' search, every fourth look and at the end
         whole = still_windows(t_l[:nl], T_bf[:nl], t_m[:nm], T_tr[:nm])
-        assert [(w.start_ns, w.end_ns, w.n_laser, w.n_magnetic) for w in live] == [
-            (w.start_ns, w.end_ns, w.n_laser, w.n_magnetic) for w in whole
-        ], now
+        assert _spans(live) == _spans(whole), now
         for a, b in zip(live, whole, strict=True):
             assert np.array_equal(a.T_beacon_fixture, b.T_beacon_fixture)
             assert np.array_equal(a.T_transmitter_refrx, b.T_transmitter_refrx)
@@ -183,23 +192,14 @@ def test_the_live_collector_agrees_with_the_whole_search_on_odd_streams(
     t_l = T0_NS + np.round(t_l * 1e9).astype(np.int64)
     t_m = T0_NS + np.round(t_m * 1e9).astype(np.int64)
     collector = StationCollector(FixtureGeometry(np.eye(3), (1, 2, 3)))
-    kl = km = 0
     seen = []
-    for now in T0_NS + np.arange(1.5e9, end_s * 1e9 + 0.25e9, 0.25e9).astype(np.int64):
-        nl, nm = np.searchsorted(t_l, now), np.searchsorted(t_m, now)
-        collector.t_laser_ns += t_l[kl:nl].tolist()
-        collector.T_beacon_fixture += list(T_bf[kl:nl])
-        collector.t_magnetic_ns += t_m[km:nm].tolist()
-        collector.T_transmitter_refrx += list(T_tr[km:nm])
-        kl, km = nl, nm
-        live = collector.stations()
+    looks = T0_NS + np.arange(1.5e9, end_s * 1e9 + 0.25e9, 0.25e9).astype(np.int64)
+    for now, nl, nm, live in _looks(collector, (t_l, T_bf, t_m, T_tr), looks):
         if nl < 40 or nm < 40:
             assert live == []
             continue
         whole = still_windows(t_l[:nl], T_bf[:nl], t_m[:nm], T_tr[:nm])
-        assert [(w.start_ns, w.end_ns, w.n_laser, w.n_magnetic) for w in live] == [
-            (w.start_ns, w.end_ns, w.n_laser, w.n_magnetic) for w in whole
-        ], (now - T0_NS) / 1e9
+        assert _spans(live) == _spans(whole), (now - T0_NS) / 1e9
         seen.append(len(live))
     # never fewer at a later look; every still span long enough is a station
     assert seen == sorted(seen) and seen[-1] == stations, seen
