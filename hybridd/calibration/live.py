@@ -100,8 +100,8 @@ class StationCollector:
         origin = max(self.t_laser_ns[0], self.t_magnetic_ns[0])
         tl = np.array(self.t_laser_ns)
         tm = np.array(self.t_magnetic_ns)
-        kl = km = 0  # the first search: everything (a stream's samples before the other's
-        # first still count in the smoothing windows after it)
+        kl = km = 0  # the first search takes everything: the samples one stream has before
+        # the other's first are in the smoothing windows of the first grid points
         if self._settled:
             since = self._settled[-1].end_ns
             kl, km = int(np.searchsorted(tl, since)), int(np.searchsorted(tm, since))
