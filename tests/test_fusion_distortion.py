@@ -144,3 +144,42 @@ def test_the_live_term_is_the_zones_bias_at_the_component_and_the_head(metal_cro
         np.testing.assert_allclose(np.diag(diff)[3:], pos_var, rtol=0.1)
         checked += 1
     assert checked > 100
+
+
+def test_a_head_walked_into_a_zone_out_of_sight_gets_the_bends_change():
+    """Through a 6 m gap between two beacon pairs (unseen, 63.3-68.3 s, seed 1) into a zone
+    marked mid-gap: the transmitter carries the bend of where the laser left the head, the
+    head bridged by its reference readings gets the bend's change since (its rotation
+    share exactly; its position share at least the bend's own)."""
+    session = emulated_session(seconds=70.0, seed=1, beacon_pairs=2, beacon_overlap_m=-6.0)
+    header = session.header
+    scenario = scenario_for(header)
+    centre = scenario.body(np.array([65.8]))["fixture"][0, :3, 3]
+    zone = DistortionZone(tuple(centre.tolist()), 1.0, 0.02, math.radians(3.0))
+    heads = {}
+    for name, zones in (("zone", (zone,)), ("none", ())):
+        config = estimator_config_for_truth(header, distortion_zones=zones)
+        poses = replay(session, tracker_for_truth(header, config))
+        heads[name] = sorted((p for p in poses if p.component == "head"), key=lambda p: p.t_ns)
+    t0 = session.capture.t0_ns
+    last_fix = None
+    checked = 0
+    for p, q in zip(heads["zone"], heads["none"], strict=True):
+        assert p.t_ns == q.t_ns and np.array_equal(p.p_world_m, q.p_world_m)
+        t_s = (p.t_ns - t0) / 1e9
+        if p.source == "laser":
+            assert np.array_equal(p.cov, q.cov)  # in sight: the laser's head, no share
+            if t_s < 63.5:
+                last_fix = p.p_world_m
+            continue
+        if not 63.5 < t_s < 68.0:
+            continue
+        dw = zone.weight(p.p_world_m) - zone.weight(last_fix)
+        diff = np.diag(p.cov - q.cov)
+        assert np.all(diff >= 0.0)
+        if abs(dw) < 0.3:  # near the zone's edge the fix's exact place (mm) weighs in
+            continue
+        np.testing.assert_allclose(diff[:3], (dw * zone.rot_rad) ** 2 / 3, rtol=0.1)
+        assert np.all(diff[3:] >= 0.9 * (dw * zone.pos_m) ** 2 / 3)
+        checked += 1
+    assert checked > 20  # poses inside the zone, unseen

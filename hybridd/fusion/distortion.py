@@ -10,11 +10,12 @@ every component (rotated about the head, by the head-to-component lever).
 Where a site's survey has marked such a zone, the published covariance of
 each component there grows by what the bias may add, so that its accuracy
 flag tells; the poses themselves stay as they are (averaging a bias as
-noise would only make them lag). The head is left as it is: with the laser
-in sight it does not use the magnetic readings, and bridged it carries the
-offset learnt where the laser left it, right for a worker who bends out of
-sight where they stand; one who walks into a zone out of sight gets no
-share of it on the head (its walk-on covariance, metres, dwarfs it).
+noise would only make them lag). In an outage the transmitter carries the
+bend it took in where the laser left the head: the components' share is
+reckoned from there, and the head, now bridged by the reference receiver,
+gets the bend's change since (nothing for a worker who bends where they
+stand, the full bend for one who walks into a zone out of sight). With the
+laser in sight the head does not use the magnetic readings.
 
 A zone's bias falls off as a Gaussian of the distance from its centre, to
 `pos_m` and `rot_rad` at the centre; zones add.
@@ -70,3 +71,21 @@ def component_bias_var(
     pos_var = (own_p**2 + head_p**2 + (head_r * lever_m) ** 2) / 3.0
     rot_var = (own_r**2 + head_r**2) / 3.0
     return pos_var, rot_var
+
+
+def head_bias_var(
+    zones: Sequence[DistortionZone], p_head_m: np.ndarray, p_fix_m: np.ndarray, lever_m: float
+) -> tuple[float, float]:
+    """(position m^2, rotation rad^2) per axis the zones may add to a head bridged by the
+    reference receiver at `p_head_m`, whose transmitter took in the bend at `p_fix_m` (the
+    laser's last fix): the bend's change since, turned about the transmitter `lever_m`
+    away. Nothing for a worker bending where they stand."""
+    ph, pf = p_head_m.tolist(), p_fix_m.tolist()
+    d_p = d_r = 0.0
+    for z in zones:
+        dw = z.weight(ph) - z.weight(pf)
+        d_p += dw * z.pos_m
+        d_r += dw * z.rot_rad
+    if not (d_p or d_r):
+        return 0.0, 0.0
+    return (d_p**2 + (d_r * lever_m) ** 2) / 3.0, d_r**2 / 3.0

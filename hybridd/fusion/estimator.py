@@ -30,7 +30,7 @@ import numpy as np
 
 from hybridd.fusion import kernels
 from hybridd.fusion.component_filter import ComponentFilter
-from hybridd.fusion.distortion import DistortionZone, component_bias_var
+from hybridd.fusion.distortion import DistortionZone, component_bias_var, head_bias_var
 from hybridd.fusion.noise import MagneticNoiseModel
 from hybridd.fusion.object_filter import FIX, ObjectFilter, ProcessNoise
 from hybridd.fusion.observations import (
@@ -158,6 +158,9 @@ class ObjectEstimator:
         self.last_laser_ns: int | None = None
         self.last_full_fix_ns: int | None = None  # the last rigid fix from three or more PTs
         self.last_full_fix_laser = ""  # ... and the laser that made it
+        # where the head was when the laser last saw it: the transmitter carries the field's
+        # bend there through an outage (`fusion.distortion`)
+        self.head_at_laser_m: tuple[float, float, float] | None = None
         self.last_head_ns = -1
         self.stats = EstimatorStats()
         # the gait prior's state (in the history's snapshots beside the filter's: a late
@@ -273,12 +276,22 @@ class ObjectEstimator:
         decide, for a replayed observation, whether it falls in an outage), as after the
         last observation."""
         gait = (self._gait_prior.copy(), self._gait_learnt, self._gait_v, self._gait_t)
-        seen = (self.last_laser_ns, self.last_full_fix_ns, self.last_full_fix_laser)
+        seen = (
+            self.last_laser_ns,
+            self.last_full_fix_ns,
+            self.last_full_fix_laser,
+            self.head_at_laser_m,
+        )
         return self.filter.snapshot(), (*gait, self._gait_dt), seen
 
     def _restore(self, snap: tuple) -> None:
         filt, (prior, learnt, v, t, dt), seen = snap
-        self.last_laser_ns, self.last_full_fix_ns, self.last_full_fix_laser = seen
+        (
+            self.last_laser_ns,
+            self.last_full_fix_ns,
+            self.last_full_fix_laser,
+            self.head_at_laser_m,
+        ) = seen
         self.filter.restore(filt)
         self._gait_prior[:] = prior
         self._gait_learnt, self._gait_v, self._gait_t, self._gait_dt = learnt, v, t, dt
@@ -323,6 +336,7 @@ class ObjectEstimator:
                 return []
             f.init_fixture(obs.t_ns, *fix)
             self.last_laser_ns = obs.t_ns
+            self.head_at_laser_m = tuple(f.fixture.p.tolist())
             return [self._head_estimate(obs.t_ns)] if publish else []
         f.predict(obs.t_ns)
         if rigid:
@@ -354,6 +368,7 @@ class ObjectEstimator:
             self.stats.laser_pts_rejected += (len(idx) - n_accepted) * count
         if n_accepted:
             self.last_laser_ns = obs.t_ns
+            self.head_at_laser_m = tuple(f.fixture.p.tolist())
             f.end_outage()
         if publish and obs.t_ns > self.last_head_ns and f.fixture is not None:
             return [self._head_estimate(obs.t_ns)]
@@ -593,6 +608,26 @@ class ObjectEstimator:
             self.config.head_name, t_ns, body.R, body.p, body.v, body.w, cov, fresh=True
         )
 
+    def _zone_var(self, name: str, p: np.ndarray, source: Source) -> tuple[float, float]:
+        """What the surveyed zones may add to a pose of `name` at `p` (`fusion.distortion`).
+
+        The transmitter took in the bend where the head was at the laser's last fix:
+        where it is now with the laser in sight, where the laser left it in an outage.
+        The head itself only out of the laser's sight, by how far the bend changed since.
+        """
+        zones = self.config.distortion_zones
+        f = self.filter
+        assert f.fixture is not None
+        fix_m = self.head_at_laser_m
+        if source == "laser" or fix_m is None:
+            if name == self.config.head_name:
+                return 0.0, 0.0
+            return component_bias_var(zones, p, f.fixture.p)
+        if name != self.config.head_name:
+            return component_bias_var(zones, p, np.array(fix_m))
+        tx_m = f.tx.p if f.tx is not None else f.fixture.p
+        return head_bias_var(zones, p, np.array(fix_m), math.dist(p.tolist(), tx_m.tolist()))
+
     def _estimate(
         self,
         name: str,
@@ -611,8 +646,8 @@ class ObjectEstimator:
             if drift is not None:
                 cov = cov + drift
         zones = self.config.distortion_zones
-        if zones and name != self.config.head_name and self.filter.fixture is not None:
-            pos_var, rot_var = component_bias_var(zones, p, self.filter.fixture.p)
+        if zones and self.filter.fixture is not None:
+            pos_var, rot_var = self._zone_var(name, p, source)
             if pos_var or rot_var:
                 cov = cov + np.diag([rot_var, rot_var, rot_var, pos_var, pos_var, pos_var])
         pos_var, rot_var = self._limit_var[name]  # `AccuracyLimit.admits`, squared once

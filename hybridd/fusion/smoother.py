@@ -48,7 +48,9 @@ poses carry no velocity covariance). Where only one pass has a pose (the
 first and last instants), that pose is kept as it is. A surveyed
 distortion zone's bias (`fusion.distortion`) is the same bias on both
 passes, not two independent errors: the passes run without the zones and
-each smoothed component pose gets the zone's share once, after the fusion.
+each smoothed component pose gets the zone's share once, after the fusion,
+reckoned at the head's smoothed place (the head, which either pass bridges
+from its own side's fix, gets none).
 
 Pure and deterministic, like the estimator.
 """
