@@ -133,3 +133,14 @@ def test_bad_scenario_arguments_are_refused():
         Scenario(receivers=31)
     with pytest.raises(ValueError, match="unknown scenario"):
         Scenario("nope")  # type: ignore[arg-type]
+
+
+def test_the_walking_speed_is_the_pelvis_speed_over_the_floor():
+    sc = Scenario("default", seconds=120.0, seed=3)
+    t = np.arange(1.0, 119.0, 0.5)
+    dt = 0.01
+    xy = sc.body(np.concatenate([t, t + dt]))["pelvis"][:, :2, 3]
+    moved = np.linalg.norm(xy[len(t) :] - xy[: len(t)], axis=1) / dt
+    speed = sc.walking_speed_m_s(t + dt / 2)
+    assert speed.max() > 1.0 and speed.min() < 0.05  # walks and stops
+    np.testing.assert_allclose(moved, speed, atol=0.02)

@@ -357,6 +357,12 @@ class Scenario:
         x[d], y[d], h[d] = cx - L - r * np.sin(th), cy + r * np.cos(th), np.pi + th
         return np.stack([x, y], axis=1), h
 
+    def walking_speed_m_s(self, t_s: np.ndarray) -> np.ndarray:
+        """The worker's walking speed at times `t_s` (N,): the gait's rate follows it (a
+        step every `STEP_LENGTH_M`)."""
+        t = np.atleast_1d(np.asarray(t_s, float)) + self.lead_s
+        return self._interp(self._speed, t)
+
     def body(self, t_s: np.ndarray) -> dict[str, np.ndarray]:
         """World poses (N, 4, 4) of every body part at times `t_s` (N,)."""
         t = np.atleast_1d(np.asarray(t_s, float))
