@@ -203,3 +203,30 @@ def test_the_live_collector_agrees_with_the_whole_search_on_odd_streams(
         seen.append(len(live))
     # never fewer at a later look; every still span long enough is a station
     assert seen == sorted(seen) and seen[-1] == stations, seen
+
+
+def test_the_live_collector_solves_again_only_when_its_stations_changed(calibration_run):
+    from hybridd.calibration.live import StationCollector
+
+    class Counting(StationCollector):
+        solves = 0
+
+        def solve(self, windows):
+            type(self).solves += 1
+            return super().solve(windows)
+
+    sc, streams = calibration_run
+    collector = Counting(FixtureGeometry(sc.fixture_pts_m, (1, 2, 3)))
+    looks = np.arange(T0_NS + 2_000_000_000, streams[0][-1] + 1_000_000_000, 1_000_000_000)
+    changed, hints = 0, []
+    previous = None
+    for now, _, _, live in _looks(collector, streams, looks):
+        spans = _spans(live)
+        changed += len(live) >= 3 and spans != previous
+        previous = spans
+        p = collector.progress(live, int(now))
+        hints.append((p.stations, p.hint, p.result is None))
+    assert 0 < Counting.solves == changed < len(looks)  # moving between stations: no solve
+    # and what it says is what a fresh solve says
+    fresh = StationCollector(collector.fixture).progress(live, int(now))
+    assert hints[-1] == (fresh.stations, fresh.hint, fresh.result is None)

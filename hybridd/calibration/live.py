@@ -57,6 +57,9 @@ class StationCollector:
     T_transmitter_refrx: list[np.ndarray] = field(default_factory=list)
     # stations followed by another: final (`stations`); looked for again only after them
     _settled: list[StillWindow] = field(default_factory=list)
+    # the last solve, by the spans of the stations it had: while the fixture moves between
+    # stations nothing changes, and a solve costs some 50 ms of the event loop
+    _solved: tuple[tuple[tuple[int, int], ...], HandEyeResult | CalibrationError] | None = None
 
     def add_laser(self, t_ns: int, pts_by_id: dict[int, tuple[float, float, float]]) -> bool:
         """One laser cycle's valid PTs (beacon frame, m); True if it gave a fixture pose."""
@@ -132,12 +135,17 @@ class StationCollector:
         if len(windows) < 3:
             p.hint = "set the fixture down and hold it still; then the next station"
             return p
-        try:
-            p.result = self.solve(windows)
-        except CalibrationError as exc:
-            p.hint = str(exc)
+        spans = tuple((w.start_ns, w.end_ns) for w in windows)
+        if self._solved is None or self._solved[0] != spans:
+            try:
+                self._solved = (spans, self.solve(windows))
+            except CalibrationError as exc:
+                self._solved = (spans, exc)
+        r = self._solved[1]
+        if isinstance(r, CalibrationError):
+            p.hint = str(r)
             return p
-        r = p.result
+        p.result = r
         good = r.sigma_rot_deg <= self.target_rot_deg and r.sigma_trans_mm <= self.target_trans_mm
         p.done = good and len(windows) >= self.min_stations
         if not p.done:
