@@ -70,6 +70,7 @@ def test_the_daemon_tracks_every_worker_of_a_crew(tmp_path):
     # each worker's own occlusions (the header's), and 0.5 s after each: the reacquisition
     hidden = {w["name"]: occluded_spans_s(w) for w in header["workers"]}
     by_key: dict[tuple[str, str], list[float]] = {}
+    metal_flags: list[bool] = []  # worker1's hands over the limit in the press's zone
     for d in map(json.loads, errors.read_text().splitlines()):
         key = (d["object"], d["component"])
         t_s = (d["t_ns"] - header["t0_ns"]) / 1e9
@@ -77,7 +78,13 @@ def test_the_daemon_tracks_every_worker_of_a_crew(tmp_path):
         in_sight = not occluded(t_s, hidden[d["object"]])
         if d["group"] == "laser" and settled and in_sight:
             by_key.setdefault(key, []).append(d["pos_err_mm"])
+            in_zone = key[0] == "worker1" and key[1] != "head" and 14.0 < t_s < 16.0
+            if in_zone and d["pos_err_mm"] > 10.0:
+                metal_flags.append(d["accuracy_ok"])
     assert set(by_key) == want
+    # the configuration marks the press's distortion zone: there the hands' flags are down
+    # whenever they are over their 10 mm limit (unmarked, their covariance said 7 mm)
+    assert len(metal_flags) > 20 and np.mean(metal_flags) < 0.1, metal_flags
     for (obj, comp), err in sorted(by_key.items()):
         rms = float(np.sqrt(np.mean(np.square(err))))
         # worker3 hides for 10 s from 10.4 s: after the daemon's start (4-6 s on a slow
