@@ -76,7 +76,6 @@ def test_poses_are_unchanged_and_far_from_the_zone_so_are_their_covariances(meta
 
 def test_in_the_zone_the_hands_flag_says_their_error(metal_crossing):
     scenario, header, runs = metal_crossing
-    site = scenario.site
     for comp, rx in (("left_hand", "rx2"), ("right_hand", "rx3")):
         flagged_share = {}
         for name in ("surveyed", "unsurveyed"):
@@ -85,8 +84,7 @@ def test_in_the_zone_the_hands_flag_says_their_error(metal_crossing):
             t_s = scenario_s(np.array([p.t_ns for p in ps]), header)
             true_p = scenario.body(t_s)[rx][:, :3, 3]
             err_m = np.linalg.norm(np.array([p.p_world_m for p in ps]) - true_p, axis=1)
-            d2 = np.sum((true_p - site.metal_zone_m) ** 2, axis=1)
-            inside = np.exp(-0.5 * d2 / site.metal_zone_sigma_m**2) > 0.3
+            inside = scenario.metal_weight(true_p) > 0.3
             beyond = inside & (err_m > 0.010)  # over the default 10 mm limit
             assert beyond.sum() > 50, (comp, name, beyond.sum())  # the bend is there
             ok = np.array([p.accuracy_ok for p in ps])

@@ -531,6 +531,12 @@ class Scenario:
         bound = np.linalg.norm(np.abs(amp).sum(axis=0))  # |out| <= 1 everywhere
         return out / (bound + 1e-12)
 
+    def metal_weight(self, p_world_m: np.ndarray) -> np.ndarray:
+        """The metal zone's share of its peak bend at world positions (N, 3): 1 at its
+        centre, a Gaussian of the distance."""
+        d2 = np.sum((np.asarray(p_world_m) - self.site.metal_zone_m) ** 2, axis=1)
+        return np.exp(-0.5 * d2 / self.site.metal_zone_sigma_m**2)
+
     def magnetic_errors(
         self, T_tx_rx: np.ndarray, T_world_rx: np.ndarray
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -544,8 +550,7 @@ class Scenario:
         d_p = mag.field_pos_m * self._field(0, p_tx)
         d_r = mag.field_rot_rad * self._field(1, p_tx)
         p_world = T_world_rx[:, :3, 3]
-        d2 = np.sum((p_world - self.site.metal_zone_m) ** 2, axis=1)
-        w = np.exp(-0.5 * d2 / self.site.metal_zone_sigma_m**2)[:, None]
+        w = self.metal_weight(p_world)[:, None]
         d_p = d_p + w * mag.metal_pos_m * _unit(self._field(2, p_world) + [0.3, 0.2, 0.1])
         d_r = d_r + w * mag.metal_rot_rad * _unit(self._field(3, p_world) + [0.1, 0.3, 0.2])
         return d_p, d_r, sig_p, sig_r

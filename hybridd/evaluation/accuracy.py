@@ -76,7 +76,7 @@ class SeedRun:
     partial_pts: np.ndarray
     partial_sway_deg: np.ndarray
     # per component, at each of the main mode's poses: the emulated metal zone's weight
-    # where the component truly is (1 at the zone's centre, `Scenario.magnetic_errors`)
+    # where the component truly is (`Scenario.metal_weight`)
     metal_weight: dict[str, np.ndarray]
 
 
@@ -156,12 +156,10 @@ def run_seed(
         key: (be.pos_mm, be.rot_deg)
         for key, be in baseline_errors(fixes, scenario, stamps, variants).items()
     }
-    site = scenario.site
-    metal_weight = {}
-    for a, n in config.components.items():
-        p_world = scenario.body(runs[modes[0]].series[n].t_s)[f"rx{a}"][:, :3, 3]
-        d2 = np.sum((p_world - site.metal_zone_m) ** 2, axis=1)
-        metal_weight[n] = np.exp(-0.5 * d2 / site.metal_zone_sigma_m**2)
+    metal_weight = {
+        n: scenario.metal_weight(scenario.body(runs[modes[0]].series[n].t_s)[f"rx{a}"][:, :3, 3])
+        for a, n in config.components.items()
+    }
     t_partial = head.t_s[head.phase == "partial"]
     partial_pts = np.sum(scenario.pt_status(t_partial) == "V", axis=1)
     partial_sway = np.degrees(transmitter_sway_rad(scenario, t_partial))
