@@ -50,13 +50,12 @@ class DistortionZone:
 
 
 def component_bias_var(
-    zones: Sequence[DistortionZone], p_component_m: np.ndarray, p_head_m: np.ndarray
+    zones: Sequence[DistortionZone], pc: Sequence[float], ph: Sequence[float]
 ) -> tuple[float, float]:
     """(position m^2, rotation rad^2) per axis that the zones may add to a component at
-    `p_component_m` (world) of an object whose head (its reference receiver) is at
-    `p_head_m`: its own reading's bias, and the transmitter's, taken in at the head.
-    (0, 0) far from every zone."""
-    pc, ph = p_component_m.tolist(), p_head_m.tolist()  # floats: a pose's budget is µs
+    `pc` (world, m) of an object whose head (its reference receiver) is at `ph`: its own
+    reading's bias, and the transmitter's, taken in at the head. (0, 0) far from every
+    zone. Lists of floats are the fast argument (a pose's budget is microseconds)."""
     own_p = own_r = head_p = head_r = 0.0
     for z in zones:
         w, wh = z.weight(pc), z.weight(ph)
@@ -74,13 +73,12 @@ def component_bias_var(
 
 
 def head_bias_var(
-    zones: Sequence[DistortionZone], p_head_m: np.ndarray, p_fix_m: np.ndarray, lever_m: float
+    zones: Sequence[DistortionZone], ph: Sequence[float], pf: Sequence[float], lever_m: float
 ) -> tuple[float, float]:
     """(position m^2, rotation rad^2) per axis the zones may add to a head bridged by the
-    reference receiver at `p_head_m`, whose transmitter took in the bend at `p_fix_m` (the
+    reference receiver at `ph` (world, m), whose transmitter took in the bend at `pf` (the
     laser's last fix): the bend's change since, turned about the transmitter `lever_m`
     away. Nothing for a worker bending where they stand."""
-    ph, pf = p_head_m.tolist(), p_fix_m.tolist()
     d_p = d_r = 0.0
     for z in zones:
         dw = z.weight(ph) - z.weight(pf)
@@ -89,3 +87,9 @@ def head_bias_var(
     if not (d_p or d_r):
         return 0.0, 0.0
     return (d_p**2 + (d_r * lever_m) ** 2) / 3.0, d_r**2 / 3.0
+
+
+def bias_cov(pos_var: float, rot_var: float) -> np.ndarray:
+    """The per-axis variances as a 6x6 covariance in the published layout (rotation, then
+    position: `observations.COV_LAYOUT`), to add to a pose's."""
+    return np.diag([rot_var, rot_var, rot_var, pos_var, pos_var, pos_var])

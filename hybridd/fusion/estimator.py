@@ -30,7 +30,12 @@ import numpy as np
 
 from hybridd.fusion import kernels
 from hybridd.fusion.component_filter import ComponentFilter
-from hybridd.fusion.distortion import DistortionZone, component_bias_var, head_bias_var
+from hybridd.fusion.distortion import (
+    DistortionZone,
+    bias_cov,
+    component_bias_var,
+    head_bias_var,
+)
 from hybridd.fusion.noise import MagneticNoiseModel
 from hybridd.fusion.object_filter import FIX, ObjectFilter, ProcessNoise
 from hybridd.fusion.observations import (
@@ -619,14 +624,15 @@ class ObjectEstimator:
         f = self.filter
         assert f.fixture is not None
         fix_m = self.head_at_laser_m
+        at = p.tolist()
         if source == "laser" or fix_m is None:
             if name == self.config.head_name:
                 return 0.0, 0.0
-            return component_bias_var(zones, p, f.fixture.p)
+            return component_bias_var(zones, at, f.fixture.p.tolist())
         if name != self.config.head_name:
-            return component_bias_var(zones, p, np.array(fix_m))
-        tx_m = f.tx.p if f.tx is not None else f.fixture.p
-        return head_bias_var(zones, p, np.array(fix_m), math.dist(p.tolist(), tx_m.tolist()))
+            return component_bias_var(zones, at, fix_m)
+        tx_m = (f.tx.p if f.tx is not None else f.fixture.p).tolist()
+        return head_bias_var(zones, at, fix_m, math.dist(at, tx_m))
 
     def _estimate(
         self,
@@ -645,11 +651,10 @@ class ObjectEstimator:
             drift = self.filter.drift_cov(p)
             if drift is not None:
                 cov = cov + drift
-        zones = self.config.distortion_zones
-        if zones and self.filter.fixture is not None:
-            pos_var, rot_var = self._zone_var(name, p, source)
-            if pos_var or rot_var:
-                cov = cov + np.diag([rot_var, rot_var, rot_var, pos_var, pos_var, pos_var])
+        if self.config.distortion_zones and self.filter.fixture is not None:
+            bias_p, bias_r = self._zone_var(name, p, source)
+            if bias_p or bias_r:
+                cov = cov + bias_cov(bias_p, bias_r)
         pos_var, rot_var = self._limit_var[name]  # `AccuracyLimit.admits`, squared once
         d = cov.diagonal().tolist()
         ok = d[3] + d[4] + d[5] <= pos_var and d[0] + d[1] + d[2] <= rot_var

@@ -65,7 +65,7 @@ from operator import attrgetter
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from hybridd.fusion.distortion import component_bias_var
+from hybridd.fusion.distortion import bias_cov, component_bias_var
 from hybridd.fusion.estimator import AccuracyLimit, EstimatorConfig, ObjectEstimator
 from hybridd.fusion.observations import SOURCE_RANK, LaserObservation, Observation, PoseEstimate
 from hybridd.fusion.tracker import LaserSpec, ObjectSpec, Tracker
@@ -368,10 +368,13 @@ def with_zones(poses: Sequence[PoseEstimate], config: EstimatorConfig) -> list[P
         k = int(np.searchsorted(head_t, p.t_ns))
         if k == len(heads) or (k > 0 and p.t_ns - head_t[k - 1] < head_t[k] - p.t_ns):
             k -= 1
-        pos_var, rot_var = component_bias_var(
-            config.distortion_zones, p.p_world_m, heads[k].p_world_m
+        bias_p, bias_r = component_bias_var(
+            config.distortion_zones, p.p_world_m.tolist(), heads[k].p_world_m.tolist()
         )
-        cov = p.cov + np.diag([rot_var, rot_var, rot_var, pos_var, pos_var, pos_var])
+        if not (bias_p or bias_r):
+            out.append(p)
+            continue
+        cov = p.cov + bias_cov(bias_p, bias_r)
         ok = config.limits.get(p.component, default).admits(cov)
         out.append(replace(p, cov=cov, accuracy_ok=ok))
     return out
