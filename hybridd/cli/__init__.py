@@ -31,6 +31,7 @@ from hybridd.cli import (
     replay,
     run,
     simulate,
+    survey,
 )
 
 COMMANDS = (
@@ -44,6 +45,7 @@ COMMANDS = (
     demo,
     calibrate,
     calibrate_beacons,
+    survey,
     calibrate_camera,
     reconstruct,
     replay,

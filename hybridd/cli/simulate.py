@@ -97,7 +97,7 @@ def probability(text: str) -> float:
 def add_scenario_arguments(
     p: argparse.ArgumentParser, seconds_help: str = "scenario length (default 120)"
 ) -> None:
-    p.add_argument("--scenario", choices=["default", "calibration"], default="default")
+    p.add_argument("--scenario", choices=["default", "calibration", "survey"], default="default")
     p.add_argument("--seconds", type=seconds, default=120.0, help=seconds_help)
     p.add_argument("--seed", type=int, default=1)
     p.add_argument(

@@ -10,7 +10,11 @@ transmitter drifts by up to 15 mm and 3 degrees; short partial occlusions
 (one or two PTs) happen while walking.
 
 The `calibration` scenario sets the fixture down at stations near a
-transmitter on a stand, as the seed paper's precalibration does.
+transmitter on a stand, as the seed paper's precalibration does. The
+`survey` scenario maps the field's bend near the emulated press: the
+transmitter stands still on a stand at each of `SURVEY_STANDS_M` in turn
+(carried from one to the next), while the fixture is carried around it with
+the laser in sight (`hybridd survey` fits distortion zones to it).
 
 Everything is a pure function of (scenario name, seed, duration, receivers)
 and of time in seconds since the scenario's start, evaluated on numpy arrays
@@ -28,7 +32,7 @@ from scipy.spatial.transform import Rotation, Slerp
 
 from hybridd.geometry import T_from_rotvec
 
-ScenarioName = Literal["default", "calibration"]
+ScenarioName = Literal["default", "calibration", "survey"]
 
 GRID_S = 0.001  # resolution of the tabulated speed / bend / drift profiles
 WALK_SPEED_M_S = 1.2
@@ -41,6 +45,12 @@ DECEL_S = 0.8
 BEND_RAMP_S = 0.6
 
 COMPONENT_NAMES = {1: "refrx", 2: "left_hand", 3: "right_hand"}
+
+# the survey's transmitter stands (world xy, m), beside the press's zone along the lower
+# straight, at the height the transmitter is worn; moved from one to the next in this time
+SURVEY_STANDS_M = ((41.8, -7.7), (43.2, -7.6), (44.6, -7.7), (46.0, -7.6))
+SURVEY_STAND_Z_M = 1.0
+SURVEY_MOVE_S = 4.0
 
 
 def component_name(address: int) -> str:
@@ -192,8 +202,12 @@ class Scenario:
             self._build_walk(rng)
         elif name == "calibration":
             self._build_calibration(rng)
+        elif name == "survey":
+            self._build_survey(rng)
         else:
-            raise ValueError(f"unknown scenario {name!r}; choose 'default' or 'calibration'")
+            raise ValueError(
+                f"unknown scenario {name!r}; choose 'default', 'calibration' or 'survey'"
+            )
 
     # ------------------------------------------------------------ timeline
 
@@ -257,6 +271,7 @@ class Scenario:
         self._s = np.concatenate([[0.0], np.cumsum(0.5 * (speed[1:] + speed[:-1]) * GRID_S)])
         self._period_s = CYCLE_S
         self._stations = None
+        self._survey = None
 
     def _draw_partials(
         self, rng: np.random.Generator, stops: list[tuple[float, float]]
@@ -291,6 +306,7 @@ class Scenario:
             t0 = 1.0 + i * (hold_s + move_s)
             times.append((t0, t0 + hold_s))
         self._stations = (Rotation.concatenate(rots), np.array(pos), tuple(times))
+        self._survey = None
         self.outages = ()
         self.partials = ()
         self.stops = ()
@@ -298,6 +314,76 @@ class Scenario:
         self._bend = np.zeros_like(self._grid_t)
         self._drift = np.zeros((len(self._grid_t), 6))
         self._s = np.zeros_like(self._grid_t)
+
+    def _build_survey(self, rng: np.random.Generator) -> None:
+        """Stands: the transmitter still for an equal share of the session at each, carried
+        to the next in `SURVEY_MOVE_S`; the fixture's tour around it, seeded phases."""
+        self._stations = None
+        self._survey = rng.uniform(0.0, 2 * np.pi, size=6)
+        self.outages = ()
+        self.partials = ()
+        self.stops = ()
+        self._speed = np.zeros_like(self._grid_t)
+        self._bend = np.zeros_like(self._grid_t)
+        self._drift = np.zeros((len(self._grid_t), 6))
+        self._s = np.zeros_like(self._grid_t)
+
+    @property
+    def stand_windows_s(self) -> tuple[tuple[float, float], ...]:
+        """Survey scenario: the (start, end) of each stand's still span."""
+        if self._survey is None:
+            return ()
+        share = self.seconds / len(SURVEY_STANDS_M)
+        return tuple(
+            (k * share, (k + 1) * share - (SURVEY_MOVE_S if k < len(SURVEY_STANDS_M) - 1 else 0))
+            for k in range(len(SURVEY_STANDS_M))
+        )
+
+    def _stand_xy(self, t: np.ndarray) -> np.ndarray:
+        """The survey's stand (world xy) at times t: still, then carried to the next."""
+        stands = np.array(SURVEY_STANDS_M)
+        share = self.seconds / len(stands)
+        k = np.clip((t // share).astype(int), 0, len(stands) - 1)
+        nxt = np.minimum(k + 1, len(stands) - 1)
+        frac = _smoothstep((t - (k + 1) * share + SURVEY_MOVE_S) / SURVEY_MOVE_S)
+        return stands[k] + frac[:, None] * (stands[nxt] - stands[k])
+
+    def _survey_body(self, t: np.ndarray) -> dict[str, np.ndarray]:
+        ph = self._survey
+        site = self.site
+        stand = self._stand_xy(t)
+        R_tx = Rotation.from_rotvec(np.tile([0.0, 0.0, np.radians(200.0)], (len(t), 1)))
+        T_world_tx = _T(R_tx, np.column_stack([stand, np.full(len(t), SURVEY_STAND_Z_M)]))
+        # around the stand at 0.25-0.69 m, up and down, turning: every direction and range
+        # the transmitter is worn at, through the press's zone at the stands near it
+        theta = 2 * np.pi * 0.06 * t + 0.6 * np.sin(2 * np.pi * 0.013 * t + ph[0])
+        radius = 0.47 + 0.22 * np.sin(2 * np.pi * 0.071 * t + ph[1])
+        z = SURVEY_STAND_Z_M + 0.05 + 0.3 * np.sin(2 * np.pi * 0.093 * t + ph[2])
+        p_fix = np.column_stack(
+            [stand[:, 0] + radius * np.cos(theta), stand[:, 1] + radius * np.sin(theta), z]
+        )
+        R_fix = Rotation.from_euler(
+            "zyx",
+            np.column_stack(
+                [
+                    theta + np.pi + 0.5 * np.sin(2 * np.pi * 0.05 * t + ph[3]),
+                    0.25 * np.sin(2 * np.pi * 0.08 * t + ph[4]),
+                    0.2 * np.sin(2 * np.pi * 0.11 * t + ph[5]),
+                ]
+            ),
+        )
+        T_world_fixture = _T(R_fix, p_fix)
+        parts = {
+            "fixture": T_world_fixture,
+            "transmitter": T_world_tx,
+            "rx1": T_world_fixture @ site.X_fixture_refrx,
+        }
+        for a in self.addresses:
+            if a > 1:
+                parts[f"rx{a}"] = T_world_tx @ T_from_rotvec(
+                    [0.3, 0.1 * a, 0.0], [0.0, 0.0, 0.1 * a]
+                )
+        return parts
 
     @property
     def station_windows_s(self) -> tuple[tuple[float, float], ...]:
@@ -368,6 +454,8 @@ class Scenario:
         t = np.atleast_1d(np.asarray(t_s, float))
         if self._stations is not None:
             return self._calibration_body(t)
+        if self._survey is not None:
+            return self._survey_body(t)
         if self.lead_s:
             t = t + self.lead_s
         site = self.site
@@ -443,8 +531,8 @@ class Scenario:
 
     def heading_rad(self, t_s: np.ndarray) -> np.ndarray:
         """The worker's walking direction at times `t_s` (N,), rad about world z."""
-        if self._stations is not None:
-            raise ValueError("the calibration scenario has no walk, so no heading")
+        if self._stations is not None or self._survey is not None:
+            raise ValueError(f"the {self.name} scenario has no walk, so no heading")
         t = np.atleast_1d(np.asarray(t_s, float)) + self.lead_s
         return self._path(self._arc_length(t))[1]
 
