@@ -280,6 +280,11 @@ class FittedZone:
     nearest_m: float  # from the centre to the nearest surveyed reading
     readings_inside: int  # readings within one sigma of the centre
 
+    def weight(self, pos_m: np.ndarray) -> np.ndarray:
+        """The zone's share of its peak at world positions (n, 3)."""
+        d2 = np.sum((np.asarray(pos_m) - self.centre_m) ** 2, axis=1)
+        return np.exp(-0.5 * d2 / self.sigma_m**2)
+
     def table(self) -> dict[str, object]:
         """The zone's `[[estimator.distortion_zone]]` keys."""
         return {
@@ -433,7 +438,8 @@ def survey(
         a_r = math.sqrt(max(float(np.mean(e_r[near] - E_r[near])), 0.01))
         trial = np.concatenate([sol.x, [*centre, math.log(1.0), a_p, a_r]])
         tried = refit(trial, stands, var_p, var_r)
-        why = _why_not(_zones(tried[0].x, tried[0], pos_m)[-1], min_peak_mm, min_peak_deg)
+        *others, new = _zones(tried[0].x, tried[0], pos_m)
+        why = _why_not(new, others, min_peak_mm, min_peak_deg)
         if why:
             rejected.append(why)
             break
@@ -453,8 +459,11 @@ def survey(
     )
 
 
-def _why_not(z: FittedZone, min_peak_mm: float, min_peak_deg: float) -> str | None:
-    """Why a zone tried is not kept, or None to keep it."""
+def _why_not(
+    z: FittedZone, others: list[FittedZone], min_peak_mm: float, min_peak_deg: float
+) -> str | None:
+    """Why a zone tried is not kept, or None to keep it. One inside another's sigma is the
+    other's shape (a Gaussian is a model; a real bend is not quite one), not a zone."""
     where = (
         f"a zone at {[round(c, 2) for c in z.centre_m]} m ({z.pos_mm:.1f} mm, {z.rot_deg:.2f} deg)"
     )
@@ -462,6 +471,10 @@ def _why_not(z: FittedZone, min_peak_mm: float, min_peak_deg: float) -> str | No
         return f"{where}: below {min_peak_mm:g} mm and {min_peak_deg:g} deg"
     if z.nearest_m > z.sigma_m:
         return f"{where}: its centre {z.nearest_m:.2f} m from the surveyed ground, beyond its sigma"
+    for k, o in enumerate(others, 1):
+        d = math.dist(z.centre_m, o.centre_m)
+        if d < o.sigma_m:
+            return f"{where}: {d:.2f} m from zone {k}'s centre, inside its sigma"
     if z.pos_sd_mm > z.pos_mm / 2 and z.rot_sd_deg > z.rot_deg / 2:
         return f"{where}: its peak not determined (+- {z.pos_sd_mm:.1f} mm, {z.rot_sd_deg:.2f} deg)"
     return None

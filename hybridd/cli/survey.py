@@ -164,6 +164,18 @@ def _report(fit: SurveyFit, readings: SurveyReadings) -> None:
         out = f", {s.outliers} left out" if s.outliers else ""
         print(f"  stand {k}: at {p} m, {s.seconds:.0f} s, {len(s.idx)} readings{out}; "
               f"error {rms_mm:.1f} mm / {rms_deg:.2f} deg RMS")  # fmt: skip
+        for j, z in enumerate(fit.zones, 1):
+            w = z.weight(readings.T_world_refrx[s.idx, :3, 3])
+            low, high = float(w.min()), float(w.max())
+            if high < 0.05:
+                continue
+            note = ""
+            if low > 0.3 * high:  # a bend common to the tour moves the stand instead
+                note = (f": the bend never falls below {100 * low / high:.0f} % of its "
+                        "largest here, and a bend common to the whole tour looks like the "
+                        "stand standing elsewhere, so the peak may come out low; carry the "
+                        "fixture further from the bend around this stand")  # fmt: skip
+            print(f"    zone {j}'s weight over its tour {low:.2f}-{high:.2f}{note}")
     for k, z in enumerate(fit.zones, 1):
         c = ", ".join(
             f"{v:.2f} +- {sd:.2f}" for v, sd in zip(z.centre_m, z.centre_sd_m, strict=True)
