@@ -28,10 +28,9 @@ from hybridd.config.load import parse_config
 from hybridd.config.toml_out import dumps
 from hybridd.drivers import make_driver
 from hybridd.emulator.scenario import SURVEY_STANDS_M, Scenario
-from hybridd.evaluation.replay import emulated_session, estimator_config_for_truth, specs_for_truth
+from hybridd.evaluation.replay import emulated_session, estimator_config_for_truth, observations
 from hybridd.evaluation.truth import scenario_for, scenario_s
 from hybridd.fusion.noise import MagneticNoiseModel
-from hybridd.fusion.tracker import Tracker
 from hybridd.geometry import mean_pose
 from hybridd.geometry.se3 import T_from_rotvec, T_from_Rp
 from hybridd.recording.capture import CaptureWriter
@@ -153,23 +152,10 @@ def _records(session):
                 yield n, rec
 
 
-class _Log:
-    def __init__(self, name, config):
-        self.name, self.config, self.observations = name, config, []
-
-    def observe(self, obs):
-        self.observations.append(obs)
-        return []
-
-
 @pytest.fixture(scope="module")
 def readings(session):
     cfg = estimator_config_for_truth(session.header)
-    lasers, obj = specs_for_truth(session.header, cfg)
-    tracker = Tracker(lasers, [obj], _Log)
-    for port, rec in _records(session):
-        tracker.on_record(port, rec)
-    return readings_in_sight(tracker.estimators[obj.name].observations, cfg)
+    return readings_in_sight(observations(session, cfg), cfg)
 
 
 def test_the_survey_scenario_stands_the_transmitter_still_by_the_press():

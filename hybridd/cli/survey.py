@@ -40,9 +40,7 @@ from hybridd.calibration.survey import (
     survey,
 )
 from hybridd.config.toml_out import dumps
-from hybridd.fusion.estimator import EstimatorConfig
-from hybridd.fusion.observations import Observation, PoseEstimate
-from hybridd.fusion.tracker import Tracker
+from hybridd.fusion.tracker import ObservationRecorder, Tracker
 from hybridd.recording.capture import (
     CaptureConfigError,
     CaptureError,
@@ -76,18 +74,6 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 def _refuse(message: str) -> int:
     print(f"{PROG}: {message}", file=sys.stderr)
     return 2
-
-
-class _Log:
-    """An estimator's stand-in: keeps the object's observations, gives no pose."""
-
-    def __init__(self, name: str, config: EstimatorConfig) -> None:
-        self.name, self.config = name, config
-        self.observations: list[Observation] = []
-
-    def observe(self, obs: Observation) -> list[PoseEstimate]:
-        self.observations.append(obs)
-        return []
 
 
 def run(args: argparse.Namespace) -> int:
@@ -138,7 +124,8 @@ def _readings(path: Path, name: str | None) -> SurveyReadings:
             f"{path}: name the object carried with --object, one of {', '.join(names)}"
         )
     (obj,) = [o for o in specs.objects if o.name == name]
-    tracker = Tracker(specs.lasers, [obj], _Log)  # the live run's clock mapping and frames
+    # the live run's clock mapping and frames
+    tracker = Tracker(specs.lasers, [obj], ObservationRecorder)
     for n, ev in enumerate(events, 2):  # the header is line 1
         kind = ev["type"]
         try:
@@ -149,7 +136,7 @@ def _readings(path: Path, name: str | None) -> SurveyReadings:
         except (KeyError, TypeError, ValueError, IndexError) as exc:
             raise CaptureError(f"{path}: event {n} ({kind}): malformed, {exc!r}") from None
     log = tracker.estimators[name]
-    assert isinstance(log, _Log)
+    assert isinstance(log, ObservationRecorder)
     return readings_in_sight(log.observations, obj.estimator)
 
 

@@ -28,9 +28,15 @@ from hybridd.emulator.offline import Capture, capture
 from hybridd.emulator.shopfloor import ShopFloorOptions
 from hybridd.fusion.estimator import EstimatorConfig
 from hybridd.fusion.modes import ModeTracker
-from hybridd.fusion.observations import PoseEstimate
+from hybridd.fusion.observations import Observation, PoseEstimate
 from hybridd.fusion.smoother import SessionSmoother
-from hybridd.fusion.tracker import LaserSpec, ObjectSpec, RecordSink, Tracker
+from hybridd.fusion.tracker import (
+    LaserSpec,
+    ObjectSpec,
+    ObservationRecorder,
+    RecordSink,
+    Tracker,
+)
 from hybridd.geometry.fixture import FixtureGeometry
 from hybridd.protocols.serial_line import byte_ns
 from hybridd.records import LaserCycle, MagneticRecord
@@ -187,6 +193,16 @@ def smoothed(session: Session, config: EstimatorConfig | None = None) -> list[Po
     lasers, _ = specs_for_truth(session.header, config)
     smoother = SessionSmoother(lasers, objects_for_truth(session.header, config))
     return replay(session, smoother) + smoother.finish()
+
+
+def observations(session: Session, config: EstimatorConfig | None = None) -> list[Observation]:
+    """The session's object's observations as its estimator would get them (live order)."""
+    lasers, obj = specs_for_truth(session.header, config)
+    tracker = Tracker(lasers, [obj], ObservationRecorder)
+    replay(session, tracker)
+    recorder = tracker.estimators[obj.name]
+    assert isinstance(recorder, ObservationRecorder)
+    return recorder.observations
 
 
 def replay(

@@ -66,6 +66,19 @@ class Estimator(Protocol):
 EstimatorFactory = Callable[[str, EstimatorConfig], Estimator]
 
 
+class ObservationRecorder:
+    """An estimator's stand-in that keeps its object's observations and gives no pose: the
+    tracker's feeds still map the clocks and frames as live (`hybridd survey`)."""
+
+    def __init__(self, name: str, config: EstimatorConfig) -> None:
+        self.name, self.config = name, config
+        self.observations: list[Observation] = []
+
+    def observe(self, obs: Observation) -> list[PoseEstimate]:
+        self.observations.append(obs)
+        return []
+
+
 class RecordSink(Protocol):
     """What takes a session's records: a `Tracker`, or the offline `SessionSmoother`."""
 
