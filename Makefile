@@ -11,7 +11,7 @@ $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install -q --upgrade pip
 	$(BIN)/python -m pip install -q -e '.[test]'
-	@echo "compiling the estimator's kernels (numba, once, ~20 s)"
+	@echo "compiling the estimator's kernels (numba, once, 20-45 s)"
 	$(BIN)/python -c 'from hybridd.fusion.kernels import warm_up; warm_up()'
 	touch $(STAMP)
 

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import asyncio
 import json
+import os
 import subprocess
 import sys
 
@@ -17,11 +18,13 @@ from hybridd.protocols.lbt1 import encode_pos
 
 
 def hybridd(
-    *args: str, stdin: bytes | None = None, timeout: float = 60
+    *args: str, stdin: bytes | None = None, timeout: float = 60, env: dict | None = None
 ) -> subprocess.CompletedProcess:
     return subprocess.run(
-        [sys.executable, "-m", "hybridd", *args], input=stdin, capture_output=True, timeout=timeout
-    )
+        [sys.executable, "-m", "hybridd", *args],
+        input=stdin, capture_output=True, timeout=timeout,
+        env=None if env is None else {**os.environ, **env},
+    )  # fmt: skip
 
 
 def _group_records() -> bytes:
@@ -104,9 +107,9 @@ def test_probe_of_a_missing_port_exits_1_with_the_reason(tmp_path):
 
 
 @pytest.mark.e2e
-def test_demo_runs_the_shop_floor_and_stops_by_itself():
+def test_demo_runs_the_shop_floor_and_stops_by_itself(tmp_path):
     out = hybridd("demo", "--seconds", "3", "--plain", "--no-scouting", "--beacon-pairs", "2",
-                  timeout=60)  # fmt: skip
+                  timeout=60, env={"TMPDIR": str(tmp_path)})  # fmt: skip
     assert out.returncode == 0, out.stderr.decode()
     status = [json.loads(x) for x in out.stdout.decode().splitlines() if x.startswith("{")]
     assert status, out.stdout.decode()
@@ -118,6 +121,7 @@ def test_demo_runs_the_shop_floor_and_stops_by_itself():
     comps = last["components"]
     assert set(comps) == {"worker1/head", "worker1/left_hand", "worker1/right_hand"}
     assert all(c["published"] > 20 and c["median_err_mm"] is not None for c in comps.values())
+    assert list(tmp_path.iterdir()) == []  # its folder (configuration, ground truth) removed
 
 
 def test_simulate_refuses_too_many_receivers():
@@ -146,3 +150,18 @@ def test_the_demos_view_says_what_an_unpublished_component_waits_for():
         row = next(line for line in text.splitlines() if f"worker1/{comp}" in line)
         assert "awaiting-laser" in row, row
     assert "ports" in text and "worker1/magnetic" in text
+
+
+def test_simulate_writes_a_configuration_that_works_from_anywhere(tmp_path):
+    """`--dir` given relative: the configuration names the ports' links absolutely (the links,
+    not the ptys behind them), so `check-config` and `run` find them from any directory."""
+    out = subprocess.run(
+        [sys.executable, "-m", "hybridd", "simulate", "--seconds", "1", "--dir", "sim",
+         "--write-config", "floor.toml"],
+        capture_output=True, text=True, timeout=60, cwd=tmp_path,
+    )  # fmt: skip
+    assert out.returncode == 0, out.stderr
+    info = json.loads(out.stdout.splitlines()[0])
+    assert info["ports"]["laser"] == str(tmp_path / "sim" / "laser")
+    text = (tmp_path / "floor.toml").read_text()
+    assert f'port = "{tmp_path / "sim" / "magnetic"}"' in text

@@ -119,6 +119,9 @@ CASES = [
         "estimator.distortion_zone[0].centre_m",
         "at least 3",
     ),
+    # a protocol Zenoh has not: found here, not when the daemon opens its session (exit 1 there,
+    # which systemd's Restart=on-failure would repeat)
+    ("zenoh.listen", ["tcpp/0.0.0.0:7447"], "zenoh.listen", "no protocol 'tcpp'"),
 ]
 
 
@@ -130,6 +133,22 @@ def test_each_mistake_exits_2_naming_the_key(tmp_path, capsys, edit, value, key,
     assert rc == 2
     assert any(f"hybridd.toml: {key}" in line and words in line for line in lines), lines
     assert not any("Traceback" in line for line in lines)
+
+
+def test_a_zenoh_file_zenoh_cannot_read_is_named(tmp_path, capsys):
+    """Read by Zenoh itself, as the daemon will: bad JSON5, and a key Zenoh does not have."""
+    doc = example_doc(tmp_path)
+    doc["zenoh"]["config_file"] = "zenoh.json5"
+    for text, words in (("{ this is : not json5", "expected array"),
+                        ('{ mode: "peer", bogus: 3 }', "unknown field `bogus`")):  # fmt: skip
+        (tmp_path / "zenoh.json5").write_text(text)
+        rc, lines = check(tmp_path, doc, capsys)
+        assert rc == 2
+        (line,) = lines
+        assert "hybridd.toml: zenoh.config_file:" in line and "not a Zenoh configuration" in line
+        assert words in line and ".rs:" not in line  # one line, no Rust source location
+    (tmp_path / "zenoh.json5").write_text('{ mode: "peer" }')
+    assert check(tmp_path, doc, capsys) == (0, [])
 
 
 def test_inline_X_instead_of_a_file_and_not_both(tmp_path, capsys):

@@ -8,6 +8,8 @@ from __future__ import annotations
 
 import importlib.util
 import json
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -94,3 +96,14 @@ def test_the_avatar_draws_a_hand_over_its_limit_in_lower_case(enc):
     assert top.count("l") == 1 and "L" not in top and top.count("H") == 1
     line = next(x for x in frame.splitlines() if "left_hand:" in x)
     assert line.endswith("over its accuracy limit"), line
+
+
+def test_echo_at_says_why_when_nothing_answers():
+    """No daemon (nothing listens on the port it connects to): exit 1, with the reason."""
+    out = subprocess.run(
+        [sys.executable, "-m", "hybridd", "echo", "--at", "123", "--seconds", "0.5",
+         "--no-scouting", "--connect", "tcp/127.0.0.1:9"],
+        capture_output=True, text=True, timeout=60,
+    )  # fmt: skip
+    assert out.returncode == 1 and out.stdout == ""
+    assert "no pose_at queryable answered hybridd/**/pose_at within 0.5 s" in out.stderr

@@ -8,7 +8,9 @@ echo` in another terminal sees the poses). The live view shows, per
 component, the published pose, its source (laser, bridged, magnetic-only),
 its error against the emulator's ground truth, the predicted error, the
 outage timer and the rate; per port its state and counters. Until Ctrl-C or
-`--seconds`. `--plain` prints one JSON line per second instead. `--camera`
+`--seconds`. `--plain` prints one JSON line per second instead (as it does
+when stdout is not a terminal). The session's folder (its configuration,
+the ground truth) is removed at the end unless `--keep`. `--camera`
 mounts the emulated camera on the worker's fixture (its true mounting as the
 calibration): one more component, whose truth is the fixture's true pose
 composed with the mounting, and its `pose_at` queryable.
@@ -21,6 +23,7 @@ import asyncio
 import contextlib
 import json
 import math
+import shutil
 import signal
 import sys
 import tempfile
@@ -67,6 +70,11 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         help="Zenoh endpoint to listen on (default: Zenoh's own, found by scouting)",
     )
     p.add_argument("--no-scouting", action="store_true", help="Zenoh scouting off")
+    p.add_argument(
+        "--keep",
+        action="store_true",
+        help="keep the session's folder (configuration, ground truth) and print where",
+    )
     p.add_argument("--encoding", choices=["json", "binary"], default="json")
     p.add_argument(
         "--camera",
@@ -257,7 +265,10 @@ async def _main(args: argparse.Namespace) -> int:
         finally:
             stop.set()
             rc = await task
-    console.print(f"configuration: {config_path}\nground truth: {floor.truth_path}")
+    if args.keep:
+        console.print(f"configuration: {config_path}\nground truth: {floor.truth_path}")
+    else:  # an hour's ground truth is about 430 MB
+        shutil.rmtree(directory, ignore_errors=True)
     return rc
 
 

@@ -86,8 +86,9 @@ def line_of(key: str, payload: bytes) -> str | None:
 def ask_pose_at(session, key: str, t_ns: int, utc: bool, timeout_s: float) -> int:
     """Print the replies of a pose_at query; 0 if a pose came, 1 if not."""
     selector = f"{key}?{'utc_ns' if utc else 't_ns'}={t_ns}"
-    got = 0
+    got = replies = 0
     for reply in session.get(selector, timeout=timeout_s):
+        replies += 1
         if reply.ok is not None:
             text = line_of(str(reply.ok.key_expr), reply.ok.payload.to_bytes())
             got += text is not None
@@ -101,6 +102,9 @@ def ask_pose_at(session, key: str, t_ns: int, utc: bool, timeout_s: float) -> in
             text = json.dumps({**doc, "key": doc.get("key") or key})
         if text is not None:
             print(text, flush=True)
+    if not replies:  # nothing answered: say so, or a silent exit 1 tells nothing
+        print(f"hybridd echo: no pose_at queryable answered {key} within {timeout_s:g} s (no "
+              "daemon reached, or no [[object.camera]] configured)", file=sys.stderr)  # fmt: skip
     return 0 if got else 1
 
 

@@ -16,6 +16,7 @@ import argparse
 import asyncio
 import contextlib
 import json
+import os
 import signal
 import sys
 import tempfile
@@ -205,8 +206,11 @@ async def _main(args: argparse.Namespace) -> int:
     for sig in (signal.SIGINT, signal.SIGTERM):
         loop.add_signal_handler(sig, stop.set)
     async with ShopFloor(opts) as floor:
+        # absolute (the links themselves, not the ptys they point to): the configuration
+        # written works from any directory, as a daemon's does
+        ports = {name: os.path.abspath(path) for name, path in floor.ports.items()}
         info = {
-            "ports": floor.ports,
+            "ports": ports,
             "truth": str(floor.truth_path),
             "t0_ns": floor.t0_ns,
             "laser_baud": opts.laser_baud,
@@ -214,7 +218,7 @@ async def _main(args: argparse.Namespace) -> int:
         }
         if args.write_config:  # before the ports line: a script that read it finds the file
             doc = emulated_config(
-                floor.ports,
+                ports,
                 receivers=opts.receivers,
                 scouting=True,
                 laser_baud=opts.laser_baud,
@@ -227,7 +231,7 @@ async def _main(args: argparse.Namespace) -> int:
             args.ports_file.write_text(json.dumps(info) + "\n")
         bauds = {name: opts.laser_baud if name.startswith("laser") else opts.magnetic_baud
                  for name in floor.ports}  # fmt: skip
-        for name, path in floor.ports.items():
+        for name, path in ports.items():
             print(f"# {name}: {path} ({bauds[name]} baud)", file=sys.stderr, flush=True)
         tasks = [asyncio.create_task(floor.run_until_done()), asyncio.create_task(stop.wait())]
         if args.control == "stdin":

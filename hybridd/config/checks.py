@@ -14,10 +14,12 @@ then). `ports_must_exist` selects which.
 from __future__ import annotations
 
 import math
+import re
 from collections import Counter
 from pathlib import Path
 
 import numpy as np
+import zenoh
 
 from hybridd.config.calibration import CalibrationFileError, load_calibration
 from hybridd.config.camera import CameraFileError, load_camera_mount
@@ -25,6 +27,10 @@ from hybridd.config.model import HybriddConfig, Transform
 from hybridd.config.problems import Problem
 from hybridd.output.ros2 import name_token_problem
 from hybridd.protocols.lbt1 import budget
+
+# the link protocols of Zenoh 1.x (`PROTO/ADDRESS`); another fails only when the session opens
+ZENOH_PROTOCOLS = ("tcp", "udp", "tls", "quic", "ws", "serial", "unixsock-stream", "unixpipe",
+                   "vsock")  # fmt: skip
 
 
 def resolve(base_dir: Path, path: str) -> Path:
@@ -260,11 +266,23 @@ def _zenoh(cfg: HybriddConfig, base_dir: Path) -> list[Problem]:
     if z.mode == "client" and not z.connect and not z.scouting:
         out.append(Problem("zenoh.connect", "a client needs connect endpoints (or scouting on)"))
     for k, e in [*(("listen", e) for e in z.listen), *(("connect", e) for e in z.connect)]:
+        proto = e.split("/", 1)[0]
         if "/" not in e:
             out.append(Problem(f"zenoh.{k}", f"endpoint {e!r} is not PROTO/ADDRESS (tcp/...)"))
+        elif proto not in ZENOH_PROTOCOLS:
+            known = ", ".join(ZENOH_PROTOCOLS)
+            out.append(Problem(f"zenoh.{k}", f"endpoint {e!r}: no protocol {proto!r} ({known})"))
     paths = {"zenoh.config_file": z.config_file}
     paths |= {f"zenoh.tls.{k}": v for k, v in z.tls.model_dump().items() if isinstance(v, str)}
     for k, v in paths.items():
         if v is not None and not resolve(base_dir, v).exists():
             out.append(Problem(k, f"file {resolve(base_dir, v)} does not exist"))
+        elif v is not None and k == "zenoh.config_file":
+            try:  # Zenoh's own reading of it: the JSON5 and its keys
+                zenoh.Config.from_file(str(resolve(base_dir, v)))
+            except Exception as exc:  # zenoh.ZError, and what its parser raises
+                # one line, without the Rust source location Zenoh appends
+                why = re.sub(r"\s+at \S+\.rs:\d+\.?$", "", " ".join(str(exc).split()))
+                path = resolve(base_dir, v)
+                out.append(Problem(k, f"{path} is not a Zenoh configuration: {why}"))
     return out

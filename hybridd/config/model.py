@@ -315,7 +315,8 @@ class Service(Strict):
         le=3600,
         description="READY=1 at the latest this long after the ports were opened, with "
         "whatever streams by then (the rest named in STATUS= and the log, and retried); "
-        "keep it below the unit's TimeoutStartSec",
+        "the daemon asks systemd for this much more than the unit's TimeoutStartSec "
+        "(EXTEND_TIMEOUT_USEC)",
     )
 
 
