@@ -180,7 +180,20 @@ def test_missing_port_is_a_warning_with_allow_missing_ports(tmp_path, capsys):
     assert rc == 0
     assert len(lines) == 1 and lines[0].endswith(
         "hybridd.toml: laser[0].port: warning: port /nonexistent/ttyUSB9 does not exist yet; "
-        "waiting for it"
+        "the daemon waits for it"
+    ), lines
+
+
+def test_a_repeated_name_is_named_where_it_repeats(tmp_path, capsys):
+    doc = example_doc(tmp_path)
+    twin = json.loads(json.dumps(doc["object"][0]))
+    twin["magnetic"]["port"] = str(tmp_path / "magnetic2")
+    twin["fixture"]["pt_ids"] = [p + 100 for p in twin["fixture"]["pt_ids"]]
+    doc["object"].append(twin)
+    rc, lines = check(tmp_path, doc, capsys, "--allow-missing-ports")
+    name = doc["object"][0]["name"]
+    assert rc == 2 and any(
+        line.endswith(f"object[1].name: {name!r} is also object[0]'s name") for line in lines
     ), lines
 
 

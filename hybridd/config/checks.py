@@ -55,18 +55,27 @@ def _duplicates(values: list) -> list:
     return [v for v, n in Counter(values).items() if n > 1]
 
 
+def _duplicate_names(table: str, names: list[str]) -> list[Problem]:
+    """Each repeated name, at the key of the entry that repeats it."""
+    first: dict[str, int] = {}
+    out = []
+    for i, name in enumerate(names):
+        j = first.setdefault(name, i)
+        if j != i:
+            out.append(Problem(f"{table}[{i}].name", f"{name!r} is also {table}[{j}]'s name"))
+    return out
+
+
 def check(cfg: HybriddConfig, base_dir: Path, *, ports_must_exist: bool = True) -> list[Problem]:
     """Every cross-key and file-system problem of a configuration that parsed."""
     out: list[Problem] = []
     laser_names = [laser.name for laser in cfg.laser]
-    for name in _duplicates(laser_names):
-        out.append(Problem("laser", f"duplicate laser name {name!r}"))
+    out += _duplicate_names("laser", laser_names)
     ports: list[tuple[str, str]] = []  # (key, port)
     for i, laser in enumerate(cfg.laser):
         out += _quaternion(f"laser[{i}].T_world_beacon", laser.T_world_beacon)
         ports.append((f"laser[{i}].port", laser.port))
-    for name in _duplicates([o.name for o in cfg.object]):
-        out.append(Problem("object", f"duplicate object name {name!r}"))
+    out += _duplicate_names("object", [o.name for o in cfg.object])
     pt_owner: dict[tuple[str, int], str] = {}
     for i, obj in enumerate(cfg.object):
         key = f"object[{i}]"
@@ -101,7 +110,9 @@ def check(cfg: HybriddConfig, base_dir: Path, *, ports_must_exist: bool = True) 
                 )
             else:
                 out.append(
-                    Problem(key, f"port {port} does not exist yet; waiting for it", "warning")
+                    Problem(
+                        key, f"port {port} does not exist yet; the daemon waits for it", "warning"
+                    )
                 )
     out += _zenoh(cfg, base_dir)
     out += _ros2(cfg)
@@ -112,7 +123,10 @@ def _laser_budget(key: str, baud: int, pt_ids: list[int]) -> list[Problem]:
     """Can the controller carry every PT of the objects it serves (`lbt1.budget`)?"""
     n = len(pt_ids)
     if n > budget.MAX_GROUPS:
-        why = f"an LBT-1 sentence holds at most {budget.MAX_GROUPS}: give some objects lasers"
+        why = (
+            f"an LBT-1 sentence holds at most {budget.MAX_GROUPS}: "
+            "serve some objects from another laser (object.lasers)"
+        )
         return [Problem(key, f"{n} PTs on this controller; {why}")]
     out: list[Problem] = []
     if n > budget.ALWAYS_FITS:
