@@ -51,7 +51,7 @@ from hybridd.fusion.kernels import warm_up
 from hybridd.fusion.tracker import Tracker
 from hybridd.output.keys import Keys
 from hybridd.output.publisher import ZenohOutput
-from hybridd.output.utc import utc_offset_ns
+from hybridd.output.utc import UtcClock
 from hybridd.output.zenoh_config import zenoh_config
 from hybridd.records import LaserCycle, MagneticRecord
 
@@ -152,7 +152,7 @@ async def run(args: argparse.Namespace) -> dict[str, float]:
     assert sub.stdout.readline().strip() == "ready"
     await asyncio.sleep(1.0)  # the subscriber's declaration reaches the publishers
     publisher = PosePublisher(
-        pipeline, output, components, cfg.site.name, args.encoding, utc_offset_ns()
+        pipeline, output, components, cfg.site.name, args.encoding, UtcClock()
     )
     pub_task = asyncio.create_task(publisher.run())
 

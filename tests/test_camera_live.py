@@ -37,6 +37,7 @@ from hybridd.geometry.metrics import pose_error
 from hybridd.geometry.se3 import T_from_rotvec, se3_exp, skew
 from hybridd.output.keys import Keys
 from hybridd.output.payload import decode
+from hybridd.output.utc import UtcClock
 
 ROOT = Path(__file__).resolve().parents[1]
 RECEIVER_CALIBRATION = ROOT / "config" / "calibration" / "worker1.toml"
@@ -321,7 +322,8 @@ def service():
     for k in range(20):
         histories[("w", "head")].add(_pose(rng, t_ns=t0 + k * 10_000_000))
     keys = Keys("hybridd", "site")
-    return PoseAt(keys, cameras, histories, "json", 1_700_000_000_000_000_000), mount, histories
+    utc = UtcClock.fixed(1_700_000_000_000_000_000)
+    return PoseAt(keys, cameras, histories, "json", utc), mount, histories
 
 
 def _matcher(query_key: str):

@@ -17,6 +17,7 @@ import pytest
 from hybridd.daemon.pipeline import ComponentState, PosePipeline
 from hybridd.daemon.publisher import PosePublisher
 from hybridd.fusion.observations import PoseEstimate
+from hybridd.output.utc import UtcClock
 
 
 def _pose(t_ns: int) -> PoseEstimate:
@@ -50,7 +51,7 @@ def _setup(fail_at: int | None = None) -> tuple[PosePipeline, PosePublisher, _Ou
     pipeline = PosePipeline(_Tracker(), 100)  # type: ignore[arg-type]
     out = _Output(fail_at)
     comps = {("worker1", "head"): ComponentState()}
-    return pipeline, PosePublisher(pipeline, out, comps, "site", "json", 0), out  # type: ignore[arg-type]
+    return pipeline, PosePublisher(pipeline, out, comps, "site", "json", UtcClock.fixed(0)), out  # type: ignore[arg-type]
 
 
 def test_every_pose_goes_out_in_order_including_those_queued_before_the_task():

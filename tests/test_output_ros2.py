@@ -52,6 +52,7 @@ from hybridd.output.ros2 import (
     stamp_of,
     topic_name,
 )
+from hybridd.output.utc import UtcClock
 from hybridd.output.zenoh_config import zenoh_config
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -325,7 +326,7 @@ def _publisher(output: object, comps=(("worker1", "left_hand"),)) -> PosePublish
         {c: ComponentState() for c in comps},
         "shopfloor",
         "json",
-        UTC_OFFSET_NS,
+        UtcClock.fixed(UTC_OFFSET_NS),
     )
 
 

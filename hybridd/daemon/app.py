@@ -45,7 +45,7 @@ from hybridd.fusion.modes import make_estimator
 from hybridd.fusion.tracker import Tracker
 from hybridd.output.keys import Keys
 from hybridd.output.publisher import ZenohOutput
-from hybridd.output.utc import utc_offset_ns
+from hybridd.output.utc import UtcClock
 from hybridd.output.zenoh_config import zenoh_config
 from hybridd.recording.capture import CaptureWriter
 from hybridd.records import LaserCycle, MagneticRecord
@@ -110,9 +110,9 @@ class Daemon:
                 shutdown=driver.shutdown,
                 on_state=self._on_state,
             )
-        self.utc_offset_ns = utc_offset_ns()
+        self.utc = UtcClock()
         self.pose_at = PoseAt(
-            self.keys, self.plan.cameras, self.histories, cfg.output.encoding, self.utc_offset_ns
+            self.keys, self.plan.cameras, self.histories, cfg.output.encoding, self.utc
         )
         self.publisher = PosePublisher(
             self.pipeline,
@@ -120,7 +120,7 @@ class Daemon:
             self.components,
             cfg.site.name,
             cfg.output.encoding,
-            self.utc_offset_ns,
+            self.utc,
         )
         self.t_start_ns = time.monotonic_ns()
         self.ready = False
@@ -170,11 +170,22 @@ class Daemon:
             with contextlib.suppress(TimeoutError):
                 await asyncio.wait_for(self._kick.wait(), period_s)
             self._kick.clear()
+            self._follow_wall_clock()
             doc = self.status(sample_cpu=True)
             self.output.put_status(_json(doc))
             if self.ready:
                 self.notifier.status(self._status_line(doc))
             self._warn_disagreeing_lasers(doc)
+
+    def _follow_wall_clock(self) -> None:
+        """UTC stamps follow a step of the wall clock (NTP's first sync after boot)."""
+        step_ns = self.utc.follow()
+        if step_ns is not None:
+            log.warning(
+                "the wall clock stepped by %+.3f s (NTP, or set by hand): poses are stamped "
+                "with the new UTC time from now on (t_mono_ns is unaffected)",
+                step_ns / 1e9,
+            )
 
     def _warn_disagreeing_lasers(self, doc: dict) -> None:
         """Once per object and laser: its fixes and another laser's disagree (the status's

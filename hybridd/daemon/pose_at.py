@@ -35,6 +35,7 @@ from hybridd.config.specs import CameraSpec
 from hybridd.fusion.pose_history import OutsideHistoryError, PoseHistory
 from hybridd.output.keys import Keys
 from hybridd.output.payload import Encoding, encode_pose
+from hybridd.output.utc import UtcClock
 
 
 class Reply(NamedTuple):
@@ -82,13 +83,13 @@ class PoseAt:
         cameras: Sequence[CameraSpec],
         histories: Mapping[tuple[str, str], PoseHistory],
         encoding: Encoding,
-        utc_offset_ns: int,
+        utc: UtcClock,
     ) -> None:
         self.keys = keys
         self.cameras = list(cameras)
         self.histories = histories
         self.encoding: Encoding = encoding
-        self.utc_offset_ns = utc_offset_ns
+        self.utc = utc
         self.stats = {(c.object, c.name): CameraQueries() for c in self.cameras}
 
     def _error(self, key: str, message: str, t_ns: int | None, h: PoseHistory | None) -> Reply:
@@ -103,7 +104,7 @@ class PoseAt:
             names = ", ".join(f"{c.object}/{c.name}" for c in self.cameras) or "none"
             return [self._error("", f"the key names no camera (cameras: {names})", None, None)]
         try:
-            t_ns = instant_of(parameters, self.utc_offset_ns)
+            t_ns = instant_of(parameters, self.utc.offset_ns)
         except ValueError as exc:
             for c in hit:
                 self.stats[(c.object, c.name)].refused += 1
@@ -123,7 +124,7 @@ class PoseAt:
                 out.append(self._error(key, str(exc), t_ns, h))
                 continue
             camera = c.mount.apply(fixture)
-            payload = encode_pose(camera, self.keys.site, 0, self.utc_offset_ns, self.encoding)
+            payload = encode_pose(camera, self.keys.site, 0, self.utc.offset_ns, self.encoding)
             st.answered += 1
             out.append(Reply(key, payload, True))
         return out

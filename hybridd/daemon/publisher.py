@@ -20,6 +20,7 @@ from hybridd.fusion.observations import PoseEstimate
 from hybridd.output.payload import Encoding, encode_pose
 from hybridd.output.publisher import ZenohOutput
 from hybridd.output.ros2 import pose_stamped_cdr, stamp_of
+from hybridd.output.utc import UtcClock
 
 
 class PosePublisher:
@@ -30,14 +31,14 @@ class PosePublisher:
         components: dict[tuple[str, str], ComponentState],
         site: str,
         encoding: Encoding,
-        utc_offset_ns: int,
+        utc: UtcClock,
     ) -> None:
         self.pipeline = pipeline
         self.output = output
         self.components = components
         self.site = site
         self.encoding: Encoding = encoding
-        self.utc_offset_ns = utc_offset_ns
+        self.utc = utc  # its offset is read per pose: it follows the wall clock's steps
         self.unknown = 0  # poses of components not in the configuration (a bug if not 0)
         self.ros2_frame_id = output.ros2.frame_id if output.ros2 is not None else None
 
@@ -46,8 +47,9 @@ class PosePublisher:
         if cs is None:
             self.unknown += 1
             return
-        payload = encode_pose(p, self.site, cs.seq, self.utc_offset_ns, self.encoding)
-        cs.published(p, self.site, self.utc_offset_ns, payload)
+        utc_offset_ns = self.utc.offset_ns
+        payload = encode_pose(p, self.site, cs.seq, utc_offset_ns, self.encoding)
+        cs.published(p, self.site, utc_offset_ns, payload)
         cs.timing.add(p.t_ns)
         self.output.put_pose(p.object, p.component, payload)
         if self.ros2_frame_id is not None:
