@@ -5,16 +5,20 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
+import time
+from collections import Counter
 from pathlib import Path
 
 import numpy as np
 import pytest
 import uvloop
 from e2e_helpers import occluded, occluded_spans_s, record_emulated_session, replay_checked
+from rosbags.highlevel import AnyReader
 
 from hybridd.camera.poses import read_poses
 from hybridd.config.emulated import emulated_config
 from hybridd.config.toml_out import dumps
+from hybridd.evaluation.truth_file import read_truth_file
 from hybridd.recording.capture import CaptureWriter, read_capture, record_json
 from hybridd.records import MagneticRecord
 
@@ -170,6 +174,22 @@ def test_replay_of_a_recorded_session_gives_the_live_poses(tmp_path):
     assert in_sight_mm["live", "head"] < 2.0  # the fusion's ~0.9 mm
     assert in_sight_mm["live", "left_hand"] < 15.0  # ~8 mm
     assert in_sight_mm["smoothed", "head"] < in_sight_mm["live", "head"]
+
+    # the live session as a ROS 2 bag with its truth (what Foxglove opens), stamped in UTC
+    assert isinstance(header["utc_offset_ns"], int)
+    ex = _hybridd("export", capture, "--bag", tmp_path / "bag", "--truth", truth)
+    assert ex.returncode == 0, ex.stderr
+    assert "stamps UTC" in ex.stdout
+    with AnyReader([tmp_path / "bag"]) as reader:
+        counts = Counter(c.topic for c, _, _ in reader.messages())
+        first_ns = reader.start_time
+    comps = ("head", "left_hand", "right_hand")
+    assert sum(counts[f"/hybridd/worker1/{c}/pose"] for c in comps) == kinds.count("pose")
+    assert counts["/hybridd/laser/laser/fixes"] == kinds.count("laser")
+    bodies = read_truth_file(truth).tracks
+    for body in ("fixture", "rx2", "transmitter"):
+        assert counts[f"/truth/{body}/pose"] == len(bodies[body].t_ns) > 500
+    assert abs(first_ns - time.time_ns()) < 600e9  # UTC, from the recording's minute
 
 
 def test_smooth_refuses_to_be_checked_against_the_live_poses(tmp_path):

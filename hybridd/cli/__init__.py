@@ -26,6 +26,7 @@ from hybridd.cli import (
     demo,
     echo,
     evaluate,
+    export,
     probe,
     reconstruct,
     replay,
@@ -50,6 +51,7 @@ COMMANDS = (
     reconstruct,
     replay,
     evaluate,
+    export,
 )
 
 

@@ -82,6 +82,7 @@ async def _main(loaded: Loaded, record: Path | None = None) -> tuple[int, bool]:
                 loaded.path.read_text(),
                 loaded.base_dir,
                 referenced_files(names, loaded.base_dir),
+                utc_offset_ns=daemon.utc.offset_ns,
             )
         except OSError as exc:  # before any port is opened
             print(f"hybridd run: --record {record}: {exc.strerror or exc}", file=sys.stderr)

@@ -181,6 +181,9 @@ class Daemon:
         """UTC stamps follow a step of the wall clock (NTP's first sync after boot)."""
         step_ns = self.utc.follow()
         if step_ns is not None:
+            if self.pipeline.recorder is not None:
+                assert self.utc.last_step_at_ns is not None
+                self.pipeline.recorder.utc(self.utc.last_step_at_ns, self.utc.offset_ns)
             log.warning(
                 "the wall clock stepped by %+.3f s (NTP, or set by hand): poses are stamped "
                 "with the new UTC time from now on (t_mono_ns is unaffected)",

@@ -7,7 +7,9 @@ poses even after a file has been recalibrated or moved), then in arrival order `
 `magnetic` records exactly as decoded (with the port they came from and the
 decoder's "bytes were lost" flag), `reset` when a port's device was
 restarted (its clock mapping starts again), `pose` for every pose the
-live tracker produced, and `bytes`: what went over each port's wire, as it
+live tracker produced, `utc` where the wall clock was stepped (`t_ns`, and
+the new `offset_ns` from host monotonic to UTC; the header's
+`utc_offset_ns` is the one at the start), and `bytes`: what went over each port's wire, as it
 was read (`dir` "rx", with its arrival time) or written ("tx", start-up
 and stop commands), and "flush" where a start-up discarded the input and
 reset the decoder (`data` base64). A replay uses the records (the same
@@ -179,8 +181,10 @@ class CaptureWriter:
         config_text: str,
         config_dir: str | Path = ".",
         files: dict[str, str] | None = None,
+        utc_offset_ns: int | None = None,
     ) -> None:
-        """`files`: the calibration files the configuration names, path as written -> text."""
+        """`files`: the calibration files the configuration names, path as written -> text;
+        `utc_offset_ns`: UTC minus host monotonic ns at the start (`UtcClock.offset_ns`)."""
         self.path = Path(path)
         self._fh: IO[str] = open(self.path, "w", buffering=1 << 16)  # noqa: SIM115
         self._write(
@@ -190,6 +194,7 @@ class CaptureWriter:
                 "config": config_text,
                 "config_dir": str(Path(config_dir).resolve()),
                 "files": dict(files or {}),
+                "utc_offset_ns": utc_offset_ns,
             }
         )
         self.records = 0
@@ -216,6 +221,10 @@ class CaptureWriter:
 
     def reset(self, port: str) -> None:
         self._write({"type": "reset", "port": port})
+
+    def utc(self, t_ns: int, offset_ns: int) -> None:
+        """The wall clock was stepped: UTC is host monotonic + `offset_ns` from `t_ns` on."""
+        self._write({"type": "utc", "t_ns": t_ns, "offset_ns": offset_ns})
 
     def poses(self, poses: list[PoseEstimate]) -> None:
         for p in poses:
