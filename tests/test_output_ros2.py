@@ -38,6 +38,9 @@ from hybridd.output.publisher import ZenohOutput
 from hybridd.output.ros2 import (
     ATTACHMENT,
     DDS_TYPE_NAME,
+    TF_DDS_TYPE_NAME,
+    TF_TYPE_HASH,
+    TF_TYPE_NAME,
     TYPE_HASH,
     TYPE_NAME,
     Ros2Keys,
@@ -50,6 +53,7 @@ from hybridd.output.ros2 import (
     pose_stamped_cdr,
     rmw_zenoh_key,
     stamp_of,
+    tf_message_cdr,
     topic_name,
 )
 from hybridd.output.utc import UtcClock
@@ -311,12 +315,16 @@ class _RecordingOutput:
         self.ros2 = ros2
         self.poses: list[tuple[str, str, bytes]] = []
         self.ros2_puts: list[tuple[str, str, bytes, int]] = []
+        self.tf_puts: list[bytes] = []
 
     def put_pose(self, obj: str, comp: str, payload: bytes) -> None:
         self.poses.append((obj, comp, payload))
 
     def put_ros2(self, obj: str, comp: str, cdr: bytes, seq: int) -> None:
         self.ros2_puts.append((obj, comp, cdr, seq))
+
+    def put_tf(self, cdr: bytes) -> None:
+        self.tf_puts.append(cdr)
 
 
 def _publisher(output: object, comps=(("worker1", "left_hand"),)) -> PosePublisher:
@@ -376,12 +384,16 @@ def _wait_matched(pub: zenoh.Publisher, timeout_s: float) -> None:
         listener.undeclare()
 
 
-def _publish_over_zenoh(style: str, sub_key: str) -> tuple[zenoh.Sample, PoseEstimate, list[str]]:
+def _publish_over_zenoh(
+    style: str, sub_key: str, tf: bool = False
+) -> tuple[zenoh.Sample, PoseEstimate, list[str]]:
     """A ZenohOutput with the ROS 2 output on (the daemon's), one pose through the
     daemon's PosePublisher, received by a subscriber in another session; also the
     rmw_zenoh graph tokens that session sees."""
     endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
-    ros2 = Ros2(enabled=True, style=style, domain_id=5, topic_prefix="hybridd", frame_id="world")  # type: ignore[arg-type]
+    ros2 = Ros2(
+        enabled=True, style=style, domain_id=5, topic_prefix="hybridd", frame_id="world", tf=tf
+    )  # type: ignore[arg-type]
     conf = zenoh_config(Zenoh(listen=[endpoint], scouting=False), ROOT)
     comps = [("worker1", "head"), ("worker1", "left_hand")]
     output = ZenohOutput(Keys("hybridd", "shopfloor"), comps, "json", True, conf, ros2=ros2)
@@ -396,7 +408,7 @@ def _publish_over_zenoh(style: str, sub_key: str) -> tuple[zenoh.Sample, PoseEst
             session = loopback_session(endpoint)
             session.declare_subscriber(sub_key, received.put)
             assert output._d is not None
-            pub, _ = output._d.ros2[("worker1", "left_hand")]
+            pub, _ = output._d.tf if tf else output._d.ros2[("worker1", "left_hand")]  # type: ignore[misc]
             await asyncio.to_thread(_wait_matched, pub, 10.0)
             _publisher(output, comps).publish_one(p)
             assert output.stats.ros2_published == 1 and output.stats.published == 1
@@ -457,3 +469,92 @@ def test_hybridd_echo_skips_a_bridge_style_sample_under_its_prefix():
 
     cdr = pose_stamped_cdr(1, 2, "world", (1.0, 2.0, 3.0), (0.0, 0.0, 0.0, 1.0))
     assert line_of("hybridd/worker1/head/pose", cdr) is None
+
+
+# ---------------------------------------------------------------- /tf
+
+
+def rosbags_tf_cdr(sec, nanosec, frame_id, child, pos, quat_xyzw) -> bytes:
+    """The reference: rosbags' CDR of a TFMessage holding the one transform."""
+    M = TS.types
+    tf = M["geometry_msgs/msg/TransformStamped"](
+        header=M["std_msgs/msg/Header"](
+            stamp=M["builtin_interfaces/msg/Time"](sec=sec, nanosec=nanosec), frame_id=frame_id
+        ),
+        child_frame_id=child,
+        transform=M["geometry_msgs/msg/Transform"](
+            translation=M["geometry_msgs/msg/Vector3"](x=pos[0], y=pos[1], z=pos[2]),
+            rotation=M["geometry_msgs/msg/Quaternion"](
+                x=quat_xyzw[0], y=quat_xyzw[1], z=quat_xyzw[2], w=quat_xyzw[3]
+            ),
+        ),
+    )
+    msg = M[TF_TYPE_NAME](transforms=[tf])
+    return bytes(TS.serialize_cdr(msg, TF_TYPE_NAME, little_endian=True))
+
+
+@pytest.mark.parametrize("store", [Stores.ROS2_HUMBLE, Stores.ROS2_JAZZY, Stores.LATEST])
+def test_tf_type_hash_is_rosbags_rihs01(store):
+    assert get_typestore(store).hash_rihs01(TF_TYPE_NAME) == TF_TYPE_HASH
+    pkg, kind, name = TF_TYPE_NAME.split("/")
+    assert f"{pkg}::{kind}::dds_::{name}_" == TF_DDS_TYPE_NAME
+
+
+@settings(max_examples=300, deadline=None)
+@given(
+    sec=st.integers(-(2**31), 2**31 - 1),
+    nanosec=st.integers(0, 10**9 - 1),
+    frame_id=st.text(st.characters(min_codepoint=1, max_codepoint=0x2FFF), max_size=20),
+    child=st.text(st.characters(min_codepoint=1, max_codepoint=0x2FFF), max_size=40),
+    pos=st.tuples(finite, finite, finite),
+    quat=st.tuples(finite, finite, finite, finite),
+)
+def test_tf_cdr_is_rosbags_byte_for_byte_property(sec, nanosec, frame_id, child, pos, quat):
+    assert tf_message_cdr(sec, nanosec, frame_id, child, pos, quat) == rosbags_tf_cdr(
+        sec, nanosec, frame_id, child, pos, quat
+    )
+
+
+def test_tf_keys_and_graph_token():
+    assert Ros2Keys("rmw_zenoh", 4, "hybridd").tf_key == f"4/tf/{TF_DDS_TYPE_NAME}/{TF_TYPE_HASH}"
+    assert Ros2Keys("bridge", 4, "hybridd").tf_key == "tf"
+    topics = ["/hybridd/w/head/pose"]
+    assert len(graph_tokens(3, "abc", "hybridd", topics)) == 2  # node, one publisher
+    *_, tf = graph_tokens(3, "abc", "hybridd", topics, tf=True)
+    d = _parse_graph_token(tf)
+    assert (d["entity"], d["id"], d["topic"]) == ("MP", "2", "/tf")
+    assert (d["type"], d["hash"]) == (TF_DDS_TYPE_NAME, TF_TYPE_HASH)
+
+
+def test_pose_publisher_puts_each_pose_on_tf_too_when_asked():
+    out = _RecordingOutput(Ros2(enabled=True, frame_id="plant", tf=True))
+    comps = (("worker1", "left_hand"), ("worker1", "head"))
+    pub = _publisher(out, comps)
+    rng = np.random.default_rng(6)
+    estimates = [estimate(rng, comp=c) for c in ("left_hand", "head", "left_hand")]
+    for p in estimates:
+        pub.publish_one(p)
+    assert len(out.tf_puts) == 3
+    for p, cdr, (*_, pose_cdr, _) in zip(estimates, out.tf_puts, out.ros2_puts, strict=True):
+        (t,) = TS.deserialize_cdr(cdr, TF_TYPE_NAME).transforms
+        pose = TS.deserialize_cdr(pose_cdr, TYPE_NAME)
+        assert t.header == pose.header and t.header.frame_id == "plant"
+        assert t.child_frame_id == f"worker1/{p.component}"
+        tr, q = t.transform.translation, t.transform.rotation
+        assert [tr.x, tr.y, tr.z] == p.p_world_m.tolist()
+        o = pose.pose.orientation
+        assert [q.x, q.y, q.z, q.w] == [o.x, o.y, o.z, o.w]
+    off = _RecordingOutput(Ros2(enabled=True))
+    _publisher(off).publish_one(estimates[0])
+    assert off.tf_puts == [] and len(off.ros2_puts) == 1
+
+
+def test_tf_over_zenoh_in_the_rmw_zenoh_style():
+    sample, p, tokens = _publish_over_zenoh("rmw_zenoh", "5/tf/**", tf=True)
+    assert str(sample.key_expr) == f"5/tf/{TF_DDS_TYPE_NAME}/{TF_TYPE_HASH}"
+    (t,) = TS.deserialize_cdr(sample.payload.to_bytes(), TF_TYPE_NAME).transforms
+    assert t.child_frame_id == "worker1/left_hand" and t.header.frame_id == "world"
+    assert t.header.stamp.sec * 10**9 + t.header.stamp.nanosec == p.t_ns + UTC_OFFSET_NS
+    seq, _, gid = zext.z_deserialize(tuple[zext.Int64, zext.Int64, bytes], sample.attachment)
+    assert seq == 1 and len(gid) == 16
+    assert "/tf" in [d["topic"] for d in map(_parse_graph_token, tokens) if d["entity"] == "MP"]

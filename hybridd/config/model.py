@@ -293,6 +293,11 @@ class Ros2(Strict):
         max_length=64,
         description="the ROS 2 node the topics belong to in the graph (rmw_zenoh style)",
     )
+    tf: bool = Field(
+        default=False,
+        description="also every pose on /tf (tf2_msgs/msg/TFMessage), frame_id -> "
+        "<object>/<component>",
+    )
 
 
 class Output(Strict):

@@ -8,7 +8,8 @@ estimate straight (`encode_pose`); the message form of the latest pose is
 built only when the status or a query asks for it. With the ROS 2 output
 on (the output's `ros2` table), each pose is also put as a PoseStamped:
 stamped with the measurement instant in UTC, in `frame_id`, its ROS
-sequence number the pose's `seq` + 1 (rmw_zenoh counts from 1).
+sequence number the pose's `seq` + 1 (rmw_zenoh counts from 1); with `tf`,
+also on /tf as the transform from `frame_id` to `<object>/<component>`.
 """
 
 from __future__ import annotations
@@ -19,7 +20,7 @@ from hybridd.daemon.pipeline import ComponentState, PosePipeline
 from hybridd.fusion.observations import PoseEstimate
 from hybridd.output.payload import Encoding, encode_pose
 from hybridd.output.publisher import ZenohOutput
-from hybridd.output.ros2 import pose_stamped_cdr, stamp_of
+from hybridd.output.ros2 import pose_stamped_cdr, stamp_of, tf_message_cdr
 from hybridd.output.utc import UtcClock
 
 
@@ -41,6 +42,7 @@ class PosePublisher:
         self.utc = utc  # its offset is read per pose: it follows the wall clock's steps
         self.unknown = 0  # poses of components not in the configuration (a bug if not 0)
         self.ros2_frame_id = output.ros2.frame_id if output.ros2 is not None else None
+        self.ros2_tf = output.ros2 is not None and output.ros2.tf
 
     def publish_one(self, p: PoseEstimate) -> None:
         cs = self.components.get((p.object, p.component))
@@ -57,8 +59,12 @@ class PosePublisher:
             assert msg is not None
             w, x, y, z = msg.quat_wxyz
             sec, nanosec = stamp_of(msg.t_utc_ns)
-            cdr = pose_stamped_cdr(sec, nanosec, self.ros2_frame_id, msg.pos_m, (x, y, z, w))
+            frame, q_xyzw = self.ros2_frame_id, (x, y, z, w)
+            cdr = pose_stamped_cdr(sec, nanosec, frame, msg.pos_m, q_xyzw)
             self.output.put_ros2(p.object, p.component, cdr, msg.seq + 1)
+            if self.ros2_tf:
+                child = f"{p.object}/{p.component}"
+                self.output.put_tf(tf_message_cdr(sec, nanosec, frame, child, msg.pos_m, q_xyzw))
 
     def drain(self) -> None:
         """Publish every pose the pipeline has queued, oldest first."""

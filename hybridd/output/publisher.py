@@ -18,7 +18,8 @@
   plain publisher (no cache: rmw_zenoh's own publishers cache only for
   TRANSIENT_LOCAL), DROP, `express` as configured, and, in the rmw_zenoh
   style, rmw_zenoh's attachment on every put and its graph liveliness
-  tokens (a node and one publisher per topic) for `ros2 topic list`.
+  tokens (a node and one publisher per topic) for `ros2 topic list`; with
+  `tf` one more for /tf, which every pose is also put on as a transform.
 
 Threads: opening, declaring and closing run in daemon threads
 (`in_thread`). A put on a declared publisher with DROP does not wait for
@@ -64,6 +65,7 @@ class OutputStats:
     queries: int = 0
     query_errors: int = 0
     ros2_published: int = 0
+    tf_published: int = 0
 
     def as_dict(self) -> dict[str, int]:
         return {
@@ -73,6 +75,7 @@ class OutputStats:
             "queries": self.queries,
             "query_errors": self.query_errors,
             "ros2_published": self.ros2_published,
+            "tf_published": self.tf_published,
         }
 
 
@@ -85,6 +88,7 @@ class _Declared:
     queryables: list[zenoh.Queryable] = field(default_factory=list)
     # (object, component) -> the PoseStamped publisher and its GID (rmw_zenoh style)
     ros2: dict[tuple[str, str], tuple[zenoh.Publisher, bytes]] = field(default_factory=dict)
+    tf: tuple[zenoh.Publisher, bytes] | None = None  # /tf's publisher and GID
 
 
 # the loop-side answers the query threads ask for
@@ -119,6 +123,7 @@ class ZenohOutput:
             else None
         )
         self.stats = OutputStats()
+        self._tf_seq = 0  # /tf's last sequence number (rmw_zenoh counts from 1)
         self._d: _Declared | None = None
         self._threads: list[threading.Thread] = []
 
@@ -163,10 +168,17 @@ class ZenohOutput:
                         key, congestion_control=drop, express=self.express
                     )
                     d.ros2[(o, c)] = (pub, gid_of(zid, key))
+                assert self.ros2 is not None
+                if self.ros2.tf:
+                    key = self.ros2_keys.tf_key
+                    pub = session.declare_publisher(
+                        key, congestion_control=drop, express=self.express
+                    )
+                    d.tf = (pub, gid_of(zid, key))
                 if self.ros2_keys.with_attachment:  # rmw_zenoh's graph: node and publishers
                     topics = [self.ros2_keys.topic(o, c) for o, c in self.components]
-                    assert self.ros2 is not None
-                    for k in graph_tokens(self.ros2.domain_id, zid, self.ros2.node_name, topics):
+                    r = self.ros2
+                    for k in graph_tokens(r.domain_id, zid, r.node_name, topics, tf=r.tf):
                         tokens.append(liveliness.declare_token(k))
             return d
         except BaseException:
@@ -233,6 +245,23 @@ class ZenohOutput:
         except zenoh.ZError as exc:
             self.stats.put_errors += 1
             log.debug("put ROS 2 %s/%s: %s", obj, component, exc)
+
+    def put_tf(self, cdr: bytes) -> None:
+        """Put a TFMessage's CDR on /tf (its own sequence numbers, as one publisher)."""
+        d = self._d
+        if d is None or d.tf is None or self.ros2_keys is None:
+            return
+        pub, gid = d.tf
+        self._tf_seq += 1
+        try:
+            if self.ros2_keys.with_attachment:
+                pub.put(cdr, attachment=attachment(self._tf_seq, time.time_ns(), gid))
+            else:
+                pub.put(cdr)
+            self.stats.tf_published += 1
+        except zenoh.ZError as exc:
+            self.stats.put_errors += 1
+            log.debug("put /tf: %s", exc)
 
     def put_status(self, payload: bytes) -> None:
         d = self._d

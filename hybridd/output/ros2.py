@@ -1,4 +1,5 @@
-"""ROS 2 output: every pose also as a `geometry_msgs/msg/PoseStamped`, for ROS 2 nodes.
+"""ROS 2 output: every pose also as a `geometry_msgs/msg/PoseStamped`, for ROS 2 nodes,
+and, with `tf = true`, as a transform on `/tf` (`tf2_msgs/msg/TFMessage`).
 
 Two styles (`[output.ros2] style`), one payload:
 
@@ -52,6 +53,17 @@ serializer and the type hash against `rosbags`' RIHS01 hash.
 Topic per component: `/<topic_prefix>/<object>/<component>/pose`, so every
 chunk must be a valid ROS 2 name token (`name_token_problem`; `hybridd check-config`
 reports the names that are not).
+
+`/tf`, where ROS 2 nodes look up frames (tf2's `TransformListener`, rviz,
+Nav2): one publisher, a TFMessage per pose holding one TransformStamped,
+`frame_id` -> `<object>/<component>` (the child frame), in the same CDR:
+
+      0  u32      transforms: sequence length, 1
+      4  i32      header.stamp.sec, then u32 nanosec
+     12  u32      len(frame_id) + 1, the bytes, a NUL, padding to 4
+      .  u32      len(child_frame_id) + 1, the bytes, a NUL, padding to 8
+      .  3 x f64  transform.translation x y z
+      .  4 x f64  transform.rotation x y z w
 """
 
 from __future__ import annotations
@@ -69,6 +81,11 @@ DDS_TYPE_NAME = "geometry_msgs::msg::dds_::PoseStamped_"
 #   get_typestore(Stores.ROS2_JAZZY).hash_rihs01("geometry_msgs/msg/PoseStamped")
 # (the same for every store from Humble to the latest; tests/test_output_ros2.py checks it)
 TYPE_HASH = "RIHS01_10f3786d7d40fd2b54367835614bff85d4ad3b5dab62bf8bca0cc232d73b4cd8"
+TF_TOPIC = "/tf"
+TF_TYPE_NAME = "tf2_msgs/msg/TFMessage"
+TF_DDS_TYPE_NAME = "tf2_msgs::msg::dds_::TFMessage_"
+# its RIHS01 hash, from rosbags 0.11.9 as above (Humble to the latest; tests check it)
+TF_TYPE_HASH = "RIHS01_e369d0f05a23ae52508854b66f6aa0437f3449d652e8cbf22d5abe85d020f087"
 
 Style = Literal["rmw_zenoh", "bridge"]
 
@@ -82,6 +99,8 @@ ATTACHMENT = struct.Struct(f"<qqB{GID_SIZE}s")
 assert ATTACHMENT.size == 33
 _STAMP = struct.Struct("<iII")  # stamp.sec, stamp.nanosec, the frame_id length
 _POSE = struct.Struct("<7d")
+_U32 = struct.Struct("<I")
+_TF_HEAD = struct.Struct("<IiII")  # one transform; its stamp; the frame_id length
 _TOKEN = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*$")
 
 
@@ -114,6 +133,35 @@ def pose_stamped_cdr(
     )
 
 
+def _string(value: str, offset: int, align: int) -> tuple[bytes, int]:
+    """A CDR string's bytes with its NUL and the padding after it to `align`, where its
+    length field starts at `offset`; and the offset after them."""
+    name = value.encode()
+    end = offset + 4 + len(name) + 1
+    pad = -end % align
+    return _U32.pack(len(name) + 1) + name + b"\x00" * (1 + pad), end + pad
+
+
+def tf_message_cdr(
+    sec: int,
+    nanosec: int,
+    frame_id: str,
+    child_frame_id: str,
+    translation: tuple[float, float, float] | list[float],
+    quat_xyzw: tuple[float, float, float, float] | list[float],
+) -> bytes:
+    """The CDR bytes of a TFMessage with one transform (encapsulation header included);
+    by hand, as `pose_stamped_cdr`."""
+    if not -(2**31) <= sec < 2**31 or not 0 <= nanosec < 10**9:
+        raise ValueError(f"stamp {sec}.{nanosec:09d} out of builtin_interfaces/Time's range")
+    name = frame_id.encode()
+    head = _TF_HEAD.pack(1, sec, nanosec, len(name) + 1) + name + b"\x00"
+    end = 16 + len(name) + 1
+    pad = -end % 4
+    child, _ = _string(child_frame_id, end + pad, 8)
+    return b"".join((CDR_LE, head, b"\x00" * pad, child, _POSE.pack(*translation, *quat_xyzw)))
+
+
 def stamp_of(t_utc_ns: int) -> tuple[int, int]:
     """builtin_interfaces/Time (sec, nanosec) of a UTC instant in ns since 1970."""
     sec, nanosec = divmod(t_utc_ns, 10**9)
@@ -142,9 +190,11 @@ def topic_name(topic_prefix: str, obj: str, component: str) -> str:
     return f"/{topic_prefix}/{obj}/{component}/pose"
 
 
-def rmw_zenoh_key(domain_id: int, topic: str) -> str:
-    """rmw_zenoh's data key expression of a PoseStamped topic."""
-    return f"{domain_id}/{topic.strip('/')}/{DDS_TYPE_NAME}/{TYPE_HASH}"
+def rmw_zenoh_key(
+    domain_id: int, topic: str, dds_type: str = DDS_TYPE_NAME, type_hash: str = TYPE_HASH
+) -> str:
+    """rmw_zenoh's data key expression of a topic (a PoseStamped topic by default)."""
+    return f"{domain_id}/{topic.strip('/')}/{dds_type}/{type_hash}"
 
 
 def bridge_key(topic: str) -> str:
@@ -175,16 +225,22 @@ def mangle(name: str) -> str:
     return name.replace("/", "%")
 
 
-def graph_tokens(domain_id: int, zid: str, node_name: str, topics: list[str]) -> list[str]:
-    """rmw_zenoh liveliness keys for a node `node_name` publishing PoseStamped on `topics`.
+def graph_tokens(
+    domain_id: int, zid: str, node_name: str, topics: list[str], tf: bool = False
+) -> list[str]:
+    """rmw_zenoh liveliness keys for a node `node_name` publishing PoseStamped on `topics`
+    (and, with `tf`, a TFMessage on /tf).
 
     The node is entity 0 of the session; its publishers are entities 1, 2, ...
     """
     node = f"{GRAPH_ADMIN_SPACE}/{domain_id}/{zid}/0/0/NN/%/%/{node_name}"
+    typed = [(topic, DDS_TYPE_NAME, TYPE_HASH) for topic in topics]
+    if tf:
+        typed.append((TF_TOPIC, TF_DDS_TYPE_NAME, TF_TYPE_HASH))
     pubs = [
         f"{GRAPH_ADMIN_SPACE}/{domain_id}/{zid}/0/{i}/MP/%/%/{node_name}/{mangle(topic)}/"
-        f"{DDS_TYPE_NAME}/{TYPE_HASH}/{DEFAULT_QOS}"
-        for i, topic in enumerate(topics, start=1)
+        f"{dds_type}/{type_hash}/{DEFAULT_QOS}"
+        for i, (topic, dds_type, type_hash) in enumerate(typed, start=1)
     ]
     return [node, *pubs]
 
@@ -205,6 +261,13 @@ class Ros2Keys:
         if self.style == "rmw_zenoh":
             return rmw_zenoh_key(self.domain_id, topic)
         return bridge_key(topic)
+
+    @property
+    def tf_key(self) -> str:
+        """Where the transforms go: /tf's key in this style."""
+        if self.style == "rmw_zenoh":
+            return rmw_zenoh_key(self.domain_id, TF_TOPIC, TF_DDS_TYPE_NAME, TF_TYPE_HASH)
+        return bridge_key(TF_TOPIC)
 
     @property
     def with_attachment(self) -> bool:
