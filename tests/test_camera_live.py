@@ -24,7 +24,7 @@ from hybridd.camera.synthetic import default_T_fixture_camera
 from hybridd.config.camera import CameraFileError, load_camera_mount
 from hybridd.config.emulated import write_camera_calibration
 from hybridd.config.specs import CameraSpec
-from hybridd.daemon.pose_at import PoseAt, histories_for, instant_of
+from hybridd.daemon.pose_at import PoseAt, histories_for, instant_of, targets_for
 from hybridd.emulator.scenario import Scenario
 from hybridd.evaluation.replay import emulated_session, estimator_config_for_truth, replay
 from hybridd.fusion.estimator import AccuracyLimit
@@ -36,7 +36,7 @@ from hybridd.geometry.interpolation import interpolate
 from hybridd.geometry.metrics import pose_error
 from hybridd.geometry.se3 import T_from_rotvec, se3_exp, skew
 from hybridd.output.keys import Keys
-from hybridd.output.payload import decode
+from hybridd.output.payload import decode, encode_pose
 from hybridd.output.utc import UtcClock
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -323,7 +323,7 @@ def service():
         histories[("w", "head")].add(_pose(rng, t_ns=t0 + k * 10_000_000))
     keys = Keys("hybridd", "site")
     utc = UtcClock.fixed(1_700_000_000_000_000_000)
-    return PoseAt(keys, cameras, histories, "json", utc), mount, histories
+    return PoseAt(keys, targets_for(cameras), histories, "json", utc), mount, histories
 
 
 def _matcher(query_key: str):
@@ -380,7 +380,47 @@ def test_pose_at_refuses_with_an_error_reply_saying_why(service, params, words):
 def test_pose_at_on_a_key_that_names_no_camera(service):
     pose_at, _, _ = service
     (reply,) = pose_at.answer(_matcher("hybridd/site/w/head/pose_at"), {"t_ns": "5000000000"})
-    assert not reply.ok and "names no camera (cameras: w/cam)" in json.loads(reply.payload)["error"]
+    error = json.loads(reply.payload)["error"]
+    assert not reply.ok and "names nothing that answers pose_at (these do: w/cam)" in error
+
+
+def test_every_component_answers_its_own_pose_at_when_its_poses_are_kept():
+    """`[output] pose_at_history_s`: a hand's pose at any instant of its last seconds, the
+    published pose itself at a published instant; the camera keeps its own answer."""
+    rng = np.random.default_rng(9)
+    mount = RigidMount("cam", "head", default_T_fixture_camera(), np.eye(6) * 1e-8)
+    cameras = [CameraSpec("w", mount, 10_000_000_000, 50_000_000)]
+    comps = [("w", "head"), ("w", "left_hand"), ("w", "cam")]  # a camera named as one
+    targets = targets_for(cameras, comps, 40_000_000)
+    assert [(t.name, t.parent, t.mount is None) for t in targets] == [
+        ("cam", "head", False),
+        ("head", "head", True),
+        ("left_hand", "left_hand", True),
+    ]
+    histories = histories_for(cameras, comps, 2_000_000_000)
+    assert histories[("w", "head")].span_ns == 10_000_000_000  # the camera's, the longer
+    assert histories[("w", "left_hand")].span_ns == 2_000_000_000
+    t0 = 5_000_000_000
+    hands = [_pose(rng, t_ns=t0 + k * 30_000_000, component="left_hand") for k in range(10)]
+    hands.append(_pose(rng, t_ns=t0 + 400_000_000, component="left_hand"))  # a 130 ms gap
+    for p in hands:
+        histories[("w", "left_hand")].add(p)
+    pose_at = PoseAt(Keys("hybridd", "site"), targets, histories, "json", UtcClock.fixed(7))
+    key = "hybridd/site/w/left_hand/pose_at"
+    (at,) = pose_at.answer(_matcher(key), {"t_ns": str(hands[3].t_ns)})
+    assert at.ok and at.payload == encode_pose(hands[3], "site", 0, 7, "json")
+    mid = t0 + 3 * 30_000_000 + 10_000_000
+    (between,) = pose_at.answer(_matcher(key), {"t_ns": str(mid)})
+    m = decode(between.payload, key)
+    want = histories[("w", "left_hand")].at(mid, 40_000_000)
+    assert m.component == "left_hand" and np.allclose(m.pos_m, want.p_world_m, atol=1e-15)
+    (gap,) = pose_at.answer(_matcher(key), {"t_ns": str(t0 + 350_000_000)})
+    assert not gap.ok and "gap" in json.loads(gap.payload)["error"]
+    assert pose_at.stats[("w", "left_hand")].answered == 2
+    assert pose_at.stats[("w", "left_hand")].refused == 1
+    # a wildcard on the object: the camera, the head and the hand each answer (or say why)
+    replies = pose_at.answer(_matcher("hybridd/site/w/*/pose_at"), {"t_ns": str(mid)})
+    assert sorted(r.key.split("/")[3] for r in replies) == ["cam", "head", "left_hand"]
 
 
 def test_the_instant_parameter():

@@ -205,8 +205,14 @@ def test_a_camera_on_the_fixture_is_published_and_answers_pose_at(tmp_path):
     assert np.allclose(_T(m), want, atol=1e-9)
     (mid_utc,) = out["mid_utc"]
     assert mid_utc.ok.payload.to_bytes() == mid.ok.payload.to_bytes()
-    (wild,) = out["wildcard"]
-    assert wild.ok.payload.to_bytes() == mid.ok.payload.to_bytes()
+    # a wildcard: the camera's reply, and every other component's own (pose_at_history_s;
+    # the hands keep 2 s, so an instant further back is an error reply naming the hand)
+    wild = {
+        str(r.ok.key_expr) if r.ok else json.loads(r.err.payload.to_bytes())["key"]: r
+        for r in out["wildcard"]
+    }
+    assert {k.split("/")[-2] for k in wild} == {"camera", "head", "left_hand", "right_hand"}
+    assert wild[CAMERA_KEY].ok.payload.to_bytes() == mid.ok.payload.to_bytes()
     # at a published instant: the published camera pose itself (but for seq)
     (at_h0,) = out["at_h0"]
     published = next(c for c in out["cams"] if c.t_mono_ns == h0.t_mono_ns)
@@ -219,7 +225,8 @@ def test_a_camera_on_the_fixture_is_published_and_answers_pose_at(tmp_path):
     assert "outside the pose history" in err["error"] and err["key"] == CAMERA_KEY
     # hybridd echo --at prints the same pose
     assert out["echo_rc"] == 0
-    (line,) = [json.loads(x) for x in out["echo"].splitlines()]
+    lines = [json.loads(x) for x in out["echo"].splitlines()]
+    (line,) = [x for x in lines if x["key"] == CAMERA_KEY]  # the others: head and hands
     assert line["key"] == CAMERA_KEY and line["pos_m"] == m.pos_m
 
     # the status: the camera as a component, and its pose_at reach and counts

@@ -157,6 +157,19 @@ def test_daemon_end_to_end(tmp_path):
             out["pose_query"] = sorted(str(r.ok.key_expr) for r in replies if r.ok)
             (state,) = [r.ok for r in probe.session.get(f"{BASE}/state", timeout=2.0) if r.ok]
             out["state"] = json.loads(state.payload.to_bytes())
+            # a hand's pose at an instant between two it published ([output]
+            # pose_at_history_s: the last 2 s kept by default)
+            a, b = next(  # two in a row (DROP may lose the odd sample in transit)
+                (a, b)
+                for a, b in itertools.pairwise(reversed(window["left_hand"]))
+                if a.seq == b.seq + 1
+            )[::-1]
+            mid_ns = (a.t_mono_ns + b.t_mono_ns) // 2
+            key = f"{BASE}/worker1/left_hand/pose_at"
+            got = list(probe.session.get(f"{key}?t_ns={mid_ns}", timeout=2.0))
+            out["pose_at"] = (a, b, mid_ns, [
+                decode(r.ok.payload.to_bytes(), str(r.ok.key_expr)) if r.ok else
+                r.err.payload.to_bytes() for r in got])  # fmt: skip
 
             # unplug the magnetic tracker: the status says so within 1 s
             t_unplug = time.monotonic()
@@ -243,6 +256,11 @@ def test_daemon_end_to_end(tmp_path):
     state = out["state"]
     assert state["config"]["object"][0]["magnetic"]["addresses"] == [1, 2, 3]
     assert set(state["poses"]["worker1"]) == set(COMPONENTS)
+    a, b, mid_ns, (between,) = out["pose_at"]
+    assert not isinstance(between, bytes), between  # a pose, not an error reply
+    assert (between.component, between.t_mono_ns, between.seq) == ("left_hand", mid_ns, 0)
+    halfway = (np.array(a.pos_m) + np.array(b.pos_m)) / 2  # linear between the two
+    assert np.allclose(between.pos_m, halfway, atol=1e-6), (between.pos_m, halfway)
     assert state["status"]["ports"]["laser"]["state"] == "streaming"
 
     # unplug seen within 1 s; the late joiner got the cached last pose

@@ -8,9 +8,9 @@ publisher caches). Connect it like any Zenoh peer (`--connect tcp/HOST:PORT`,
 scouting on by default), or give the daemon's `--config` to connect to its
 listen endpoints and use its key prefix and site.
 
-`--at T_NS` asks instead of subscribing: a camera's pose at that instant
-(host monotonic ns, or UTC ns with `--utc`) from its `pose_at` queryable
-(default KEYEXPR: every camera, `hybridd/**/pose_at`), one line per reply;
+`--at T_NS` asks instead of subscribing: a camera's or a component's pose at
+that instant (host monotonic ns, or UTC ns with `--utc`) from its `pose_at`
+queryable (default KEYEXPR: every one, `hybridd/**/pose_at`), one line per reply;
 an error reply prints as `{"key", "error", ...}`. Exit 1 if no pose came.
 """
 
@@ -48,7 +48,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         type=int,
         default=None,
         metavar="T_NS",
-        help="ask the cameras' pose_at queryables for their pose at this instant (ns)",
+        help="ask the pose_at queryables (cameras, components) for the pose at this instant (ns)",
     )
     p.add_argument("--utc", action="store_true", help="--at is UTC ns, not host monotonic")
     p.set_defaults(func=run)
@@ -104,7 +104,8 @@ def ask_pose_at(session, key: str, t_ns: int, utc: bool, timeout_s: float) -> in
             print(text, flush=True)
     if not replies:  # nothing answered: say so, or a silent exit 1 tells nothing
         print(f"hybridd echo: no pose_at queryable answered {key} within {timeout_s:g} s (no "
-              "daemon reached, or no [[object.camera]] configured)", file=sys.stderr)  # fmt: skip
+              "daemon reached, or it keeps no poses for pose_at: no [[object.camera]] and "
+              "[output] pose_at_history_s = 0)", file=sys.stderr)  # fmt: skip
     return 0 if got else 1
 
 

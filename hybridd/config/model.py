@@ -310,6 +310,20 @@ class Output(Strict):
         description="poses waiting for the publisher; oldest drop",
     )
     express: bool = Field(default=True, description="send each pose at once, not batched")
+    pose_at_history_s: float = Field(
+        default=2.0,
+        ge=0,
+        le=600,
+        description="every component's poses kept this long to answer its pose_at queries "
+        "(its pose at a sensor's time stamp), s; 0: only cameras answer pose_at",
+    )
+    pose_at_max_gap_ms: float = Field(
+        default=100.0,
+        gt=0,
+        le=10_000,
+        description="a component's pose_at instant between two of its poses further apart "
+        "than this (the tracker lost it) gets an error, ms",
+    )
     ros2: Ros2 = Field(default_factory=Ros2, description="[output.ros2]")
 
 

@@ -7,11 +7,12 @@
     ready task: sd_notify READY=1 once every port streams and every object has a pose out
         (or, degraded, after [service] ready_timeout_s)
     watchdog task: sd_notify WATCHDOG=1 every WatchdogSec/2, from the loop itself
-    queries (state, latest poses, cameras' pose_at): answered on the loop
+    queries (state, latest poses, pose_at): answered on the loop
 
 A camera ([[object.camera]]) is one more component: the tracker follows
 each fixture pose with the camera's, and the pipeline keeps the fixture's
-recent poses for the camera's `pose_at` queryable (hybridd.daemon.pose_at).
+recent poses for the camera's `pose_at` queryable (hybridd.daemon.pose_at),
+and every other component's for its own (`[output] pose_at_history_s`).
 
 Every task belongs to one TaskGroup: a stop request (SIGTERM, SIGINT) or a
 task that fails unwinds them all (the ports write their devices' stop
@@ -35,7 +36,7 @@ from hybridd.config.specs import plan
 from hybridd.daemon.cpu import CpuMeter
 from hybridd.daemon.gc_pauses import GcPauses, freeze_startup_heap
 from hybridd.daemon.pipeline import ComponentState, PosePipeline
-from hybridd.daemon.pose_at import PoseAt, Reply, histories_for
+from hybridd.daemon.pose_at import PoseAt, Reply, histories_for, targets_for
 from hybridd.daemon.publisher import PosePublisher
 from hybridd.daemon.sd_notify import Notifier, watchdog_interval_s
 from hybridd.daemon.status import status_document, summary
@@ -81,7 +82,20 @@ class Daemon:
             self.plan.objects,
             estimator_factory=lambda name, c: make_estimator(mode, name, c),
         )
-        self.histories = histories_for(self.plan.cameras)
+        out_cfg = cfg.output
+        tracked = [  # the fixtures and the receivers' components (not the cameras)
+            (obj.name, comp)
+            for obj in cfg.object
+            for comp in (obj.fixture.component, *(c.name for c in obj.component))
+        ]
+        self.histories = histories_for(
+            self.plan.cameras, tracked, round(out_cfg.pose_at_history_s * 1e9)
+        )
+        self.pose_at_targets = targets_for(
+            self.plan.cameras,
+            tracked if out_cfg.pose_at_history_s > 0 else [],
+            round(out_cfg.pose_at_max_gap_ms * 1e6),
+        )
         self.pipeline = PosePipeline(self.tracker, cfg.output.queue_size, self.histories)
         self.keys = Keys(cfg.zenoh.key_prefix, cfg.site.name)
         self.components: dict[tuple[str, str], ComponentState] = {}
@@ -112,7 +126,7 @@ class Daemon:
             )
         self.utc = UtcClock()
         self.pose_at = PoseAt(
-            self.keys, self.plan.cameras, self.histories, cfg.output.encoding, self.utc
+            self.keys, self.pose_at_targets, self.histories, cfg.output.encoding, self.utc
         )
         self.publisher = PosePublisher(
             self.pipeline,
@@ -297,7 +311,7 @@ class Daemon:
             await self.output.serve(
                 self._state_bytes,
                 self._latest_poses,
-                self._pose_at if self.plan.cameras else None,
+                self._pose_at if self.pose_at_targets else None,
             )
             # the start-up heap out of the collector's way: a full collection of it would
             # stall the loop for tens of ms (hybridd.daemon.gc_pauses)

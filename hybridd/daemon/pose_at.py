@@ -1,14 +1,18 @@
-"""`pose_at` queries: a camera's world pose at any instant of its fixture's recent history.
+"""`pose_at` queries: a camera's or a component's world pose at any recent instant.
 
     <prefix>/<site>/<object>/<camera>/pose_at?t_ns=<host CLOCK_MONOTONIC ns>
     <prefix>/<site>/<object>/<camera>/pose_at?utc_ns=<ns since 1970, the payloads' t_utc_ns>
+    <prefix>/<site>/<object>/<component>/pose_at?...     ([output] pose_at_history_s > 0)
 
 An image is stamped when it is taken, in general between two fixture poses.
 The daemon keeps each object's fixture poses of the last `history_s`
 (`hybridd.fusion.pose_history`, fed from the tracker's output before the
 publisher's queue, so a dropped publication does not leave a hole) and
 answers with the fixture's pose interpolated to that instant, carried
-through the camera's mount (`hybridd.fusion.rigid_mount`): the same payload
+through the camera's mount (`hybridd.fusion.rigid_mount`). Any other
+component (a hand, a forklift) answers the same way from its own poses, when
+the configuration keeps them (`[output] pose_at_history_s`): a robot asks for
+a hand's pose at its own sensor's time stamp. The same payload
 as a published pose, in the configured encoding, `seq` 0 (it is no
 publication), `t_mono_ns` the asked instant. A pose at an instant the
 tracker published is the published one, bit for bit.
@@ -33,6 +37,7 @@ from typing import NamedTuple
 
 from hybridd.config.specs import CameraSpec
 from hybridd.fusion.pose_history import OutsideHistoryError, PoseHistory
+from hybridd.fusion.rigid_mount import RigidMount
 from hybridd.output.keys import Keys
 from hybridd.output.payload import Encoding, encode_pose
 from hybridd.output.utc import UtcClock
@@ -52,12 +57,48 @@ class CameraQueries:
     refused: int = 0
 
 
-def histories_for(cameras: Sequence[CameraSpec]) -> dict[tuple[str, str], PoseHistory]:
-    """One history per (object, fixture component) carrying cameras, long enough for each."""
+@dataclass(frozen=True, slots=True)
+class Target:
+    """What a `pose_at` key answers: a camera (its fixture's history through its mount), or
+    a component (its own history, `mount` None)."""
+
+    object: str
+    name: str  # the key's component: the camera's, or the component's own
+    parent: str  # whose history is asked
+    mount: RigidMount | None
+    max_gap_ns: int
+
+    @property
+    def what(self) -> str:
+        return "fixture" if self.mount is not None else "component"
+
+
+def targets_for(
+    cameras: Sequence[CameraSpec],
+    components: Sequence[tuple[str, str]] = (),
+    max_gap_ns: int = 100_000_000,
+) -> list[Target]:
+    """The cameras' targets, then one per (object, component) that is not also a camera."""
+    out = [Target(c.object, c.name, c.mount.parent, c.mount, c.max_gap_ns) for c in cameras]
+    taken = {(t.object, t.name) for t in out}
+    out += [Target(o, n, n, None, max_gap_ns) for o, n in components if (o, n) not in taken]
+    return out
+
+
+def histories_for(
+    cameras: Sequence[CameraSpec],
+    components: Sequence[tuple[str, str]] = (),
+    history_ns: int = 0,
+) -> dict[tuple[str, str], PoseHistory]:
+    """One history per (object, component) that carries cameras or answers its own
+    `pose_at`, long enough for each."""
     spans: dict[tuple[str, str], int] = {}
     for c in cameras:
         k = (c.object, c.mount.parent)
         spans[k] = max(spans.get(k, 0), c.history_ns)
+    if history_ns > 0:
+        for k in components:
+            spans[k] = max(spans.get(k, 0), history_ns)
     return {k: PoseHistory(span) for k, span in spans.items()}
 
 
@@ -75,22 +116,22 @@ def instant_of(parameters: Mapping[str, str], utc_offset_ns: int) -> int:
 
 
 class PoseAt:
-    """Answers `pose_at` queries from the fixture histories the pipeline feeds."""
+    """Answers `pose_at` queries from the histories the pipeline feeds."""
 
     def __init__(
         self,
         keys: Keys,
-        cameras: Sequence[CameraSpec],
+        targets: Sequence[Target],
         histories: Mapping[tuple[str, str], PoseHistory],
         encoding: Encoding,
         utc: UtcClock,
     ) -> None:
         self.keys = keys
-        self.cameras = list(cameras)
+        self.targets = list(targets)
         self.histories = histories
         self.encoding: Encoding = encoding
         self.utc = utc
-        self.stats = {(c.object, c.name): CameraQueries() for c in self.cameras}
+        self.stats = {(t.object, t.name): CameraQueries() for t in self.targets}
 
     def _error(self, key: str, message: str, t_ns: int | None, h: PoseHistory | None) -> Reply:
         span = [h.first_ns, h.last_ns] if h is not None and len(h) else None
@@ -99,32 +140,34 @@ class PoseAt:
 
     def answer(self, matches: Callable[[str], bool], parameters: Mapping[str, str]) -> list[Reply]:
         """The replies to a query whose key expression `matches` a key."""
-        hit = [c for c in self.cameras if matches(self.keys.pose_at(c.object, c.name))]
+        hit = [t for t in self.targets if matches(self.keys.pose_at(t.object, t.name))]
         if not hit:
-            names = ", ".join(f"{c.object}/{c.name}" for c in self.cameras) or "none"
-            return [self._error("", f"the key names no camera (cameras: {names})", None, None)]
+            names = ", ".join(f"{t.object}/{t.name}" for t in self.targets) or "none"
+            message = f"the key names nothing that answers pose_at (these do: {names})"
+            return [self._error("", message, None, None)]
         try:
             t_ns = instant_of(parameters, self.utc.offset_ns)
         except ValueError as exc:
-            for c in hit:
-                self.stats[(c.object, c.name)].refused += 1
-            keys = [self.keys.pose_at(c.object, c.name) for c in hit]
+            for t in hit:
+                self.stats[(t.object, t.name)].refused += 1
+            keys = [self.keys.pose_at(t.object, t.name) for t in hit]
             return [self._error(k, str(exc), None, None) for k in keys]
         out = []
-        for c in hit:
-            key = self.keys.pose_at(c.object, c.name)
-            h = self.histories.get((c.object, c.mount.parent))
-            st = self.stats[(c.object, c.name)]
+        for t in hit:
+            key = self.keys.pose_at(t.object, t.name)
+            h = self.histories.get((t.object, t.parent))
+            st = self.stats[(t.object, t.name)]
             try:
                 if h is None:
-                    raise OutsideHistoryError("no fixture poses kept")
-                fixture = h.at(t_ns, c.max_gap_ns)
+                    raise OutsideHistoryError(f"no {t.what} poses kept")
+                pose = h.at(t_ns, t.max_gap_ns)
             except OutsideHistoryError as exc:
                 st.refused += 1
                 out.append(self._error(key, str(exc), t_ns, h))
                 continue
-            camera = c.mount.apply(fixture)
-            payload = encode_pose(camera, self.keys.site, 0, self.utc.offset_ns, self.encoding)
+            if t.mount is not None:
+                pose = t.mount.apply(pose)
+            payload = encode_pose(pose, self.keys.site, 0, self.utc.offset_ns, self.encoding)
             st.answered += 1
             out.append(Reply(key, payload, True))
         return out

@@ -12,7 +12,8 @@ Version 1, JSON:
                        "placement": "awaiting-laser"|"awaiting-transmitter"|"placed",
                        "poses": int, "estimator": {...EstimatorStats},
                        "components": {COMP: {"published", "rate_hz", "source",
-                                             "accuracy_ok", "age_ms"}},
+                                             "accuracy_ok", "age_ms",
+                                             "pose_at_answered", "pose_at_refused"}},
                        "cameras": {CAM: {"on", "history_ns": [first, last] | null,
                                          "pose_at_answered", "pose_at_refused"}}}},
      "tracker": {"records", "unknown_port", "poses", "errors"},
@@ -25,7 +26,9 @@ Version 1, JSON:
 Port names are the laser names and `<object>/magnetic`. A camera is also
 one of its object's components (its publications); `cameras` (only for an
 object that has some) adds the component it is mounted on, the span of the
-fixture poses its `pose_at` queries can reach, and how many it answered.
+fixture poses its `pose_at` queries can reach, and how many it answered; a
+component that answers its own `pose_at` (`[output] pose_at_history_s`) has
+its counts in its `components` entry.
 """
 
 from __future__ import annotations
@@ -63,7 +66,8 @@ def status_document(d: Daemon, now_ns: int, cpu: Mapping[str, float]) -> dict[st
         # the baselines (estimator mode paper / hold) report less than hybridd's estimator
         source_at = getattr(est, "source_at", None)
         los, outage_ms = source_at(now_ns) if source_at else ("unknown", math.inf)
-        comps = {}
+        comps: dict[str, dict[str, object]] = {}
+        cams_of = [c for c in d.plan.cameras if c.object == spec.name]
         for (obj, comp), cs in d.components.items():
             if obj != spec.name:
                 continue
@@ -75,6 +79,10 @@ def status_document(d: Daemon, now_ns: int, cpu: Mapping[str, float]) -> dict[st
                 "accuracy_ok": last.accuracy_ok if last else None,
                 "age_ms": round((now_ns - last.t_mono_ns) / 1e6, 1) if last else None,
             }
+            q = None if any(c.name == comp for c in cams_of) else d.pose_at.stats.get((obj, comp))
+            if q is not None:
+                comps[comp]["pose_at_answered"] = q.answered
+                comps[comp]["pose_at_refused"] = q.refused
         objects[spec.name] = {
             "los": los,
             "outage_ms": _finite(outage_ms),

@@ -39,13 +39,13 @@ class Keys:
         """Every pose of the site."""
         return f"{self.base}/*/*/pose"
 
-    def pose_at(self, obj: str, camera: str) -> str:
-        """A camera's pose at any recent instant (a queryable)."""
-        return f"{self.base}/{obj}/{camera}/pose_at"
+    def pose_at(self, obj: str, component: str) -> str:
+        """A camera's or a component's pose at any recent instant (a queryable)."""
+        return f"{self.base}/{obj}/{component}/pose_at"
 
     @property
     def poses_at(self) -> str:
-        """Every camera's pose_at queryable of the site."""
+        """Every pose_at queryable of the site."""
         return f"{self.base}/*/*/pose_at"
 
     @property

@@ -9,7 +9,8 @@
 - For plain subscribers and `z_get` tools, a queryable on
   `<prefix>/<site>/*/*/pose` answers the latest pose of each matching key,
   and one on `<prefix>/<site>/state` the whole current state. With cameras
-  configured, one on `<prefix>/<site>/*/*/pose_at` answers a camera's pose at
+  configured or components' histories kept, one on
+  `<prefix>/<site>/*/*/pose_at` answers a camera's or a component's pose at
   the instant in the query's parameters (or an error reply).
 - Liveliness tokens for the daemon, each object and each component, for as
   long as the session lives.
@@ -284,7 +285,7 @@ class ZenohOutput:
         timeout_s: float = 5.0,
     ) -> None:
         """Declare the queryables and start the threads that answer them (`pose_at`: the
-        cameras' queryable, declared only if given)."""
+        pose_at queryable, declared only if given)."""
         d = self._d
         assert d is not None
         loop = asyncio.get_running_loop()
