@@ -252,3 +252,15 @@ def test_every_key_is_documented_in_the_example():
         if f"{k} =" not in text and f"[{k}]" not in text and f".{k}]" not in text
     ]
     assert missing == []
+
+
+def test_tf_without_the_ros2_output_is_a_warning(tmp_path, capsys):
+    doc = example_doc(tmp_path)
+    doc.setdefault("output", {}).setdefault("ros2", {}).update(enabled=False, tf=True)
+    rc, lines = check(tmp_path, doc, capsys)
+    assert rc == 0 and any(
+        line.endswith("output.ros2.tf: warning: has no effect: enabled is false") for line in lines
+    ), lines
+    doc["output"]["ros2"].update(enabled=True, frame_id="/world")
+    rc, lines = check(tmp_path, doc, capsys)
+    assert rc == 2 and any("output.ros2.frame_id: tf2 frame ids" in line for line in lines), lines

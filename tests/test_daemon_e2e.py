@@ -273,10 +273,9 @@ def test_daemon_end_to_end(tmp_path):
     assert final["ports"]["worker1/magnetic"]["reconnects"] >= 1
     # the collector's pauses are reported (the start-up heap is frozen out of its way)
     assert final["cpu"]["gc_collections"] >= 0 and final["cpu"]["gc_max_pause_ms"] >= 0.0
-    # UTC time is host monotonic plus the offset it reports (the wall clock did not step)
-    assert final["utc"]["steps"] == 0 and final["utc"]["last_step_age_s"] is None
-    assert final["t_utc_ns"] - final["t_mono_ns"] == final["utc"]["offset_ns"]
-    assert abs(final["utc"]["offset_ns"] - (time.time_ns() - time.monotonic_ns())) < 1e9
+    # the UTC offset the daemon stamps with is this host's (the wall clock did not step)
+    assert final["utc"]["steps"] == 0 and final["utc"]["last_step_ms"] is None
+    assert abs(final["utc"]["offset_ns"] - (time.time_ns() - time.monotonic_ns())) < 1e6
 
     assert out["rc"] == 0
     assert out["exit_s"] < 1.0, out["exit_s"]

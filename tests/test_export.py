@@ -3,13 +3,15 @@
 The bag is read back with Foxglove's own MCAP reader and ROS 2 decoder (the
 `mcap` and `mcap-ros2-support` packages, not the rosbags that wrote it), and
 its folder with rosbags' reader as `ros2 bag` would see it: topics, message
-types, stamps (UTC from the capture's offset, the step of the wall clock
-taken where it happened), the covariance in ROS's order, the quality
-fields, the frames, the laser's fixes at their epochs.
+types, QoS, stamps (UTC from the capture's last offset for the whole
+session, forward or backward steps of the wall clock alike), the covariance
+in ROS's order, the quality fields, the frames and the transforms on /tf,
+the laser's fixes at their epochs; and what is refused.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import subprocess
@@ -21,12 +23,15 @@ import pytest
 from mcap.reader import make_reader
 from mcap_ros2.decoder import DecoderFactory
 from rosbags.highlevel import AnyReader
+from ruamel.yaml import YAML
 from scipy.spatial.transform import Rotation
 
 from hybridd.config.emulated import emulated_config
 from hybridd.config.toml_out import dumps
 from hybridd.fusion.observations import PoseEstimate
+from hybridd.output.payload import message_of
 from hybridd.protocols.serial_line import byte_ns
+from hybridd.recording.bag import token
 from hybridd.recording.capture import CaptureWriter, pose_json
 from hybridd.records import LaserCycle, TransponderFix
 
@@ -54,14 +59,13 @@ def _pose(k: int, component: str, source: str, bridged_ms: float, ok: bool) -> P
     )  # fmt: skip
 
 
-@pytest.fixture(scope="module")
-def capture(tmp_path_factory) -> tuple[Path, list[PoseEstimate]]:
-    """A capture as the daemon writes one: a laser cycle every 22 ms (the PTs seen change),
-    a head and a hand pose every 10 ms, and a step of the wall clock half-way."""
-    tmp = tmp_path_factory.mktemp("export")
+def _write_capture(path: Path, step_ns: int, objects=("worker1",)) -> list[PoseEstimate]:
+    """A capture as the daemon writes one: a laser cycle every 20 ms (the PTs seen change),
+    a head and a hand pose every 10 ms, and a step of the wall clock half-way; the world
+    frame named "plant" in its configuration."""
     doc = emulated_config({"laser": "/dev/null", "magnetic": "/dev/null"})
-    path = tmp / "session.jsonl"
-    writer = CaptureWriter(path, dumps(doc), tmp, utc_offset_ns=START_UTC_NS)
+    doc.setdefault("output", {}).setdefault("ros2", {})["frame_id"] = "plant"
+    writer = CaptureWriter(path, dumps(doc), path.parent, utc_offset_ns=START_UTC_NS)
     poses: list[PoseEstimate] = []
     for k in range(100):
         t_ns = T0_NS + k * 10_000_000
@@ -75,15 +79,22 @@ def capture(tmp_path_factory) -> tuple[Path, list[PoseEstimate]]:
             cycle = LaserCycle(k, 10_000 * k, 10_000 * k, fixes, t_ns + LASER_RX_NS, 0, 148)
             writer.record("laser", cycle, False)
         if t_ns == T_STEP_NS:
-            writer.utc(T_STEP_NS, START_UTC_NS + STEP_NS)
+            writer.utc(T_STEP_NS, START_UTC_NS + step_ns)
         head = ("head", "laser", 0.0, True)
         hand = ("left_hand", "bridged", 120.0 + k if k else math.inf, k % 5 != 0)
-        for comp, src, bridged, ok in (head, hand):
-            p = _pose(k, comp, src, bridged, ok)
-            writer.poses([p])
-            poses.append(p)
+        for obj in objects:
+            for comp, src, bridged, ok in (head, hand):
+                p = dataclasses.replace(_pose(k, comp, src, bridged, ok), object=obj)
+                writer.poses([p])
+                poses.append(p)
     writer.close()
-    return path, poses
+    return poses
+
+
+@pytest.fixture(scope="module")
+def capture(tmp_path_factory) -> tuple[Path, list[PoseEstimate]]:
+    path = tmp_path_factory.mktemp("export") / "session.jsonl"
+    return path, _write_capture(path, STEP_NS)
 
 
 @pytest.fixture(scope="module")
@@ -95,19 +106,21 @@ def bag(capture, tmp_path_factory) -> tuple[Path, str]:
     return out, run.stdout
 
 
-def _messages(bag_dir: Path) -> list[tuple[str, str, int, object]]:
-    """(topic, schema name, log time, decoded message) of every message, by Foxglove's reader."""
+def _messages(bag_dir: Path, in_time_order: bool = True) -> list[tuple[str, str, int, object]]:
+    """(topic, schema name, log time, decoded message) of every message, by Foxglove's reader,
+    in log-time order or as the file holds them."""
     (mcap_file,) = bag_dir.glob("*.mcap")
     with open(mcap_file, "rb") as fh:
         reader = make_reader(fh, decoder_factories=[DecoderFactory()])
         return [
             (ch.topic, sc.name, m.log_time, msg)
-            for sc, ch, m, msg in reader.iter_decoded_messages(log_time_order=True)
+            for sc, ch, m, msg in reader.iter_decoded_messages(log_time_order=in_time_order)
         ]
 
 
 def _utc(t_ns: int) -> int:
-    return t_ns + START_UTC_NS + (STEP_NS if t_ns >= T_STEP_NS else 0)
+    """The bag's stamp: the offset after the step, for the whole session."""
+    return t_ns + START_UTC_NS + STEP_NS
 
 
 def _stamp_ns(header) -> int:
@@ -125,7 +138,7 @@ def test_every_pose_is_in_the_bag_with_its_covariance_in_ros_order(capture, bag)
     assert len(got) == len(hand)
     for p, (schema, t, msg) in zip(hand, got, strict=True):
         assert schema == "geometry_msgs/msg/PoseWithCovarianceStamped"
-        assert t == _stamp_ns(msg.header) == _utc(p.t_ns) and msg.header.frame_id == "world"
+        assert t == _stamp_ns(msg.header) == _utc(p.t_ns) and msg.header.frame_id == "plant"
         pos = msg.pose.pose.position
         assert [pos.x, pos.y, pos.z] == p.p_world_m.tolist()
         q = msg.pose.pose.orientation
@@ -160,9 +173,18 @@ def test_frames_laser_fixes_and_stamps(capture, bag):
     static = [m for topic, _, _, m in msgs if topic == "/tf_static"]
     assert len(static) == 1
     (beacon,) = static[0].transforms
-    assert beacon.header.frame_id == "world" and beacon.child_frame_id == "laser/laser"
-    children = {t.child_frame_id for topic, _, _, m in msgs if topic == "/tf" for t in m.transforms}
-    assert children == {"worker1/head", "worker1/left_hand"}
+    assert beacon.header.frame_id == "plant" and beacon.child_frame_id == "laser/laser"
+    # every pose's transform on /tf: the component's pose in the world frame
+    tf = [m.transforms for topic, _, _, m in msgs if topic == "/tf"]
+    pose_msgs = [(topic, m) for topic, _, _, m in msgs if topic.endswith("/pose")]
+    assert len(tf) == len(pose_msgs) == 200
+    for (t,), (topic, m) in zip(tf, pose_msgs, strict=True):
+        assert topic == f"/hybridd/{t.child_frame_id}/pose"
+        assert _stamp_ns(t.header) == _stamp_ns(m.header) and t.header.frame_id == "plant"
+        tr, q, o = t.transform.translation, t.transform.rotation, m.pose.pose.orientation
+        assert [tr.x, tr.y, tr.z] == [m.pose.pose.position.x, m.pose.pose.position.y,
+                                      m.pose.pose.position.z]  # fmt: skip
+        assert [q.x, q.y, q.z, q.w] == [o.x, o.y, o.z, o.w]
     clouds = [(t, m) for topic, _, t, m in msgs if topic == "/hybridd/laser/laser/fixes"]
     assert len(clouds) == 50
     for k, (_, cloud) in zip(range(0, 100, 2), clouds, strict=True):
@@ -178,10 +200,24 @@ def test_frames_laser_fixes_and_stamps(capture, bag):
     for k, (t, _) in enumerate(clouds):
         t_rx_ns = T0_NS + 2 * k * 10_000_000 + LASER_RX_NS
         assert abs(t - _utc(t_rx_ns - before_ns)) < 1_000, k
-    # UTC throughout, with the wall clock's step taken where it happened
-    times = [t for _, _, t, _ in msgs]
+    # UTC throughout, written in time order: the file's own order is the stamps'
+    times = [t for _, _, t, _ in _messages(bag[0], in_time_order=False)]
     assert times == sorted(times) and times[0] >= START_UTC_NS
     assert "stamps UTC" in bag[1] and "200 poses of 2 components" in bag[1]
+    assert "it stepped by +37.000 s while recording" in bag[1]
+
+
+def test_a_backward_step_of_the_wall_clock_does_not_run_the_bag_back(tmp_path):
+    """Set back 0.3 s half-way: the last offset for every pose, so no stretch repeats."""
+    poses = _write_capture(tmp_path / "s.jsonl", -300_000_000)
+    run = _hybridd("export", tmp_path / "s.jsonl", "--bag", tmp_path / "b", "--no-laser")
+    assert run.returncode == 0, run.stderr
+    assert "it stepped by -0.300 s" in run.stdout
+    msgs = _messages(tmp_path / "b", in_time_order=False)
+    head = [t for topic, _, t, _ in msgs if topic == "/hybridd/worker1/head/pose"]
+    want = [p.t_ns + START_UTC_NS - 300_000_000 for p in poses if p.component == "head"]
+    assert head == want  # one offset: spaced as the monotonic stamps, never back
+    assert not any(topic.startswith("/hybridd/laser") for topic, *_ in msgs)
 
 
 def test_rosbags_reads_the_folder_as_ros2_bag_would(bag):
@@ -191,8 +227,16 @@ def test_rosbags_reads_the_folder_as_ros2_bag_would(bag):
         assert topics["/hybridd/worker1/head/quality"] == "hybridd_msgs/msg/PoseQuality"
         assert topics["/tf"] == "tf2_msgs/msg/TFMessage"
         n = sum(1 for _ in reader.messages())
-    meta = (bag[0] / "metadata.yaml").read_text()
-    assert "storage_identifier: mcap" in meta and f"message_count: {n}" in meta
+    meta = YAML(typ="safe").load((bag[0] / "metadata.yaml").read_text())[
+        "rosbag2_bagfile_information"
+    ]
+    assert meta["storage_identifier"] == "mcap" and meta["message_count"] == n
+    qos = {t["topic_metadata"]["name"]: t["topic_metadata"]["offered_qos_profiles"]
+           for t in meta["topics_with_message_count"]}  # fmt: skip
+    # what ros2 bag play offers: tf2's static listener asks for transient local
+    (static,) = qos["/tf_static"]
+    assert static["durability"] == "transient_local" and static["reliability"] == "reliable"
+    assert qos["/tf"][0]["durability"] == "volatile" and qos["/tf"][0]["depth"] == 100
 
 
 def test_a_replay_and_its_truth(capture, tmp_path):
@@ -227,3 +271,32 @@ def test_export_refuses_to_overwrite_and_names_a_bad_input(capture, tmp_path):
     bad.write_text('{"type": "pose", "object": "w"}\n')
     run = _hybridd("export", bad, "--bag", tmp_path / "new")
     assert run.returncode == 2 and "bad.jsonl:1" in run.stderr and not (tmp_path / "new").exists()
+
+
+def test_echo_output_keeps_its_utc_time(capture, tmp_path):
+    """`hybridd echo` lines carry t_utc_ns: the bag is stamped in UTC by them."""
+    _, poses = capture
+    echo = tmp_path / "echo.jsonl"
+    lines = [message_of(p, "site", k, START_UTC_NS).to_dict() for k, p in enumerate(poses)]
+    echo.write_text("".join(json.dumps(d) + "\n" for d in lines))
+    run = _hybridd("export", echo, "--bag", tmp_path / "b")
+    assert run.returncode == 0, run.stderr
+    assert "stamps UTC" in run.stdout
+    msgs = _messages(tmp_path / "b")
+    head = [t for topic, _, t, _ in msgs if topic == "/hybridd/worker1/head/pose"]
+    assert head == [p.t_ns + START_UTC_NS for p in poses if p.component == "head"]
+    frames = {t.header.frame_id for topic, _, _, m in msgs if topic == "/tf" for t in m.transforms}
+    assert frames == {"world"}  # not a capture: the default world frame
+
+
+def test_names_that_would_share_a_topic_are_refused_and_nothing_is_left(tmp_path):
+    _write_capture(tmp_path / "s.jsonl", 0, objects=("cell.1", "cell-1"))
+    run = _hybridd("export", tmp_path / "s.jsonl", "--bag", tmp_path / "b")
+    assert run.returncode == 2
+    assert "'cell.1/head' and 'cell-1/head' would both be /hybridd/cell_1/head" in run.stderr
+    assert sorted(x.name for x in tmp_path.iterdir()) == ["s.jsonl"]  # no bag, no staging
+
+
+def test_topic_tokens_are_ros_names():
+    assert token("cell.1") == "cell_1" and token("x---y") == "x_y" and token("9lives") == "n9lives"
+    assert token("ü-frame") == "_frame" and token("left_hand") == "left_hand"

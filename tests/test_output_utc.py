@@ -49,6 +49,7 @@ def test_reads_jitter_is_not_a_step_and_a_set_clock_is():
         assert utc.follow() is None
     assert utc.offset_ns == first and utc.steps == 0
     assert utc.as_dict(host.mono_ns)["last_step_age_s"] is None
+    assert utc.as_dict(host.mono_ns)["last_step_ms"] is None
 
     host.offset_ns += 37_000_000_000  # set 37 s forward
     step_ns = utc.follow()
@@ -102,3 +103,40 @@ def test_poses_after_a_step_carry_the_new_utc_time():
     assert after["t_mono_ns"] - before["t_mono_ns"] == 5_000_000
     assert abs(after["t_utc_ns"] - before["t_utc_ns"] - 37_005_000_000) <= 1_000
     assert comps[("worker1", "head")].last.t_utc_ns == after["t_utc_ns"]
+
+
+def test_a_reading_stretched_by_preemption_is_not_taken_for_a_step():
+    """Every (monotonic, wall, monotonic) triple 2 ms wide: the offset is not known to the
+    step threshold, so nothing is adopted; once the reads are tight again, the step is."""
+    host = FakeHost(jitter_ns=[0])
+    utc = UtcClock(host.monotonic_ns, host.wall_ns)
+    host.offset_ns += 5_000_000
+    tight = host.monotonic_ns
+
+    def stretched() -> int:
+        host.mono_ns += 1_000_000  # the thread lost the CPU between reads
+        return host.mono_ns
+
+    utc._monotonic_ns = stretched
+    assert utc.follow() is None and utc.steps == 0
+    utc._monotonic_ns = tight
+    assert utc.follow() is not None and utc.steps == 1
+
+
+def test_the_daemon_records_a_step_in_its_capture():
+    """`Daemon._follow_wall_clock`: a step adopted is written to the capture being recorded
+    (where `hybridd export` takes the session's last offset from)."""
+    from types import SimpleNamespace
+
+    from hybridd.daemon.app import Daemon
+
+    host = FakeHost(jitter_ns=[0])
+    utc = UtcClock(host.monotonic_ns, host.wall_ns)
+    written: list[tuple[int, int]] = []
+    recorder = SimpleNamespace(utc=lambda t_ns, offset_ns: written.append((t_ns, offset_ns)))
+    daemon = SimpleNamespace(utc=utc, pipeline=SimpleNamespace(recorder=recorder))
+    Daemon._follow_wall_clock(daemon)  # type: ignore[arg-type]
+    assert written == []
+    host.offset_ns += 37_000_000_000
+    Daemon._follow_wall_clock(daemon)  # type: ignore[arg-type]
+    assert written == [(utc.last_step_at_ns, utc.offset_ns)]

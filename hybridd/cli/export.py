@@ -3,18 +3,26 @@
 POSES is any file `hybridd evaluate` reads: a capture (`hybridd run
 --record`; then also its laser cycles' PT fixes and the beacon frames), a
 replay's output (`hybridd replay`, `--smooth`) or `hybridd echo`'s.
-`--truth` adds a ground-truth file's bodies (the emulator's `truth.jsonl`,
-or a reference system's). Topics and messages: `hybridd/recording/bag.py`.
+`--truth` adds a ground-truth file's bodies, as they are: on the host's
+monotonic clock and in the world frame (the emulator's `truth.jsonl`; a
+reference system's only once aligned, which `evaluate` fits but does not
+write). Topics and messages: `hybridd/recording/bag.py`.
 
-Exit status: 0 written; 2 an input that cannot be read, or a bag folder
-that exists already (nothing is overwritten).
+The bag is written into a hidden folder beside DIR and renamed to DIR when
+it is whole: an export that fails leaves nothing behind.
+
+Exit status: 0 written; 2 an input that cannot be read, two names that
+would share a topic, or a bag folder that exists already (nothing is
+overwritten).
 """
 
 from __future__ import annotations
 
 import argparse
+import shutil
 import sys
-from collections.abc import Iterator
+import tempfile
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -34,6 +42,11 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--bag", type=Path, required=True, help="the bag folder to write (new)")
     p.add_argument("--truth", type=Path, default=None, help="a ground-truth file to add")
     p.add_argument(
+        "--frame-id",
+        default=None,
+        help="the world frame's id (default: a capture's [output.ros2] frame_id, or world)",
+    )
+    p.add_argument(
         "--no-laser", action="store_true", help="leave a capture's laser fixes out of the bag"
     )
     p.set_defaults(func=run)
@@ -44,84 +57,132 @@ def _refuse(message: str) -> int:
     return 2
 
 
+@dataclass
+class _FromCapture:
+    """What a capture adds to its poses."""
+
+    utc_offset_ns: int | None = None  # the last one: at the start, or after the last step
+    utc_steps_ns: list[int] = field(default_factory=list)
+    world: str = "world"
+    laser: list[tuple[str, int, list]] = field(default_factory=list)  # (laser, epoch, fixes)
+    beacons: list[tuple[str, np.ndarray]] = field(default_factory=list)  # (laser, T_world)
+
+
 def run(args: argparse.Namespace) -> int:
     from hybridd.evaluation.poses_file import PoseFileError, read_poses_file
     from hybridd.evaluation.truth_file import TruthFileError, read_truth_file
 
     try:
-        from hybridd.recording.bag import SessionBag, Stamps
+        from hybridd.recording.bag import SessionBag, TopicClashError
     except ImportError as exc:  # rosbags is an extra
         return _refuse(f"needs rosbags ({exc.name}): pip install 'hybridd[bag]'")
-    if args.bag.exists():
-        return _refuse(f"--bag {args.bag}: exists already (a new folder is written)")
+    out_dir = args.bag
+    if out_dir.exists():
+        return _refuse(f"--bag {out_dir}: exists already (a new folder is written)")
+    if not out_dir.parent.is_dir():
+        return _refuse(f"--bag {out_dir}: no folder {out_dir.parent} to write it in")
     try:
         poses = read_poses_file(args.poses)
         truth = read_truth_file(args.truth) if args.truth is not None else None
     except (PoseFileError, TruthFileError) as exc:
         return _refuse(str(exc))
-    capture = poses.capture_header
-    steps: list[tuple[int, int]] = []
-    laser: list[tuple[str, int, list]] = []
-    beacons: list[tuple[str, np.ndarray]] = []
-    if capture is not None:
+    extra = _FromCapture()
+    if poses.capture_header is not None:
         try:
-            steps, laser, beacons = _from_capture(args.poses, capture, not args.no_laser)
+            extra = _from_capture(args.poses, poses.capture_header, not args.no_laser)
         except ValueError as exc:
             return _refuse(str(exc))
-    stamps = Stamps(steps)
-    t0_ns = min(int(t.t_ns[0]) for t in poses.tracks.values())
+    else:
+        extra.utc_offset_ns = _echo_utc_offset_ns(args.poses)
+    world = args.frame_id or extra.world
+    order = _in_time_order(poses, truth, extra.laser)
+    if not order.size:
+        return _refuse(f"{args.poses}: nothing to write")
+    staging = Path(tempfile.mkdtemp(prefix=f".{out_dir.name}.", dir=out_dir.parent))
     try:
-        bag = SessionBag(args.bag, stamps)
+        bag = SessionBag(staging / out_dir.name, extra.utc_offset_ns, world)
+        try:
+            counts = _write(bag, poses, truth, extra, order)
+        finally:
+            bag.close()
+        (staging / out_dir.name).rename(out_dir)
+    except TopicClashError as exc:
+        return _refuse(f"{args.poses}: {exc}; rename one in the configuration")
     except OSError as exc:
-        return _refuse(f"--bag {args.bag}: {exc.strerror or exc}")
-    n_poses = n_truth = 0
+        return _refuse(f"--bag {out_dir}: {exc.strerror or exc}")
+    finally:
+        shutil.rmtree(staging, ignore_errors=True)
+    _report(args, out_dir, bag, counts, poses, truth, extra)
+    return 0
+
+
+def _write(bag, poses, truth, extra: _FromCapture, order: np.ndarray) -> tuple[int, int]:
+    """Every message, in time-stamp order; (poses, truth samples) written."""
     quats = {  # one conversion per track, not per pose
         key: Rotation.from_matrix(tr.R_world).as_quat(scalar_first=True)
         for key, tr in poses.tracks.items()
     }
-    try:
-        bag.beacon_frames(beacons, t0_ns)
-        for kind, key, i in _in_time_order(poses, truth, laser):
-            if kind == "pose":
-                tr = poses.tracks[key]
-                bag.pose(
-                    tr.object,
-                    tr.component,
-                    int(tr.t_ns[i]),
-                    tr.p_world_m[i],
-                    quats[key][i],
-                    tr.cov[i],
-                    str(tr.source[i]),
-                    float(tr.bridged_ms[i]),
-                    bool(tr.accuracy_ok[i]),
-                )
-                n_poses += 1
-            elif kind == "truth":
-                assert truth is not None
-                body = truth.tracks[key]
-                bag.truth(key, int(body.t_ns[i]), body.pos_m[i], body.quat_wxyz[i])
-                n_truth += 1
-            else:
-                name, t_ns, fixes = laser[i]
-                bag.laser_fixes(name, t_ns, fixes)
-    finally:
-        bag.close()
-    clock = "UTC" if stamps.utc else "host monotonic (the input says nothing of UTC)"
+    n_poses = n_truth = 0
+    refs = order.refs
+    first = refs[int(order.idx[0])]
+    bag.beacon_frames(extra.beacons, _t_ns(first, poses, truth, extra))
+    for j in order.idx:
+        kind, key, i = refs[int(j)]
+        if kind == "pose":
+            tr = poses.tracks[key]
+            bag.pose(
+                tr.object,
+                tr.component,
+                int(tr.t_ns[i]),
+                tr.p_world_m[i],
+                quats[key][i],
+                tr.cov[i],
+                str(tr.source[i]),
+                float(tr.bridged_ms[i]),
+                bool(tr.accuracy_ok[i]),
+            )
+            n_poses += 1
+        elif kind == "truth":
+            body = truth.tracks[key]
+            bag.truth(key, int(body.t_ns[i]), body.pos_m[i], body.quat_wxyz[i])
+            n_truth += 1
+        else:
+            name, t_ns, fixes = extra.laser[i]
+            bag.laser_fixes(name, t_ns, fixes)
+    return n_poses, n_truth
+
+
+def _t_ns(ref: tuple[str, object, int], poses, truth, extra: _FromCapture) -> int:
+    kind, key, i = ref
+    if kind == "pose":
+        return int(poses.tracks[key].t_ns[i])
+    if kind == "truth":
+        return int(truth.tracks[key].t_ns[i])
+    return extra.laser[i][1]
+
+
+def _report(args, out_dir: Path, bag, counts, poses, truth, extra: _FromCapture) -> None:
+    n_poses, n_truth = counts
+    if extra.utc_offset_ns is None:
+        clock = "host monotonic (the input says nothing of UTC)"
+    else:
+        clock = "UTC"
+        if extra.utc_steps_ns:
+            steps = ", ".join(f"{s / 1e9:+.3f} s" for s in extra.utc_steps_ns)
+            clock += (f" (the offset after the wall clock's last step, for the whole session; "
+                      f"it stepped by {steps} while recording)")  # fmt: skip
     parts = [f"{n_poses} poses of {len(poses.tracks)} components"]
     if truth is not None:
         parts.append(f"{n_truth} truth samples of {len(truth.tracks)} bodies")
-    if laser:
-        parts.append(f"{len(laser)} laser cycles' fixes")
-    print(f"wrote {args.bag}: {', '.join(parts)}; {bag.messages} messages, stamps {clock}")
-    print(f"open {args.bag / (args.bag.name + '.mcap')} in Foxglove, or: ros2 bag play {args.bag}")
-    return 0
+    if extra.laser:
+        parts.append(f"{len(extra.laser)} laser cycles' fixes")
+    print(f"wrote {out_dir}: {', '.join(parts)}; {bag.messages} messages, stamps {clock}")
+    print(f"open {out_dir / (out_dir.name + '.mcap')} in Foxglove, or: ros2 bag play {out_dir}")
 
 
-def _from_capture(
-    path: Path, header: dict, with_laser: bool
-) -> tuple[list[tuple[int, int]], list[tuple[str, int, list]], list[tuple[str, np.ndarray]]]:
-    """A capture's UTC offsets (start, then each step), laser cycles' fixes at their epochs
-    (mapped onto host time as live), and beacon frames. ValueError names what is wrong."""
+def _from_capture(path: Path, header: dict, with_laser: bool) -> _FromCapture:
+    """A capture's UTC offset (its last), frame id, laser cycles' fixes at their epochs
+    (mapped onto host time as live) and beacon frames. ValueError names what is wrong."""
     from hybridd.recording.capture import (
         CaptureConfigError,
         CaptureError,
@@ -133,40 +194,68 @@ def _from_capture(
     from hybridd.timebase.laser_clock import LaserClock
 
     try:
-        _, specs = plan_of(header, str(path))
+        cfg, specs = plan_of(header, str(path))
     except CaptureConfigError as exc:
         raise ValueError("; ".join(exc.lines)) from None
-    steps: list[tuple[int, int]] = []
-    if isinstance(header.get("utc_offset_ns"), int):
-        steps.append((-(2**62), header["utc_offset_ns"]))
+    out = _FromCapture(world=cfg.output.ros2.frame_id)
+    offset = header.get("utc_offset_ns")
+    out.utc_offset_ns = offset if isinstance(offset, int) else None
     clocks = {s.port: LaserClock(s.latency_ns, s.byte_ns) for s in specs.lasers}
-    beacons = [(s.port, s.T_world_beacon) for s in specs.lasers]
-    laser: list[tuple[str, int, list]] = []
+    out.beacons = [(s.port, s.T_world_beacon) for s in specs.lasers]
     _, events = read_capture(path)
     try:
         for n, ev in enumerate(events, 2):
             try:
                 kind, port = ev["type"], ev.get("port")
-                if kind == "utc" and steps:
-                    steps.append((int(ev["t_ns"]), int(ev["offset_ns"])))
-                elif kind == "reset" and port in clocks:
+                if kind == "utc" and out.utc_offset_ns is not None:
+                    new = int(ev["offset_ns"])
+                    out.utc_steps_ns.append(new - out.utc_offset_ns)
+                    out.utc_offset_ns = new
+                elif not with_laser or port not in clocks:
+                    continue
+                elif kind == "reset":
                     clocks[port].reset()
-                elif kind == "laser" and port in clocks:
+                elif kind == "laser":
                     cyc = record_from_json(ev)
                     assert isinstance(cyc, LaserCycle)
                     t_ns = clocks[port].epoch_ns(cyc)
-                    if with_laser:
-                        seen = [(f.pt_id, f.pos_m) for f in cyc.fixes if f.pos_m is not None]
-                        laser.append((port, t_ns, seen))
+                    seen = [(f.pt_id, f.pos_m) for f in cyc.fixes if f.pos_m is not None]
+                    out.laser.append((port, t_ns, seen))
             except (KeyError, TypeError, ValueError, IndexError) as exc:
                 raise ValueError(f"{path}: event {n}: malformed, {exc!r}") from None
     except CaptureError as exc:
         raise ValueError(str(exc)) from None
-    return steps, laser, beacons
+    return out
 
 
-def _in_time_order(poses, truth, laser) -> Iterator[tuple[str, object, int]]:
-    """(kind, track key or body, index) of every message's source, by time stamp."""
+def _echo_utc_offset_ns(path: Path) -> int | None:
+    """`hybridd echo` lines carry both stamps: their last line's offset (None if none)."""
+    from hybridd.jsonlines import json_lines
+
+    offset = None
+    try:
+        for _, d in json_lines(path, ValueError):
+            if isinstance(d, dict) and isinstance(d.get("t_utc_ns"), int):
+                t_mono = d.get("t_mono_ns")
+                if isinstance(t_mono, int):
+                    offset = d["t_utc_ns"] - t_mono
+    except ValueError:
+        return None
+    return offset
+
+
+@dataclass
+class _Order:
+    refs: list[tuple[str, object, int]]  # (kind, track key or body, index)
+    idx: np.ndarray  # refs' indices by time stamp
+
+    @property
+    def size(self) -> int:
+        return len(self.idx)
+
+
+def _in_time_order(poses, truth, laser) -> _Order:
+    """Every message's source, and their order by time stamp."""
     t_parts, refs = [], []
     for key, tr in poses.tracks.items():
         t_parts.append(tr.t_ns)
@@ -178,6 +267,5 @@ def _in_time_order(poses, truth, laser) -> Iterator[tuple[str, object, int]]:
     if laser:
         t_parts.append(np.array([t for _, t, _ in laser], dtype=np.int64))
         refs += [("laser", None, i) for i in range(len(laser))]
-    order = np.argsort(np.concatenate(t_parts), kind="stable")
-    for j in order:
-        yield refs[j]
+    t = np.concatenate(t_parts) if t_parts else np.zeros(0, np.int64)
+    return _Order(refs, np.argsort(t, kind="stable"))

@@ -160,7 +160,11 @@ def _ros2(cfg: HybriddConfig) -> list[Problem]:
     r = cfg.output.ros2
     out: list[Problem] = []
     if not r.enabled:
+        if r.tf:
+            out.append(Problem("output.ros2.tf", "has no effect: enabled is false", "warning"))
         return out
+    if r.tf and r.frame_id.startswith("/"):
+        out.append(Problem("output.ros2.frame_id", "tf2 frame ids do not start with '/'"))
     for key in ("topic_prefix", "node_name"):
         if "__" in getattr(r, key):
             out.append(Problem(f"output.ros2.{key}", "a ROS 2 name may not contain '__'"))

@@ -33,15 +33,22 @@ def utc_offset_ns(
     wall_ns: Callable[[], int] = time.time_ns,
 ) -> int:
     """`time.time_ns() - time.monotonic_ns()`, from the tightest of `tries` readings."""
+    return _tightest(tries, monotonic_ns, wall_ns)[0]
+
+
+def _tightest(
+    tries: int, monotonic_ns: Callable[[], int], wall_ns: Callable[[], int]
+) -> tuple[int, int]:
+    """(offset, the tightest reading's width) in ns: the offset is known to half the width."""
     best: tuple[int, int] | None = None
     for _ in range(tries):
         a = monotonic_ns()
         wall = wall_ns()
         b = monotonic_ns()
-        if best is None or b - a < best[0]:
-            best = (b - a, wall - (a + b) // 2)
+        if best is None or b - a < best[1]:
+            best = (wall - (a + b) // 2, b - a)
     assert best is not None
-    return best[1]
+    return best
 
 
 class UtcClock:
@@ -69,10 +76,12 @@ class UtcClock:
 
     def follow(self) -> int | None:
         """Measure the offset again; a change beyond `STEP_NS` is adopted as a step of
-        the wall clock, and returned (ns). None when the wall clock has not stepped."""
-        offset_ns = self._measure()
+        the wall clock, and returned (ns). None when the wall clock has not stepped, or
+        when every reading was stretched (the thread preempted between its clock reads)
+        too much to tell a step from the stretch."""
+        offset_ns, width_ns = _tightest(7, self._monotonic_ns, self._wall_ns)
         step_ns = offset_ns - self.offset_ns
-        if abs(step_ns) <= STEP_NS:
+        if abs(step_ns) <= STEP_NS or width_ns > STEP_NS // 4:
             return None
         self.offset_ns = offset_ns
         self.steps += 1
@@ -88,6 +97,6 @@ class UtcClock:
         return {
             "offset_ns": self.offset_ns,
             "steps": self.steps,
-            "last_step_ms": round(self.last_step_ns / 1e6, 3),
+            "last_step_ms": round(self.last_step_ns / 1e6, 3) if self.steps else None,
             "last_step_age_s": age_s,
         }

@@ -14,11 +14,14 @@ one message type of hybridd's own, `hybridd_msgs/msg/PoseQuality`, whose
 definition travels in the bag (Foxglove decodes it from there; `ros2 bag
 play` publishes its topics only where the type is built).
 
-Topics (a character ROS 2 names do not allow becomes `_`):
+Topics (characters ROS 2 names do not allow become one `_`; two names that
+would share a topic are refused). `world` is the world frame's id, the live
+output's `[output.ros2] frame_id` (default `world`):
 
 - `/tf` (`tf2_msgs/msg/TFMessage`): every pose as `world` -> `<object>/<component>`,
   the truth as `world` -> `truth/<body>`;
-- `/tf_static`: `world` -> `laser/<name>`, each beacon pair's `T_world_beacon` (a capture);
+- `/tf_static` (offered transient-local, as tf2's static listener asks): `world` ->
+  `laser/<name>`, each beacon pair's `T_world_beacon` (a capture);
 - `/hybridd/<object>/<component>/pose` (`geometry_msgs/msg/PoseWithCovarianceStamped`),
   the covariance in ROS's order: position x y z, then rotation about the world's x y z
   (hybridd's payload has the rotation first);
@@ -28,21 +31,32 @@ Topics (a character ROS 2 names do not allow becomes `_`):
   the PTs each laser cycle saw, at its epoch (`x y z pt_id`, float32);
 - `/truth/<body>/pose` (`geometry_msgs/msg/PoseStamped`).
 
-Stamps are UTC where the capture says how its host's monotonic clock maps to
-UTC (the daemon writes the offset, and each step of the wall clock), host
-monotonic nanoseconds otherwise (Foxglove then shows 1970 plus the host's
-uptime; the order and spacing are right either way).
+Stamps are host monotonic time plus one UTC offset, the best known for the
+session: where the wall clock was stepped while it was recorded (NTP's first
+sync after a boot with a wrong clock), the last offset, which holds for the
+whole session since the monotonic clock never steps; so the bag's time never
+runs backwards and the early poses get the UTC time they had (the live
+stamps before the step were off by it). Without an offset (a replay's
+output) stamps are host monotonic ns (Foxglove shows 1970 plus the host's
+uptime; order and spacing are right either way).
 """
 
 from __future__ import annotations
 
-import bisect
 import math
 import re
 from collections.abc import Iterable, Sequence
 from pathlib import Path
 
 import numpy as np
+from rosbags.interfaces import (
+    Qos,
+    QosDurability,
+    QosHistory,
+    QosLiveliness,
+    QosReliability,
+    QosTime,
+)
 from rosbags.rosbag2 import CompressionFormat, CompressionMode, StoragePlugin, Writer
 from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 from rosbags.typesys.store import Typestore
@@ -58,43 +72,46 @@ float64 pos_rms_mm   # predicted RMS position error (the position block's trace)
 float64 rot_rms_deg  # predicted RMS rotation error
 """
 
-WORLD = "world"
 _ROS_ORDER = [3, 4, 5, 0, 1, 2]  # hybridd's [rot, pos] covariance to ROS's [pos, rot]
 _ROS_FLAT = np.array([6 * i + j for i in _ROS_ORDER for j in _ROS_ORDER])  # the same, flat
 _NOT_A_TOKEN = re.compile(r"[^A-Za-z0-9_]")
 
 
+_INFINITE = QosTime(0, 0)  # deadline, lifespan, lease: none (rosbag2's default profile)
+
+
+def _qos(depth: int, durability: QosDurability) -> Qos:
+    return Qos(QosHistory.KEEP_LAST, depth, QosReliability.RELIABLE, durability, _INFINITE,
+               _INFINITE, QosLiveliness.AUTOMATIC, _INFINITE, False)  # fmt: skip
+
+
+# what `ros2 bag play` offers each topic with: tf2's own profiles for /tf and /tf_static
+_QOS_STATIC = _qos(1, QosDurability.TRANSIENT_LOCAL)
+_QOS_TF = _qos(100, QosDurability.VOLATILE)
+_QOS = _qos(10, QosDurability.VOLATILE)
+
+
 def token(name: str) -> str:
     """`name` as one chunk of a ROS 2 topic name."""
-    t = _NOT_A_TOKEN.sub("_", name).replace("__", "_")
+    t = re.sub("_+", "_", _NOT_A_TOKEN.sub("_", name))
     return f"n{t}" if not t or t[0].isdigit() else t
 
 
-class Stamps:
-    """Host monotonic ns to the bag's stamps: plus the UTC offset in force at that
-    instant (`steps`: (from t_ns, offset ns) in time order), or as they are."""
-
-    def __init__(self, steps: Sequence[tuple[int, int]] = ()) -> None:
-        self._from_ns = [t for t, _ in steps]
-        self._offset_ns = [o for _, o in steps]
-
-    @property
-    def utc(self) -> bool:
-        return bool(self._offset_ns)
-
-    def of(self, t_ns: int) -> int:
-        if not self._offset_ns:
-            return t_ns
-        i = max(bisect.bisect_right(self._from_ns, t_ns) - 1, 0)
-        return t_ns + self._offset_ns[i]
+class TopicClashError(ValueError):
+    """Two names that would share one topic (their characters ROS 2 does not allow)."""
 
 
 class SessionBag:
     """Writes a session's messages into a new rosbag2 folder (module docstring)."""
 
-    def __init__(self, path: str | Path, stamps: Stamps | None = None) -> None:
+    def __init__(
+        self, path: str | Path, utc_offset_ns: int | None = None, world: str = "world"
+    ) -> None:
+        """`utc_offset_ns`: added to every host monotonic stamp (None: stamps stay
+        monotonic); `world`: the world frame's id."""
         self.path = Path(path)
-        self.stamps = stamps or Stamps()
+        self.utc_offset_ns = utc_offset_ns
+        self.world = world
         ts = get_typestore(Stores.ROS2_JAZZY)
         ts.register(get_types_from_msg(QUALITY_MSG, QUALITY_TYPE))
         self.ts: Typestore = ts
@@ -115,7 +132,19 @@ class SessionBag:
         self._writer.set_compression(CompressionMode.STORAGE, CompressionFormat.ZSTD)  # chunks
         self._writer.open()
         self._connections: dict[str, object] = {}
+        self._owner: dict[str, str] = {}  # topic -> the name it was made from
         self.messages = 0
+
+    def stamp(self, t_ns: int) -> int:
+        """The bag's stamp of a host monotonic instant."""
+        return t_ns if self.utc_offset_ns is None else t_ns + self.utc_offset_ns
+
+    def _topic(self, name: str, topic: str) -> str:
+        """`topic`, made from `name`; TopicClashError if another name made it before."""
+        owner = self._owner.setdefault(topic, name)
+        if owner != name:
+            raise TopicClashError(f"{owner!r} and {name!r} would both be {topic} in the bag")
+        return topic
 
     # ------------------------------------------------------------ plumbing
 
@@ -123,7 +152,10 @@ class SessionBag:
         conn = self._connections.get(topic)
         if conn is None:
             msgtype = msg.__msgtype__  # type: ignore[attr-defined]
-            conn = self._writer.add_connection(topic, msgtype, typestore=self.ts)
+            qos = {"/tf_static": _QOS_STATIC, "/tf": _QOS_TF}.get(topic, _QOS)
+            conn = self._writer.add_connection(
+                topic, msgtype, typestore=self.ts, offered_qos_profiles=[qos]
+            )
             self._connections[topic] = conn
         data = self.ts.serialize_cdr(msg, msg.__msgtype__)  # type: ignore[attr-defined]
         self._writer.write(conn, stamp_ns, data)  # type: ignore[arg-type]
@@ -145,7 +177,7 @@ class SessionBag:
     ) -> object:
         w, x, y, z = (float(q) for q in quat_wxyz)
         return self._TransformStamped(
-            header=self._header(stamp_ns, WORLD),
+            header=self._header(stamp_ns, self.world),
             child_frame_id=child,
             transform=self._Transform(
                 translation=self._Vec3(x=float(p_m[0]), y=float(p_m[1]), z=float(p_m[2])),
@@ -174,13 +206,14 @@ class SessionBag:
         accuracy_ok: bool,
     ) -> None:
         """One published pose: its frame on /tf, its pose with covariance, its quality."""
-        stamp = self.stamps.of(int(t_ns))
+        stamp = self.stamp(int(t_ns))
         frame = f"{obj}/{component}"
-        base = f"/hybridd/{token(obj)}/{token(component)}"
+        base = self._topic(frame, f"/hybridd/{token(obj)}/{token(component)}")
         self._frame(stamp, frame, p_world_m, quat_wxyz)
         flat = np.asarray(cov, float).reshape(36)
         pose = self._PoseCov(pose=self._pose(p_world_m, quat_wxyz), covariance=flat[_ROS_FLAT])
-        self._write(f"{base}/pose", self._PoseCovStamped(self._header(stamp, WORLD), pose), stamp)
+        header = self._header(stamp, self.world)
+        self._write(f"{base}/pose", self._PoseCovStamped(header, pose), stamp)
         d = flat[::7].tolist()  # the diagonal
         quality = self._Quality(
             header=self._header(stamp, frame),
@@ -196,17 +229,18 @@ class SessionBag:
         self, body: str, t_ns: int, p_world_m: Sequence[float], quat_wxyz: Sequence[float]
     ) -> None:
         """One ground-truth sample of a body."""
-        stamp = self.stamps.of(int(t_ns))
+        stamp = self.stamp(int(t_ns))
         frame = f"truth/{body}"
         self._frame(stamp, frame, p_world_m, quat_wxyz)
-        msg = self._PoseStamped(self._header(stamp, WORLD), self._pose(p_world_m, quat_wxyz))
-        self._write(f"/truth/{'/'.join(token(c) for c in body.split('/'))}/pose", msg, stamp)
+        msg = self._PoseStamped(self._header(stamp, self.world), self._pose(p_world_m, quat_wxyz))
+        topic = self._topic(frame, f"/truth/{'/'.join(token(c) for c in body.split('/'))}")
+        self._write(f"{topic}/pose", msg, stamp)
 
     def beacon_frames(self, frames: Iterable[tuple[str, np.ndarray]], t_ns: int) -> None:
         """Each laser's `T_world_beacon` (4x4), once, on /tf_static."""
         from scipy.spatial.transform import Rotation
 
-        stamp = self.stamps.of(int(t_ns))
+        stamp = self.stamp(int(t_ns))
         tfs = []
         for name, T in frames:
             q = Rotation.from_matrix(T[:3, :3]).as_quat(scalar_first=True)
@@ -218,7 +252,7 @@ class SessionBag:
         self, laser: str, t_ns: int, fixes: Sequence[tuple[int, tuple[float, float, float]]]
     ) -> None:
         """The PTs one laser cycle saw, (pt_id, position in the beacon frame, m), at its epoch."""
-        stamp = self.stamps.of(int(t_ns))
+        stamp = self.stamp(int(t_ns))
         pts = np.array([[*pos, pt] for pt, pos in fixes], dtype="<f4").reshape(-1, 4)
         F = self._Field
         fields = [
@@ -236,7 +270,8 @@ class SessionBag:
             data=np.frombuffer(pts.tobytes(), np.uint8),
             is_dense=True,
         )
-        self._write(f"/hybridd/laser/{token(laser)}/fixes", cloud, stamp)
+        topic = self._topic(f"laser/{laser}", f"/hybridd/laser/{token(laser)}")
+        self._write(f"{topic}/fixes", cloud, stamp)
 
     def close(self) -> None:
         self._writer.close()
