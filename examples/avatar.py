@@ -5,8 +5,8 @@ top view (1 character = 5 cm) and a side view (10 cm) of the worker around the h
 with the source of each pose (laser / bridged / magnetic-only), the
 outage timer, and each part whose predicted error is over its accuracy
 limit drawn in lower case (an avatar would fade that hand, a robot would
-not reach for it). It needs only the `eclipse-zenoh` package: the JSON payload is
-read with `json`, the binary one with the `struct` layout hybridd documents.
+not reach for it). It needs only the `eclipse-zenoh` package: the payloads,
+JSON or binary, are read by `consumer.py` beside it.
 
     python examples/avatar.py --connect tcp/127.0.0.1:7447 [--object worker1]
     hybridd demo --listen tcp/127.0.0.1:7447    # in another terminal, for something to see
@@ -18,34 +18,14 @@ read with `json`, the binary one with the `struct` layout hybridd documents.
 from __future__ import annotations
 
 import argparse
-import json
 import math
-import struct
 import sys
 import threading
 import time
 
-SOURCES = ("laser", "bridged", "magnetic-only", "stale")
-BINARY = struct.Struct("<BBBxQqq3d4d3f3ff21f")  # hybridd pose payload v1, see its README
+from consumer import decode, zenoh_config
+
 HALF_W, HALF_H = 16, 10  # characters either side of the head
-
-
-def decode(payload: bytes) -> dict:
-    """The fields this consumer uses, from either encoding."""
-    if payload[:1] == b"{":
-        d = json.loads(payload)
-        keys = ("pos_m", "quat_wxyz", "source", "bridged_ms", "seq", "accuracy_ok")
-        return {k: d[k] for k in keys}
-    f = BINARY.unpack(payload)
-    bridged = f[19]
-    return {
-        "pos_m": list(f[6:9]),
-        "quat_wxyz": list(f[9:13]),
-        "source": SOURCES[f[1]],
-        "bridged_ms": None if math.isnan(bridged) else bridged,
-        "seq": f[3],
-        "accuracy_ok": bool(f[2] & 1),
-    }
 
 
 def heading_rad(q: list[float]) -> float:
@@ -105,12 +85,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--timeout", type=float, default=30.0, help="--once: give up after S s")
     args = ap.parse_args(argv)
 
-    conf = zenoh.Config()
-    if args.connect:
-        conf.insert_json5("connect/endpoints", json.dumps(args.connect))
-    if args.no_scouting:
-        conf.insert_json5("scouting/multicast/enabled", "false")
-        conf.insert_json5("scouting/gossip/enabled", "false")
+    conf = zenoh_config(args.connect, args.no_scouting)
     parts: dict[str, dict] = {}
     lock = threading.Lock()
 

@@ -54,7 +54,10 @@ def test_echo_prints_json_documents_and_skips_garbage():
 
 
 def _avatar():
-    path = Path(__file__).resolve().parents[1] / "examples" / "avatar.py"
+    examples = Path(__file__).resolve().parents[1] / "examples"
+    if str(examples) not in sys.path:  # as when run as a script: consumer.py beside it
+        sys.path.insert(0, str(examples))
+    path = examples / "avatar.py"
     spec = importlib.util.spec_from_file_location("avatar", path)
     assert spec and spec.loader
     module = importlib.util.module_from_spec(spec)

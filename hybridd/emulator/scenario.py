@@ -350,7 +350,6 @@ class Scenario:
 
     def _survey_body(self, t: np.ndarray) -> dict[str, np.ndarray]:
         ph = self._survey
-        site = self.site
         stand = self._stand_xy(t)
         R_tx = Rotation.from_rotvec(np.tile([0.0, 0.0, np.radians(200.0)], (len(t), 1)))
         T_world_tx = _T(R_tx, np.column_stack([stand, np.full(len(t), SURVEY_STAND_Z_M)]))
@@ -373,10 +372,15 @@ class Scenario:
             ),
         )
         T_world_fixture = _T(R_fix, p_fix)
+        return self._rigid_parts(T_world_fixture, T_world_tx)
+
+    def _rigid_parts(self, T_world_fixture: np.ndarray, T_world_tx: np.ndarray) -> dict:
+        """The bodies of a scenario without a worker's body: the fixture and its reference
+        receiver, the transmitter and the other receivers fixed to it."""
         parts = {
             "fixture": T_world_fixture,
             "transmitter": T_world_tx,
-            "rx1": T_world_fixture @ site.X_fixture_refrx,
+            "rx1": T_world_fixture @ self.site.X_fixture_refrx,
         }
         for a in self.addresses:
             if a > 1:
@@ -538,7 +542,6 @@ class Scenario:
 
     def _calibration_body(self, t: np.ndarray) -> dict[str, np.ndarray]:
         rots, pos, windows = self._stations
-        site = self.site
         T_world_tx = np.broadcast_to(
             T_from_rotvec([40.0, 0.0, 1.0], [0.0, 0.0, np.radians(200.0)]), (len(t), 4, 4)
         ).copy()
@@ -564,17 +567,7 @@ class Scenario:
         R_rel = Rotation.concatenate(R_rel)
         T_tx_fixture = _T(R_rel, p_rel)
         T_world_fixture = T_world_tx @ T_tx_fixture
-        parts = {
-            "fixture": T_world_fixture,
-            "transmitter": T_world_tx,
-            "rx1": T_world_fixture @ site.X_fixture_refrx,
-        }
-        for a in self.addresses:
-            if a > 1:
-                parts[f"rx{a}"] = T_world_tx @ T_from_rotvec(
-                    [0.3, 0.1 * a, 0.0], [0.0, 0.0, 0.1 * a]
-                )
-        return parts
+        return self._rigid_parts(T_world_fixture, T_world_tx)
 
     def rx_poses(self, t_s: np.ndarray) -> dict[int, np.ndarray]:
         """True `T_transmitter_rx` (N, 4, 4) per receiver address."""

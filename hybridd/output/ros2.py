@@ -104,6 +104,11 @@ _TF_HEAD = struct.Struct("<IiII")  # one transform; its stamp; the frame_id leng
 _TOKEN = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*$")
 
 
+def _check_stamp(sec: int, nanosec: int) -> None:
+    if not -(2**31) <= sec < 2**31 or not 0 <= nanosec < 10**9:
+        raise ValueError(f"stamp {sec}.{nanosec:09d} out of builtin_interfaces/Time's range")
+
+
 def pose_stamped_cdr(
     sec: int,
     nanosec: int,
@@ -116,8 +121,7 @@ def pose_stamped_cdr(
     By hand, not through a ROS serializer: it is a few fixed fields and one
     string, and the daemon must not depend on ROS packages.
     """
-    if not -(2**31) <= sec < 2**31 or not 0 <= nanosec < 10**9:
-        raise ValueError(f"stamp {sec}.{nanosec:09d} out of builtin_interfaces/Time's range")
+    _check_stamp(sec, nanosec)
     name = frame_id.encode()
     n = len(name) + 1  # with its NUL
     # the string starts at offset 12; after it, pad to the next multiple of 8 for the f64s
@@ -152,8 +156,7 @@ def tf_message_cdr(
 ) -> bytes:
     """The CDR bytes of a TFMessage with one transform (encapsulation header included);
     by hand, as `pose_stamped_cdr`."""
-    if not -(2**31) <= sec < 2**31 or not 0 <= nanosec < 10**9:
-        raise ValueError(f"stamp {sec}.{nanosec:09d} out of builtin_interfaces/Time's range")
+    _check_stamp(sec, nanosec)
     name = frame_id.encode()
     head = _TF_HEAD.pack(1, sec, nanosec, len(name) + 1) + name + b"\x00"
     end = 16 + len(name) + 1
