@@ -14,14 +14,17 @@ its clearance. The cell is
   read as clear);
 - CLEAR otherwise.
 
-It prints one line each time the state changes, naming the component that
-decided it. This is what an honest covariance is for: while a worker bends
-out of the laser's sight the poses are bridged, their error grows, and the
-cell slows before it needs to stop. It is not a safety function (those need
-certified sensors and logic); it shows how a robot consumer reads the
-payload. Needs only `eclipse-zenoh`; the payloads are read by
-`consumer.py` beside it. Ages are taken on UTC (`t_utc_ns` against this
-host's clock), so the monitor may run on another host kept in time by NTP.
+A state goes up at once and comes down only once the lower one has held for
+`--hold-s` (0.5 s), so a hand flickering over its limit keeps the cell slow
+instead of toggling it. It prints one line each time the state changes,
+naming the component that decided it. This is what an honest covariance is
+for: while a worker bends out of the laser's sight the poses are bridged,
+their error grows, and the cell slows before it needs to stop. It is not a
+safety function (those need certified sensors and logic); it shows how a
+robot consumer reads the payload. Needs only `eclipse-zenoh`; the payloads
+are read by `consumer.py` beside it. Ages are taken on UTC (`t_utc_ns`
+against this host's clock), so the monitor may run on another host kept in
+time by NTP.
 
     python examples/safety_zone.py --connect tcp/127.0.0.1:7447 --robot 20 5 --reach 1.2
     hybridd demo --listen tcp/127.0.0.1:7447    # in another terminal
@@ -95,6 +98,25 @@ def assess(poses: dict[str, dict], now_utc_ns: int, cell: Cell) -> tuple[str, st
     return worst
 
 
+class Latch:
+    """Up at once, down only after the lower state has held for `hold_s`."""
+
+    def __init__(self, hold_s: float) -> None:
+        self.hold_s = hold_s
+        self.state: str | None = None
+        self._lower_since: float | None = None
+
+    def step(self, state: str, t_s: float) -> str:
+        rank = {CLEAR: 0, SLOW: 1, STOP: 2}
+        if self.state is None or rank[state] >= rank[self.state]:
+            self.state, self._lower_since = state, None
+        elif self._lower_since is None:
+            self._lower_since = t_s
+        elif t_s - self._lower_since >= self.hold_s:
+            self.state, self._lower_since = state, None
+        return self.state
+
+
 def main(argv: list[str] | None = None) -> int:
     import zenoh
 
@@ -109,6 +131,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--k", type=float, default=3.0, help="sigmas of position error kept clear")
     ap.add_argument("--max-age-ms", type=float, default=100.0)
     ap.add_argument("--watch", type=float, default=3.0, help="m beyond the reach: checked")
+    ap.add_argument("--hold-s", type=float, default=0.5, help="a lower state must hold this long")
     ap.add_argument("--seconds", type=float, default=None, help="stop after S s")
     args = ap.parse_args(argv)
     x, y = args.robot
@@ -126,17 +149,18 @@ def main(argv: list[str] | None = None) -> int:
     session = zenoh.open(conf)
     try:
         session.declare_subscriber(f"{args.prefix}/{args.site}/*/*/pose", on_pose)
-        state = None
+        latch, shown = Latch(args.hold_s), None
         t_end = None if args.seconds is None else time.monotonic() + args.seconds
         while t_end is None or time.monotonic() < t_end:
             time.sleep(0.01)  # the monitor's cycle, 100 Hz
             with lock:
                 snapshot = dict(poses)
-            now, name, why = assess(snapshot, time.time_ns(), cell)
-            if now != state:
-                state = now
+            verdict, name, why = assess(snapshot, time.time_ns(), cell)
+            state = latch.step(verdict, time.monotonic())
+            if state != shown and state == verdict:  # say why with the state it explains
+                shown = state
                 stamp = time.strftime("%H:%M:%S")
-                print(f"{stamp} {now:5s} {name or '-'}: {why}", flush=True)
+                print(f"{stamp} {state:5s} {name or '-'}: {why}", flush=True)
         return 0
     except KeyboardInterrupt:
         return 0

@@ -106,6 +106,16 @@ def test_the_cell_slows_for_what_it_cannot_trust_and_stops_for_what_is_inside():
     assert math.isclose(sz.clearance_m(_pose([20.0, 5.0, 1.0]), cell)[1], -1.2)
 
 
+def test_the_latch_goes_up_at_once_and_down_only_after_the_hold():
+    sz = _example("safety_zone")
+    latch = sz.Latch(0.5)
+    C, S, X = sz.CLEAR, sz.SLOW, sz.STOP
+    seen = [C, S, C, S, C, C, C, X, S, S]
+    t_s = [0.0, 0.1, 0.2, 0.3, 0.4, 0.8, 0.9, 1.0, 1.1, 1.7]
+    got = [latch.step(state, t) for state, t in zip(seen, t_s, strict=True)]
+    assert got == [C, S, S, S, S, S, C, X, X, S]
+
+
 def test_the_monitor_runs_and_says_it_has_nothing_yet():
     """No daemon (nothing listens where it connects): one line, SLOW, and a clean exit."""
     out = subprocess.run(
