@@ -14,6 +14,7 @@ within 1 s. Zenoh: peer mode, scouting off, tcp/127.0.0.1 on a free port.
 from __future__ import annotations
 
 import asyncio
+import collections
 import contextlib
 import itertools
 import json
@@ -38,10 +39,12 @@ from e2e_helpers import (
     until,
 )
 
+from hybridd.cli import main as hybridd_main
 from hybridd.config.emulated import emulated_config
 from hybridd.config.toml_out import dumps
 from hybridd.emulator.scenario import Scenario
 from hybridd.output.payload import decode
+from hybridd.recording.capture import read_capture
 
 pytestmark = pytest.mark.e2e
 
@@ -125,7 +128,9 @@ def test_daemon_end_to_end(tmp_path):
             tmp_path / "sim", "--seconds", str(SIM_SECONDS), "--seed", str(SEED)
         )
         cfg_path = tmp_path / "hybridd.toml"
-        cfg_path.write_text(dumps(emulated_config(sim.ports, listen=[endpoint], encoding="binary")))
+        doc = emulated_config(sim.ports, listen=[endpoint], encoding="binary")
+        doc.setdefault("service", {}).update(flight_recorder_s=3.0, dump_dir=str(tmp_path))
+        cfg_path.write_text(dumps(doc))
         running = contextlib.AsyncExitStack()
         notify, messages = running.enter_context(notify_listener(tmp_path / "notify"))
         env = {**os.environ, "NOTIFY_SOCKET": str(tmp_path / "notify"), "WATCHDOG_USEC": "600000"}
@@ -170,6 +175,16 @@ def test_daemon_end_to_end(tmp_path):
             out["pose_at"] = (a, b, mid_ns, [
                 decode(r.ok.payload.to_bytes(), str(r.ok.key_expr)) if r.ok else
                 r.err.payload.to_bytes() for r in got])  # fmt: skip
+
+            # SIGUSR1: the flight recorder's last 3 s written as a capture, said in the status
+            t_dump = time.monotonic()
+            daemon.send_signal(signal.SIGUSR1)
+            await until(
+                lambda: any(d["flight_recorder"]["dumps"] == 1 for d in probe.status_since(t_dump)),
+                10,
+                "the flight recorder's dump",
+            )
+            out["dump"] = probe.status_since(t_dump)[-1]["flight_recorder"]["last_dump"]
 
             # unplug the magnetic tracker: the status says so within 1 s
             t_unplug = time.monotonic()
@@ -279,3 +294,13 @@ def test_daemon_end_to_end(tmp_path):
 
     assert out["rc"] == 0
     assert out["exit_s"] < 1.0, out["exit_s"]
+
+    # the flight recorder's dump: a capture of the 3 s before SIGUSR1, which replays
+    header, events = read_capture(out["dump"])
+    kinds = collections.Counter(e["type"] for e in events)
+    assert "[site]" in header["config"] and isinstance(header["utc_offset_ns"], int)
+    assert kinds["laser"] > 100 and kinds["magnetic"] > 400 and kinds["pose"] > 500, kinds
+    assert kinds["bytes"] > 100, kinds  # the wire too
+    assert hybridd_main(["replay", out["dump"], "--out", str(tmp_path / "dump_poses.jsonl")]) == 0
+    replayed = (tmp_path / "dump_poses.jsonl").read_text().splitlines()
+    assert len(replayed) > 300  # its poses, from a fresh estimator

@@ -71,17 +71,14 @@ async def _main(loaded: Loaded, record: Path | None = None) -> tuple[int, bool]:
         loop.add_signal_handler(sig, stop.set)
     daemon = Daemon(loaded)
     if record is not None:
-        from hybridd.recording.capture import CaptureWriter, referenced_files
+        from hybridd.recording.capture import CaptureWriter, calibration_files
 
-        cfg = loaded.config
-        names = [o.calibration for o in cfg.object if o.calibration is not None]
-        names += [c.calibration for o in cfg.object for c in o.camera]
         try:
             writer = CaptureWriter(
                 record,
                 loaded.path.read_text(),
                 loaded.base_dir,
-                referenced_files(names, loaded.base_dir),
+                calibration_files(loaded.config, loaded.base_dir),
                 utc_offset_ns=daemon.utc.offset_ns,
             )
         except OSError as exc:  # before any port is opened

@@ -337,6 +337,18 @@ class Service(Strict):
         "the daemon asks systemd for this much more than the unit's TimeoutStartSec "
         "(EXTEND_TIMEOUT_USEC)",
     )
+    flight_recorder_s: float = Field(
+        default=30.0,
+        ge=0,
+        le=600,
+        description="the last this many seconds of records, wire bytes and poses kept in "
+        "memory and written as a capture on SIGUSR1; 0: off",
+    )
+    dump_dir: str = Field(
+        default="",
+        description="where SIGUSR1 writes the flight recorder's capture; empty: systemd's "
+        "StateDirectory ($STATE_DIRECTORY), else the daemon's working directory",
+    )
 
 
 class HybriddConfig(Strict):

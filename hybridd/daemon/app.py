@@ -26,7 +26,10 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import logging
+import os
+import signal
 import time
+from pathlib import Path
 
 import orjson
 import zenoh
@@ -48,7 +51,8 @@ from hybridd.output.keys import Keys
 from hybridd.output.publisher import ZenohOutput
 from hybridd.output.utc import UtcClock
 from hybridd.output.zenoh_config import zenoh_config
-from hybridd.recording.capture import CaptureWriter
+from hybridd.recording.capture import CaptureWriter, calibration_files
+from hybridd.recording.flight import FlightRecorder, Recorder, Tee, write_dump
 from hybridd.records import LaserCycle, MagneticRecord
 from hybridd.transport.serial_port import SerialPort
 
@@ -57,6 +61,15 @@ log = logging.getLogger("hybridd.daemon")
 CLOSE_TIMEOUT_S = 0.5
 LASER_DISAGREEMENT_WARN_MM = 5.0  # two beacon pairs' fixes of one object this far apart
 KERNELS_TIMEOUT_S = 120.0  # the first compilation of the kernels, a slow machine included
+
+
+def dump_dir(configured: str) -> Path:
+    """Where the flight recorder's captures go: `[service] dump_dir`, else systemd's
+    StateDirectory, else the working directory."""
+    if configured:
+        return Path(configured)
+    state = os.environ.get("STATE_DIRECTORY", "").split(":")[0]
+    return Path(state) if state else Path.cwd()
 
 
 def _json(doc: dict) -> bytes:
@@ -144,12 +157,64 @@ class Daemon:
         self._cpu_last = self._sample_cpu()
         self._kick = asyncio.Event()
         self.closed_cleanly = True
+        self._recorders: list[Recorder] = []
+        self.flight: FlightRecorder | None = None
+        if cfg.service.flight_recorder_s > 0:
+            self.flight = FlightRecorder(round(cfg.service.flight_recorder_s * 1e9))
+            # the capture's header as at start (the files may change while it runs)
+            self._dump_header = (
+                loaded.path.read_text(),
+                loaded.base_dir,
+                calibration_files(cfg, loaded.base_dir),
+            )
+            self._add_recorder(self.flight)
+        self._dumping: set[asyncio.Task] = set()
 
     def record_to(self, writer: CaptureWriter) -> None:
         """`hybridd run --record`: every record, pose and byte on the wire into `writer`."""
-        self.pipeline.recorder = writer
+        self._add_recorder(writer)
+
+    def _add_recorder(self, recorder: Recorder) -> None:
+        self._recorders.append(recorder)
+        tee = Tee(self._recorders)
+        self.pipeline.recorder = tee
         for port in self.ports.values():
-            port.on_bytes = writer.wire
+            port.on_bytes = tee.wire
+
+    def dump_flight_recorder(self) -> None:
+        """SIGUSR1: the flight recorder's window into a capture in `dump_dir`, written by a
+        thread (the loop only copies the window's references)."""
+        if self.flight is None:
+            log.warning("SIGUSR1: the flight recorder is off ([service] flight_recorder_s = 0)")
+            return
+        events = self.flight.window()
+        stamp = time.strftime("%Y%m%dT%H%M%SZ", time.gmtime())
+        path = dump_dir(self.cfg.service.dump_dir) / f"hybridd-dump-{stamp}.jsonl"
+        n = 1
+        while path.exists():  # two dumps in one second
+            n += 1
+            path = path.with_name(f"hybridd-dump-{stamp}-{n}.jsonl")
+        text, base_dir, files = self._dump_header
+        task = asyncio.get_running_loop().create_task(
+            self._write_dump(path, events, text, base_dir, files)
+        )
+        self._dumping.add(task)
+        task.add_done_callback(self._dumping.discard)
+
+    async def _write_dump(self, path: Path, events, text, base_dir, files) -> None:
+        flight = self.flight
+        assert flight is not None
+        offset = self.utc.offset_ns
+        try:
+            n = await asyncio.to_thread(write_dump, path, events, text, base_dir, files, offset)
+        except OSError as exc:
+            log.error("SIGUSR1: cannot write the flight recorder to %s: %s", path, exc)
+            return
+        flight.dumps += 1
+        flight.last_dump = str(path)
+        span_s = (events[-1][0] - events[0][0]) / 1e9 if events else 0.0
+        log.warning("SIGUSR1: the last %.1f s (%d events) written to %s", span_s, n, path)
+        self._kick.set()  # the status says so at once
 
     # ------------------------------------------------------------ callbacks (loop)
 
@@ -318,6 +383,8 @@ class Daemon:
             log.info("start-up heap frozen: %d objects", freeze_startup_heap())
             self.gc_pauses.start()
             self.notifier.status("starting the devices")
+            loop = asyncio.get_running_loop()
+            loop.add_signal_handler(signal.SIGUSR1, self.dump_flight_recorder)
             async with asyncio.TaskGroup() as tg:
                 for name, port in self.ports.items():
                     tg.create_task(port.run(), name=f"port {name}")
@@ -330,6 +397,10 @@ class Daemon:
         except* _StopRequestedError:
             pass
         finally:
+            with contextlib.suppress(RuntimeError, ValueError):  # the loop may be closing
+                asyncio.get_running_loop().remove_signal_handler(signal.SIGUSR1)
+            if self._dumping:  # a dump being written: let it finish
+                await asyncio.wait(self._dumping, timeout=5.0)
             self.gc_pauses.stop()
             self.notifier.stopping()
             self.closed_cleanly = await self.output.close(CLOSE_TIMEOUT_S)

@@ -26,7 +26,7 @@ from hybridd.fusion.observations import PoseEstimate
 from hybridd.fusion.pose_history import PoseHistory
 from hybridd.fusion.tracker import Tracker
 from hybridd.output.payload import PoseMessage, message_of
-from hybridd.recording.capture import CaptureWriter
+from hybridd.recording.flight import Recorder
 from hybridd.transport.stats import SourceTiming
 
 log = logging.getLogger("hybridd.daemon")
@@ -98,7 +98,8 @@ class PosePipeline:
         self._drain_due = False  # a call of it is scheduled
         self._loop: asyncio.AbstractEventLoop | None = None
         self._last_discarded: dict[str, int] = {}
-        self.recorder: CaptureWriter | None = None  # `hybridd run --record FILE`
+        # `hybridd run --record FILE` and the flight recorder (hybridd.recording.flight)
+        self.recorder: Recorder | None = None
 
     def on_record(self, port: str, record: object, discarded_bytes: int) -> None:
         """One decoded record from `port`; `discarded_bytes` is its decoder's counter now."""

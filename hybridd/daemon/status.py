@@ -21,7 +21,8 @@ Version 1, JSON:
      "output": {"published", "put_errors", "status_published", "queries", "query_errors",
                 "ros2_published"},
      "cpu": {"process_s", "percent", "max_rss_mib",
-             "gc_collections", "gc_max_pause_ms"}}   # since the previous status
+             "gc_collections", "gc_max_pause_ms"},   # since the previous status
+     "flight_recorder": {"seconds", "events", "dumps", "last_dump"}}   # when it is on
 
 Port names are the laser names and `<object>/magnetic`. A camera is also
 one of its object's components (its publications); `cameras` (only for an
@@ -118,7 +119,20 @@ def status_document(d: Daemon, now_ns: int, cpu: Mapping[str, float]) -> dict[st
         "queue": d.pipeline.stats.as_dict(len(d.pipeline.queue)),
         "output": d.output.stats.as_dict(),
         "cpu": dict(cpu),
+        **_flight(d),
     }
+
+
+def _flight(d: Daemon) -> dict[str, object]:
+    """The `flight_recorder` block, if it is on."""
+    f = d.flight
+    if f is None:
+        return {}
+    ev = f.events
+    kept_s = (ev[-1][0] - ev[0][0]) / 1e9 if ev else 0.0
+    block = {"seconds": round(kept_s, 3), "events": len(ev), "dumps": f.dumps,
+             "last_dump": f.last_dump}  # fmt: skip
+    return {"flight_recorder": block}
 
 
 def _cameras(d: Daemon, obj: str) -> dict[str, object]:

@@ -131,6 +131,13 @@ def referenced_files(config_paths: list[str], base_dir: Path) -> dict[str, str]:
     return out
 
 
+def calibration_files(cfg: HybriddConfig, base_dir: Path) -> dict[str, str]:
+    """The text of every calibration file a configuration names (objects', cameras')."""
+    names = [o.calibration for o in cfg.object if o.calibration is not None]
+    names += [c.calibration for o in cfg.object for c in o.camera]
+    return referenced_files(names, base_dir)
+
+
 def materialise_files(files: dict[str, str], config_dir: Path, into: Path) -> Path:
     """A configuration directory for a replay: the recorded files at their relative paths
     under `into`; returns `into`, or `config_dir` when the header has none or a path cannot
