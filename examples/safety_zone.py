@@ -37,11 +37,14 @@ import math
 import sys
 import threading
 import time
+from collections import deque
 from dataclasses import dataclass
 
 from consumer import decode, zenoh_config
 
 CLEAR, SLOW, STOP = "CLEAR", "SLOW", "STOP"
+_STATES = (CLEAR, SLOW, STOP)
+_RANK = {name: rank for rank, name in enumerate(_STATES)}
 
 
 @dataclass(frozen=True)
@@ -78,13 +81,13 @@ def assess(poses: dict[str, dict], now_utc_ns: int, cell: Cell) -> tuple[str, st
     if not poses:
         return SLOW, "", "nothing tracked yet"
     worst: tuple[str, str, str] = (CLEAR, "", "every component clear")
-    rank = {CLEAR: 0, SLOW: 1, STOP: 2}
     for name, p in sorted(poses.items()):
         c, beyond = clearance_m(p, cell)
         age_ms = (now_utc_ns - p["t_utc_ns"]) / 1e6
         watched = beyond < cell.watch_m
         if c < 0:
-            verdict = (STOP, name, f"{c:+.2f} m inside the reach ({p['source']})")
+            verdict = (STOP, name, f"clearance {c:+.2f} m, within k sigma of the reach "
+                       f"({p['source']})")  # fmt: skip
         elif c < cell.slow_margin_m:
             verdict = (SLOW, name, f"{c:.2f} m from the reach ({p['source']})")
         elif watched and age_ms > cell.max_age_ms:
@@ -93,28 +96,28 @@ def assess(poses: dict[str, dict], now_utc_ns: int, cell: Cell) -> tuple[str, st
             verdict = (SLOW, name, f"{p['source']}, over its accuracy limit, near the cell")
         else:
             continue
-        if rank[verdict[0]] > rank[worst[0]]:
+        if _RANK[verdict[0]] > _RANK[worst[0]]:
             worst = verdict
     return worst
 
 
 class Latch:
-    """Up at once, down only after the lower state has held for `hold_s`."""
+    """The worst state seen over the last `hold_s`: up at once, and down to a lower one
+    only once nothing worse has been seen for `hold_s`."""
 
     def __init__(self, hold_s: float) -> None:
         self.hold_s = hold_s
-        self.state: str | None = None
-        self._lower_since: float | None = None
+        self._seen: deque[tuple[float, int]] = deque()  # (t_s, rank), ranks falling
 
     def step(self, state: str, t_s: float) -> str:
-        rank = {CLEAR: 0, SLOW: 1, STOP: 2}
-        if self.state is None or rank[state] >= rank[self.state]:
-            self.state, self._lower_since = state, None
-        elif self._lower_since is None:
-            self._lower_since = t_s
-        elif t_s - self._lower_since >= self.hold_s:
-            self.state, self._lower_since = state, None
-        return self.state
+        rank = _RANK[state]
+        seen = self._seen
+        while seen and seen[-1][1] <= rank:  # outranked (or equalled) by the newer one
+            seen.pop()
+        seen.append((t_s, rank))
+        while t_s - seen[0][0] > self.hold_s and len(seen) > 1:
+            seen.popleft()
+        return _STATES[seen[0][1]]
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -412,8 +412,9 @@ def test_every_component_answers_its_own_pose_at_when_its_poses_are_kept():
     mid = t0 + 3 * 30_000_000 + 10_000_000
     (between,) = pose_at.answer(_matcher(key), {"t_ns": str(mid)})
     m = decode(between.payload, key)
-    want = histories[("w", "left_hand")].at(mid, 40_000_000)
-    assert m.component == "left_hand" and np.allclose(m.pos_m, want.p_world_m, atol=1e-15)
+    f = 10 / 30  # of the way from the fourth pose to the fifth
+    want_p = (1 - f) * hands[3].p_world_m + f * hands[4].p_world_m
+    assert m.component == "left_hand" and np.allclose(m.pos_m, want_p, atol=1e-12)
     (gap,) = pose_at.answer(_matcher(key), {"t_ns": str(t0 + 350_000_000)})
     assert not gap.ok and "gap" in json.loads(gap.payload)["error"]
     assert pose_at.stats[("w", "left_hand")].answered == 2

@@ -119,7 +119,7 @@ def position_errors_mm(poses: list, t0_ns: int, part: str, scenario: Scenario) -
     return np.linalg.norm(np.array([m.pos_m for m in poses]) - truth, axis=1) * 1e3
 
 
-def test_daemon_end_to_end(tmp_path):
+def test_daemon_end_to_end(tmp_path, capsys):
     port = free_tcp_port()
     endpoint = f"tcp/127.0.0.1:{port}"
 
@@ -296,11 +296,21 @@ def test_daemon_end_to_end(tmp_path):
     assert out["exit_s"] < 1.0, out["exit_s"]
 
     # the flight recorder's dump: a capture of the 3 s before SIGUSR1, which replays
-    header, events = read_capture(out["dump"])
+    header, stream = read_capture(out["dump"])
+    events = list(stream)
     kinds = collections.Counter(e["type"] for e in events)
     assert "[site]" in header["config"] and isinstance(header["utc_offset_ns"], int)
     assert kinds["laser"] > 100 and kinds["magnetic"] > 400 and kinds["pose"] > 500, kinds
     assert kinds["bytes"] > 100, kinds  # the wire too
+    span_s = np.ptp([e["t_rx_ns"] for e in events if e["type"] == "magnetic"]) / 1e9
+    assert span_s <= 3.1, span_s  # the window, and nothing older
+    # its bytes decode as live: the port's start-up exchange is kept in front of the window
+    capsys.readouterr()
+    assert hybridd_main(["decode", out["dump"], "--port", "worker1/magnetic"]) == 0
+    decoded = [json.loads(x) for x in capsys.readouterr().out.splitlines()]
+    fed = sum(1 for d in decoded if d.get("fed"))
+    assert any(d["type"] == "Sent" for d in decoded)  # the start-up's commands
+    assert fed >= 0.95 * kinds["magnetic"], (fed, kinds["magnetic"])
     assert hybridd_main(["replay", out["dump"], "--out", str(tmp_path / "dump_poses.jsonl")]) == 0
     replayed = (tmp_path / "dump_poses.jsonl").read_text().splitlines()
     assert len(replayed) > 300  # its poses, from a fresh estimator

@@ -6,6 +6,7 @@ event for event in order, and replayed by `hybridd replay` as any capture.
 
 from __future__ import annotations
 
+import gc
 import subprocess
 import sys
 
@@ -38,7 +39,7 @@ def _pose(k: int) -> PoseEstimate:
 
 def test_the_window_keeps_the_last_seconds_in_order():
     clock = Clock()
-    fr = FlightRecorder(2_000_000_000, clock)
+    fr = FlightRecorder(2_000_000_000, clock=clock)
     for k in range(50):  # 5 s, an event of each kind every 100 ms
         clock.t_ns = 1_000_000_000 + k * 100_000_000
         fr.record("worker1/magnetic", _rec(k), k == 7)
@@ -49,12 +50,17 @@ def test_the_window_keeps_the_last_seconds_in_order():
     assert [kind for _, kind, _ in window[:3]] == ["record", "wire", "poses"]
     assert window[-1][0] - window[0][0] <= 2_000_000_000
     assert len(window) == 3 * 21  # 2 s at 10 Hz, both ends in
-    assert window[0][2][1].pos_m[0] == 0.1 * 29
+    assert window[0][2][4] == (0.1 * 29, 0.2, 0.3)  # the record's position
+    # kept as plain tuples: the collector stops tracking them, a nesting level a collection
+    # (so they do not lengthen the full collections; old objects would stay tracked)
+    for _ in range(3):
+        gc.collect()
+    assert not any(gc.is_tracked(e) for e in window)
 
 
 def test_a_dump_is_a_capture_and_tee_feeds_both(tmp_path):
     clock = Clock()
-    fr = FlightRecorder(10_000_000_000, clock)
+    fr = FlightRecorder(10_000_000_000, 1_780_000_000_000_000_000, clock=clock)
     seen: list[str] = []
 
     class Spy:
@@ -83,3 +89,40 @@ def test_a_dump_is_a_capture_and_tee_feeds_both(tmp_path):
     out = subprocess.run([sys.executable, "-m", "hybridd", "replay", str(path)],
                          capture_output=True, text=True, timeout=120)  # fmt: skip
     assert out.returncode == 0, out.stderr
+
+
+def test_a_dump_starts_with_each_ports_start_up_and_the_windows_utc_offset(tmp_path):
+    """The start-up exchange (reset, commands, replies up to the first record) long before
+    the window is put in front, so the bytes decode as live; the header's UTC offset is
+    the one in force at the window's first event, not the latest."""
+    clock = Clock()
+    fr = FlightRecorder(1_000_000_000, 100, clock=clock)
+    fr.reset("worker1/magnetic")
+    fr.wire("worker1/magnetic", 1, "tx", b"startup")
+    fr.wire("worker1/magnetic", 2, "rx", b"reply")
+    clock.t_ns += 1_000
+    fr.record("worker1/magnetic", _rec(0), False)  # streaming: the start-up ends here
+    fr.wire("worker1/magnetic", 3, "rx", b"stream")  # not start-up
+    clock.t_ns += 5_000_000_000
+    fr.utc(clock.t_ns, 200)  # a step, then trimmed away below
+    clock.t_ns += 2_000_000_000
+    for k in range(1, 4):
+        clock.t_ns += 100_000_000
+        fr.record("worker1/magnetic", _rec(k), False)
+    assert fr.utc_offset_ns == 200  # the step left the window: its offset is the window's
+    kinds = [(kind, f[2] if kind == "wire" else None) for _, kind, f in fr.window()]
+    assert kinds == [("reset", None), ("wire", "tx"), ("wire", "rx")] + [("record", None)] * 3
+    doc = emulated_config({"laser": "/dev/null", "magnetic": "/dev/null"})
+    path = tmp_path / "dump.jsonl"
+    write_dump(path, fr.window(), dumps(doc), tmp_path, {}, fr.utc_offset_ns)
+    header, events = read_capture(path)
+    assert header["utc_offset_ns"] == 200
+    assert [e["type"] for e in events] == ["reset", "bytes", "bytes"] + ["magnetic"] * 3
+
+
+def test_dump_files_never_share_a_name(tmp_path):
+    from hybridd.daemon.app import _new_dump_file
+
+    a = _new_dump_file(tmp_path / "new" / "dir")  # made if missing
+    b = _new_dump_file(tmp_path / "new" / "dir")
+    assert a != b and a.exists() and b.exists() and a.name.startswith("hybridd-dump-")

@@ -78,6 +78,21 @@ def test_the_clearance_takes_the_error_towards_the_robot():
     assert c == pytest.approx(0.8 - 1.5)
 
 
+def test_the_clearance_reads_the_cross_term_of_the_position_block():
+    """Diagonal from the robot, an error correlated along that diagonal: all of it counts."""
+    sz = _example("safety_zone")
+    cell = sz.Cell(0.0, 0.0, 1.0, k=1.0)
+    pose = _pose([2.0, 2.0, 1.0])
+    cov = pose["cov"]
+    cov[21] = cov[28] = 0.04  # 0.2 m sd in x and in y ...
+    cov[22] = cov[27] = 0.04  # ... fully correlated: 0.2 * sqrt(2) m along the diagonal
+    c, beyond = sz.clearance_m(pose, cell)
+    assert beyond == pytest.approx(2 * math.sqrt(2) - 1)
+    assert c == pytest.approx(beyond - 0.2 * math.sqrt(2))
+    cov[22] = cov[27] = -0.04  # anti-correlated: nothing along the diagonal
+    assert sz.clearance_m(pose, cell)[0] == pytest.approx(beyond, abs=1e-9)
+
+
 def test_the_cell_slows_for_what_it_cannot_trust_and_stops_for_what_is_inside():
     sz = _example("safety_zone")
     cell = sz.Cell(20.0, 5.0, 1.2, slow_margin_m=0.5, k=3.0, max_age_ms=100.0, watch_m=3.0)
@@ -114,6 +129,12 @@ def test_the_latch_goes_up_at_once_and_down_only_after_the_hold():
     t_s = [0.0, 0.1, 0.2, 0.3, 0.4, 0.8, 0.9, 1.0, 1.1, 1.7]
     got = [latch.step(state, t) for state, t in zip(seen, t_s, strict=True)]
     assert got == [C, S, S, S, S, S, C, X, X, S]
+    # down one level at a time: SLOW held after STOP keeps the cell slow for its own hold
+    latch = sz.Latch(0.5)
+    seen = [X] + [S] * 30 + [C, C]
+    t_s = [0.0] + [0.01 * k for k in range(1, 31)] + [0.5, 0.51]
+    got = [latch.step(state, t) for state, t in zip(seen, t_s, strict=True)]
+    assert got[-2:] == [X, S] and got[1:31] == [X] * 30
 
 
 def test_the_monitor_runs_and_says_it_has_nothing_yet():

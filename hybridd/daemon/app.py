@@ -61,6 +61,7 @@ log = logging.getLogger("hybridd.daemon")
 CLOSE_TIMEOUT_S = 0.5
 LASER_DISAGREEMENT_WARN_MM = 5.0  # two beacon pairs' fixes of one object this far apart
 KERNELS_TIMEOUT_S = 120.0  # the first compilation of the kernels, a slow machine included
+DUMP_WAIT_S = 2.0  # at stop, for a flight recorder's dump being written (TimeoutStopSec 5 s)
 
 
 def dump_dir(configured: str) -> Path:
@@ -70,6 +71,23 @@ def dump_dir(configured: str) -> Path:
         return Path(configured)
     state = os.environ.get("STATE_DIRECTORY", "").split(":")[0]
     return Path(state) if state else Path.cwd()
+
+
+def _new_dump_file(folder: Path) -> Path:
+    """A new, empty `hybridd-dump-<UTC time>[-N].jsonl` in `folder` (made if missing),
+    created here so that two dumps never share a name."""
+    folder.mkdir(parents=True, exist_ok=True)
+    stamp = time.strftime("%Y%m%dT%H%M%SZ", time.gmtime())
+    for n in range(1, 1000):
+        path = folder / (
+            f"hybridd-dump-{stamp}.jsonl" if n == 1 else f"hybridd-dump-{stamp}-{n}.jsonl"
+        )
+        try:
+            path.open("x").close()
+        except FileExistsError:
+            continue
+        return path
+    raise FileExistsError(f"{folder}: a thousand dumps in one second")
 
 
 def _json(doc: dict) -> bytes:
@@ -160,7 +178,9 @@ class Daemon:
         self._recorders: list[Recorder] = []
         self.flight: FlightRecorder | None = None
         if cfg.service.flight_recorder_s > 0:
-            self.flight = FlightRecorder(round(cfg.service.flight_recorder_s * 1e9))
+            self.flight = FlightRecorder(
+                round(cfg.service.flight_recorder_s * 1e9), self.utc.offset_ns
+            )
             # the capture's header as at start (the files may change while it runs)
             self._dump_header = (
                 loaded.path.read_text(),
@@ -187,28 +207,35 @@ class Daemon:
         if self.flight is None:
             log.warning("SIGUSR1: the flight recorder is off ([service] flight_recorder_s = 0)")
             return
-        events = self.flight.window()
-        stamp = time.strftime("%Y%m%dT%H%M%SZ", time.gmtime())
-        path = dump_dir(self.cfg.service.dump_dir) / f"hybridd-dump-{stamp}.jsonl"
-        n = 1
-        while path.exists():  # two dumps in one second
-            n += 1
-            path = path.with_name(f"hybridd-dump-{stamp}-{n}.jsonl")
+        flight = self.flight
+        events = flight.window()
+        try:
+            path = _new_dump_file(dump_dir(self.cfg.service.dump_dir))
+        except OSError as exc:
+            self._dump_failed(f"cannot create a file in {exc.filename or 'dump_dir'}: {exc}")
+            return
         text, base_dir, files = self._dump_header
+        offset = flight.utc_offset_ns  # in force at the window's start: the header's
         task = asyncio.get_running_loop().create_task(
-            self._write_dump(path, events, text, base_dir, files)
+            self._write_dump(path, events, text, base_dir, files, offset)
         )
         self._dumping.add(task)
         task.add_done_callback(self._dumping.discard)
 
-    async def _write_dump(self, path: Path, events, text, base_dir, files) -> None:
+    def _dump_failed(self, why: str) -> None:
+        assert self.flight is not None
+        self.flight.dump_errors += 1
+        self.flight.last_error = why
+        log.error("SIGUSR1: the flight recorder was not written: %s", why)
+        self._kick.set()
+
+    async def _write_dump(self, path: Path, events, text, base_dir, files, offset) -> None:
         flight = self.flight
         assert flight is not None
-        offset = self.utc.offset_ns
         try:
             n = await asyncio.to_thread(write_dump, path, events, text, base_dir, files, offset)
-        except OSError as exc:
-            log.error("SIGUSR1: cannot write the flight recorder to %s: %s", path, exc)
+        except Exception as exc:  # a full disk, or a bug: said, and the daemon goes on
+            self._dump_failed(f"{path}: {exc!r}")
             return
         flight.dumps += 1
         flight.last_dump = str(path)
@@ -358,6 +385,17 @@ class Daemon:
     # ------------------------------------------------------------ run
 
     async def run(self, stop: asyncio.Event) -> int:
+        # SIGUSR1 dumps the flight recorder from here on (its default action would kill us)
+        loop = asyncio.get_running_loop()
+        loop.add_signal_handler(signal.SIGUSR1, self.dump_flight_recorder)
+        try:
+            return await self._run(stop)
+        finally:
+            with contextlib.suppress(RuntimeError, ValueError):  # the loop may be closing
+                loop.remove_signal_handler(signal.SIGUSR1)
+            signal.signal(signal.SIGUSR1, signal.SIG_IGN)  # not the default: terminate
+
+    async def _run(self, stop: asyncio.Event) -> int:
         # compiled (or loaded from numba's cache) before any port opens: a cold start would
         # otherwise stall the first records for seconds while the serial buffers overflow;
         # the first compilation takes 20-35 s, which with `ready_timeout_s` could outlast
@@ -383,8 +421,6 @@ class Daemon:
             log.info("start-up heap frozen: %d objects", freeze_startup_heap())
             self.gc_pauses.start()
             self.notifier.status("starting the devices")
-            loop = asyncio.get_running_loop()
-            loop.add_signal_handler(signal.SIGUSR1, self.dump_flight_recorder)
             async with asyncio.TaskGroup() as tg:
                 for name, port in self.ports.items():
                     tg.create_task(port.run(), name=f"port {name}")
@@ -397,10 +433,10 @@ class Daemon:
         except* _StopRequestedError:
             pass
         finally:
-            with contextlib.suppress(RuntimeError, ValueError):  # the loop may be closing
-                asyncio.get_running_loop().remove_signal_handler(signal.SIGUSR1)
-            if self._dumping:  # a dump being written: let it finish
-                await asyncio.wait(self._dumping, timeout=5.0)
+            if self._dumping:  # a dump being written: let it finish, within systemd's patience
+                _, pending = await asyncio.wait(self._dumping, timeout=DUMP_WAIT_S)
+                if pending:
+                    log.warning("stopping with the flight recorder's dump unfinished")
             self.gc_pauses.stop()
             self.notifier.stopping()
             self.closed_cleanly = await self.output.close(CLOSE_TIMEOUT_S)

@@ -22,7 +22,8 @@ Version 1, JSON:
                 "ros2_published"},
      "cpu": {"process_s", "percent", "max_rss_mib",
              "gc_collections", "gc_max_pause_ms"},   # since the previous status
-     "flight_recorder": {"seconds", "events", "dumps", "last_dump"}}   # when it is on
+     "flight_recorder": {"seconds", "events", "newest_age_s", "dumps", "last_dump",
+                         "dump_errors", "last_error"}}   # when it is on
 
 Port names are the laser names and `<object>/magnetic`. A camera is also
 one of its object's components (its publications); `cameras` (only for an
@@ -119,19 +120,21 @@ def status_document(d: Daemon, now_ns: int, cpu: Mapping[str, float]) -> dict[st
         "queue": d.pipeline.stats.as_dict(len(d.pipeline.queue)),
         "output": d.output.stats.as_dict(),
         "cpu": dict(cpu),
-        **_flight(d),
+        **_flight(d, now_ns),
     }
 
 
-def _flight(d: Daemon) -> dict[str, object]:
+def _flight(d: Daemon, now_ns: int) -> dict[str, object]:
     """The `flight_recorder` block, if it is on."""
     f = d.flight
     if f is None:
         return {}
     ev = f.events
     kept_s = (ev[-1][0] - ev[0][0]) / 1e9 if ev else 0.0
-    block = {"seconds": round(kept_s, 3), "events": len(ev), "dumps": f.dumps,
-             "last_dump": f.last_dump}  # fmt: skip
+    newest_age_s = round((now_ns - ev[-1][0]) / 1e9, 3) if ev else None
+    block = {"seconds": round(kept_s, 3), "events": len(ev), "newest_age_s": newest_age_s,
+             "dumps": f.dumps, "last_dump": f.last_dump, "dump_errors": f.dump_errors,
+             "last_error": f.last_error}  # fmt: skip
     return {"flight_recorder": block}
 
 
