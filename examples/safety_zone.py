@@ -8,7 +8,8 @@ in the direction of the robot (from the covariance every pose carries), is
 its clearance. The cell is
 
 - STOP when any clearance is below 0;
-- SLOW when any is below `--slow-margin`, or when a pose within `--watch`
+- SLOW when any is below `--slow-margin`, when no pose at all has come for
+  `--max-age-ms` (the tracker gone quiet), or when a pose within `--watch`
   m of the reach cannot be trusted: its accuracy flag is down, its source is
   `stale`, or it is older than `--max-age-ms` (a tracker gone quiet must not
   read as clear);
@@ -80,6 +81,9 @@ def assess(poses: dict[str, dict], now_utc_ns: int, cell: Cell) -> tuple[str, st
     """(state, the component that decided it or "", why) for the latest pose of each."""
     if not poses:
         return SLOW, "", "nothing tracked yet"
+    newest_ms = min(now_utc_ns - p["t_utc_ns"] for p in poses.values()) / 1e6
+    if newest_ms > cell.max_age_ms:  # the tracker itself gone quiet: the cell is blind
+        return SLOW, "", f"no pose from the tracker for {newest_ms:.0f} ms"
     worst: tuple[str, str, str] = (CLEAR, "", "every component clear")
     for name, p in sorted(poses.items()):
         c, beyond = clearance_m(p, cell)

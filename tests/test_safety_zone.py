@@ -113,8 +113,15 @@ def test_the_cell_slows_for_what_it_cannot_trust_and_stops_for_what_is_inside():
     # untrusted or silent near the cell: slow; the same far away: ignored
     assert state(hand=_pose([23.0, 5.0, 1.0], ok=False))[0] == sz.SLOW
     assert state(hand=_pose([23.0, 5.0, 1.0], source="stale"))[0] == sz.SLOW
-    assert "no pose for 250 ms" in state(hand=_pose([23.0, 5.0, 1.0], age_ms=250))[2]
-    assert state(hand=_pose([30.0, 5.0, 1.0], ok=False, age_ms=900))[0] == sz.CLEAR
+    old_hand = _pose([23.0, 5.0, 1.0], age_ms=250)
+    assert "no pose for 250 ms" in state(hand=old_hand, head=_pose([25.0, 5.0, 1.0]))[2]
+    fresh_far = _pose([25.0, 5.0, 1.0])
+    assert state(hand=_pose([30.0, 5.0, 1.0], ok=False, age_ms=900), head=fresh_far)[0] == (
+        sz.CLEAR
+    )
+    # nothing fresh from anyone: the tracker has gone quiet, and the cell slows
+    assert state(head=_pose([25.0, 5.0, 1.0], age_ms=500))[:3:2] == (
+        sz.SLOW, "no pose from the tracker for 500 ms")  # fmt: skip
     # the worst component decides
     verdict = state(a=_pose([23.0, 5.0, 1.0], ok=False), b=_pose([20.5, 5.0, 1.0]))
     assert verdict[:2] == (sz.STOP, "b")
