@@ -23,7 +23,7 @@ import sys
 import threading
 import time
 
-from consumer import decode, zenoh_config
+from consumer import add_zenoh_args, decode, zenoh_config
 
 HALF_W, HALF_H = 16, 10  # characters either side of the head
 
@@ -76,10 +76,7 @@ def main(argv: list[str] | None = None) -> int:
     import zenoh
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--connect", action="append", default=[], metavar="ENDPOINT")
-    ap.add_argument("--no-scouting", action="store_true")
-    ap.add_argument("--prefix", default="hybridd")
-    ap.add_argument("--site", default="shopfloor")
+    add_zenoh_args(ap)
     ap.add_argument("--object", default="worker1")
     ap.add_argument("--once", action="store_true", help="print one frame and exit")
     ap.add_argument("--timeout", type=float, default=30.0, help="--once: give up after S s")

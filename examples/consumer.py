@@ -1,6 +1,7 @@
 """What a hybridd consumer needs without hybridd: its Zenoh configuration, the pose payload.
 
-`zenoh_config`: connect to given endpoints, scouting on or off. `decode`:
+`add_zenoh_args` and `zenoh_config`: the options for where the daemon is, and
+a Zenoh configuration that connects there, scouting on or off. `decode`:
 hybridd's pose payload (version 1) in either of its encodings, JSON
 (`{"v": 1, ...}`, the default) or the 196-byte binary form, struct
 `<BBBxQqq3d4d3f3ff21f`, as hybridd's README documents them. Both give the
@@ -20,6 +21,14 @@ from collections.abc import Sequence
 SOURCES = ("laser", "bridged", "magnetic-only", "stale")
 BINARY = struct.Struct("<BBBxQqq3d4d3f3ff21f")
 _UPPER = [(i, j) for i in range(6) for j in range(i, 6)]  # the binary covariance's order
+
+
+def add_zenoh_args(ap) -> None:
+    """The options every example takes: where the daemon is, and its key prefix and site."""
+    ap.add_argument("--connect", action="append", default=[], metavar="ENDPOINT")
+    ap.add_argument("--no-scouting", action="store_true")
+    ap.add_argument("--prefix", default="hybridd")
+    ap.add_argument("--site", default="shopfloor")
 
 
 def zenoh_config(connect: Sequence[str], no_scouting: bool):

@@ -41,7 +41,7 @@ import time
 from collections import deque
 from dataclasses import dataclass
 
-from consumer import decode, zenoh_config
+from consumer import add_zenoh_args, decode, zenoh_config
 
 CLEAR, SLOW, STOP = "CLEAR", "SLOW", "STOP"
 _STATES = (CLEAR, SLOW, STOP)
@@ -128,10 +128,7 @@ def main(argv: list[str] | None = None) -> int:
     import zenoh
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--connect", action="append", default=[], metavar="ENDPOINT")
-    ap.add_argument("--no-scouting", action="store_true")
-    ap.add_argument("--prefix", default="hybridd")
-    ap.add_argument("--site", default="shopfloor")
+    add_zenoh_args(ap)
     ap.add_argument("--robot", nargs=2, type=float, required=True, metavar=("X", "Y"))
     ap.add_argument("--reach", type=float, required=True, help="m around the robot's axis")
     ap.add_argument("--slow-margin", type=float, default=0.5, help="m beyond the reach")

@@ -307,19 +307,17 @@ class Scenario:
             times.append((t0, t0 + hold_s))
         self._stations = (Rotation.concatenate(rots), np.array(pos), tuple(times))
         self._survey = None
-        self.outages = ()
-        self.partials = ()
-        self.stops = ()
-        self._speed = np.zeros_like(self._grid_t)
-        self._bend = np.zeros_like(self._grid_t)
-        self._drift = np.zeros((len(self._grid_t), 6))
-        self._s = np.zeros_like(self._grid_t)
+        self._no_walk()
 
     def _build_survey(self, rng: np.random.Generator) -> None:
         """Stands: the transmitter still for an equal share of the session at each, carried
         to the next in `SURVEY_MOVE_S`; the fixture's tour around it, seeded phases."""
         self._stations = None
         self._survey = rng.uniform(0.0, 2 * np.pi, size=6)
+        self._no_walk()
+
+    def _no_walk(self) -> None:
+        """No worker walking the path: no outages, occlusions, stops, speed, bend, drift."""
         self.outages = ()
         self.partials = ()
         self.stops = ()
