@@ -126,3 +126,18 @@ def test_dump_files_never_share_a_name(tmp_path):
     a = _new_dump_file(tmp_path / "new" / "dir")  # made if missing
     b = _new_dump_file(tmp_path / "new" / "dir")
     assert a != b and a.exists() and b.exists() and a.name.startswith("hybridd-dump-")
+
+
+def test_only_the_newest_dumps_are_kept(tmp_path):
+    import os
+
+    from hybridd.daemon.app import prune_dumps
+
+    names = [f"hybridd-dump-20261222T0900{k:02d}Z.jsonl" for k in range(5)]
+    for k, name in enumerate(names):
+        (tmp_path / name).write_text("{}")
+        os.utime(tmp_path / name, (1_000_000 + k, 1_000_000 + k))
+    (tmp_path / "session.jsonl").write_text("{}")  # not a dump: left alone
+    gone = prune_dumps(tmp_path, 2)
+    assert [p.name for p in gone] == names[:3]
+    assert sorted(p.name for p in tmp_path.iterdir()) == [*names[3:], "session.jsonl"]

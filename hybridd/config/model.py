@@ -349,6 +349,12 @@ class Service(Strict):
         description="where SIGUSR1 writes the flight recorder's capture; empty: systemd's "
         "StateDirectory ($STATE_DIRECTORY), else the daemon's working directory",
     )
+    dump_keep: int = Field(
+        default=20,
+        ge=1,
+        le=10_000,
+        description="flight recorder captures kept in dump_dir; older ones are removed",
+    )
 
 
 class HybriddConfig(Strict):

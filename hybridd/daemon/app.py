@@ -90,6 +90,16 @@ def _new_dump_file(folder: Path) -> Path:
     raise FileExistsError(f"{folder}: a thousand dumps in one second")
 
 
+def prune_dumps(folder: Path, keep: int) -> list[Path]:
+    """Remove all but the newest `keep` flight recorder captures in `folder` (their names
+    sort by time); the ones removed."""
+    dumps = sorted(folder.glob("hybridd-dump-*.jsonl"), key=lambda p: (p.stat().st_mtime, p.name))
+    gone = dumps[: max(len(dumps) - keep, 0)]
+    for p in gone:
+        p.unlink(missing_ok=True)
+    return gone
+
+
 def _json(doc: dict) -> bytes:
     """A status or state document: valid JSON (a non-finite number is null, as in poses)."""
     return orjson.dumps(doc, option=orjson.OPT_SERIALIZE_NUMPY)
@@ -239,6 +249,11 @@ class Daemon:
             return
         flight.dumps += 1
         flight.last_dump = str(path)
+        try:
+            for old in prune_dumps(path.parent, self.cfg.service.dump_keep):
+                log.info("removed the old flight recorder capture %s", old)
+        except OSError as exc:
+            log.warning("could not remove old flight recorder captures: %s", exc)
         span_s = (events[-1][0] - events[0][0]) / 1e9 if events else 0.0
         log.warning("SIGUSR1: the last %.1f s (%d events) written to %s", span_s, n, path)
         self._kick.set()  # the status says so at once
