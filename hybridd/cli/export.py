@@ -123,11 +123,9 @@ def _write(bag, poses, truth, extra: _FromCapture, order: np.ndarray) -> tuple[i
         for key, tr in poses.tracks.items()
     }
     n_poses = n_truth = 0
-    refs = order.refs
-    first = refs[int(order.idx[0])]
-    bag.beacon_frames(extra.beacons, _t_ns(first, poses, truth, extra))
+    bag.beacon_frames(extra.beacons, int(order.t_ns[order.idx[0]]))  # at the first message
     for j in order.idx:
-        kind, key, i = refs[int(j)]
+        kind, key, i = order.refs[int(j)]
         if kind == "pose":
             tr = poses.tracks[key]
             bag.pose(
@@ -150,15 +148,6 @@ def _write(bag, poses, truth, extra: _FromCapture, order: np.ndarray) -> tuple[i
             name, t_ns, fixes = extra.laser[i]
             bag.laser_fixes(name, t_ns, fixes)
     return n_poses, n_truth
-
-
-def _t_ns(ref: tuple[str, object, int], poses, truth, extra: _FromCapture) -> int:
-    kind, key, i = ref
-    if kind == "pose":
-        return int(poses.tracks[key].t_ns[i])
-    if kind == "truth":
-        return int(truth.tracks[key].t_ns[i])
-    return extra.laser[i][1]
 
 
 def _report(args, out_dir: Path, bag, counts, poses, truth, extra: _FromCapture) -> None:
@@ -247,6 +236,7 @@ def _echo_utc_offset_ns(path: Path) -> int | None:
 @dataclass
 class _Order:
     refs: list[tuple[str, object, int]]  # (kind, track key or body, index)
+    t_ns: np.ndarray  # their time stamps
     idx: np.ndarray  # refs' indices by time stamp
 
     @property
@@ -268,4 +258,4 @@ def _in_time_order(poses, truth, laser) -> _Order:
         t_parts.append(np.array([t for _, t, _ in laser], dtype=np.int64))
         refs += [("laser", None, i) for i in range(len(laser))]
     t = np.concatenate(t_parts) if t_parts else np.zeros(0, np.int64)
-    return _Order(refs, np.argsort(t, kind="stable"))
+    return _Order(refs, t, np.argsort(t, kind="stable"))

@@ -72,16 +72,10 @@ async def _main(loaded: Loaded, record: Path | None = None) -> tuple[int, bool]:
     signal.signal(signal.SIGUSR1, signal.SIG_IGN)  # until the daemon dumps on it, not death
     daemon = Daemon(loaded)
     if record is not None:
-        from hybridd.recording.capture import CaptureWriter, calibration_files
+        from hybridd.recording.capture import CaptureWriter
 
         try:
-            writer = CaptureWriter(
-                record,
-                loaded.path.read_text(),
-                loaded.base_dir,
-                calibration_files(loaded.config, loaded.base_dir),
-                utc_offset_ns=daemon.utc.offset_ns,
-            )
+            writer = CaptureWriter(record, *daemon.capture_header, daemon.utc.offset_ns)
         except OSError as exc:  # before any port is opened
             print(f"hybridd run: --record {record}: {exc.strerror or exc}", file=sys.stderr)
             return 2, True

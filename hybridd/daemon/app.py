@@ -124,11 +124,11 @@ class Daemon:
             estimator_factory=lambda name, c: make_estimator(mode, name, c),
         )
         out_cfg = cfg.output
-        tracked = [  # the fixtures and the receivers' components (not the cameras)
-            (obj.name, comp)
+        tracked_of = {  # per object, the fixture's and receivers' components (not cameras)
+            obj.name: [obj.fixture.component, *(c.name for c in obj.component)]
             for obj in cfg.object
-            for comp in (obj.fixture.component, *(c.name for c in obj.component))
-        ]
+        }
+        tracked = [(name, comp) for name, comps in tracked_of.items() for comp in comps]
         self.histories = histories_for(
             self.plan.cameras, tracked, round(out_cfg.pose_at_history_s * 1e9)
         )
@@ -141,8 +141,7 @@ class Daemon:
         self.keys = Keys(cfg.zenoh.key_prefix, cfg.site.name)
         self.components: dict[tuple[str, str], ComponentState] = {}
         for obj in cfg.object:
-            names = [obj.fixture.component, *(c.name for c in obj.component)]
-            for comp in [*names, *(c.name for c in obj.camera)]:
+            for comp in [*tracked_of[obj.name], *(c.name for c in obj.camera)]:
                 self.components[(obj.name, comp)] = ComponentState()
         self.output = ZenohOutput(
             self.keys,
@@ -185,17 +184,18 @@ class Daemon:
         self._cpu_last = self._sample_cpu()
         self._kick = asyncio.Event()
         self.closed_cleanly = True
+        # a capture's header, as at start (the files may change while it runs): for
+        # --record's and the flight recorder's
+        self.capture_header = (
+            loaded.path.read_text(),
+            loaded.base_dir,
+            calibration_files(cfg, loaded.base_dir),
+        )
         self._recorders: list[Recorder] = []
         self.flight: FlightRecorder | None = None
         if cfg.service.flight_recorder_s > 0:
             self.flight = FlightRecorder(
                 round(cfg.service.flight_recorder_s * 1e9), self.utc.offset_ns
-            )
-            # the capture's header as at start (the files may change while it runs)
-            self._dump_header = (
-                loaded.path.read_text(),
-                loaded.base_dir,
-                calibration_files(cfg, loaded.base_dir),
             )
             self._add_recorder(self.flight)
         self._dumping: set[asyncio.Task] = set()
@@ -224,7 +224,7 @@ class Daemon:
         except OSError as exc:
             self._dump_failed(f"cannot create a file in {exc.filename or 'dump_dir'}: {exc}")
             return
-        text, base_dir, files = self._dump_header
+        text, base_dir, files = self.capture_header
         offset = flight.utc_offset_ns  # in force at the window's start: the header's
         task = asyncio.get_running_loop().create_task(
             self._write_dump(path, events, text, base_dir, files, offset)

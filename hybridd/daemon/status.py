@@ -63,13 +63,18 @@ def status_document(d: Daemon, now_ns: int, cpu: Mapping[str, float]) -> dict[st
             **st.as_dict(),
         }
     objects = {}
+    # the components answering their own pose_at (a camera's counts are under `cameras`)
+    own_pose_at = {
+        (t.object, t.name): d.pose_at.stats[(t.object, t.name)]
+        for t in d.pose_at.targets
+        if t.mount is None
+    }
     for spec in d.plan.objects:
         est = d.tracker.estimators[spec.name]
         # the baselines (estimator mode paper / hold) report less than hybridd's estimator
         source_at = getattr(est, "source_at", None)
         los, outage_ms = source_at(now_ns) if source_at else ("unknown", math.inf)
         comps: dict[str, dict[str, object]] = {}
-        cams_of = [c for c in d.plan.cameras if c.object == spec.name]
         for (obj, comp), cs in d.components.items():
             if obj != spec.name:
                 continue
@@ -81,7 +86,7 @@ def status_document(d: Daemon, now_ns: int, cpu: Mapping[str, float]) -> dict[st
                 "accuracy_ok": last.accuracy_ok if last else None,
                 "age_ms": round((now_ns - last.t_mono_ns) / 1e6, 1) if last else None,
             }
-            q = None if any(c.name == comp for c in cams_of) else d.pose_at.stats.get((obj, comp))
+            q = own_pose_at.get((obj, comp))
             if q is not None:
                 comps[comp]["pose_at_answered"] = q.answered
                 comps[comp]["pose_at_refused"] = q.refused

@@ -97,10 +97,10 @@ CDR_LE = b"\x00\x01\x00\x00"  # encapsulation: CDR, little-endian, no options
 GID_SIZE = 16  # RMW_GID_STORAGE_SIZE since Jazzy
 ATTACHMENT = struct.Struct(f"<qqB{GID_SIZE}s")
 assert ATTACHMENT.size == 33
-_STAMP = struct.Struct("<iII")  # stamp.sec, stamp.nanosec, the frame_id length
+_STAMP = struct.Struct("<iI")  # stamp.sec, stamp.nanosec
 _POSE = struct.Struct("<7d")
 _U32 = struct.Struct("<I")
-_TF_HEAD = struct.Struct("<IiII")  # one transform; its stamp; the frame_id length
+_TF_HEAD = struct.Struct("<IiI")  # one transform; its stamp
 _TOKEN = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*$")
 
 
@@ -122,19 +122,8 @@ def pose_stamped_cdr(
     string, and the daemon must not depend on ROS packages.
     """
     _check_stamp(sec, nanosec)
-    name = frame_id.encode()
-    n = len(name) + 1  # with its NUL
-    # the string starts at offset 12; after it, pad to the next multiple of 8 for the f64s
-    pad = -(12 + n) % 8
-    return b"".join(
-        (
-            CDR_LE,
-            _STAMP.pack(sec, nanosec, n),
-            name,
-            b"\x00" * (1 + pad),
-            _POSE.pack(*position, *quat_xyzw),
-        )
-    )
+    frame, _ = _string(frame_id, _STAMP.size, 8)  # the f64s that follow are 8-aligned
+    return b"".join((CDR_LE, _STAMP.pack(sec, nanosec), frame, _POSE.pack(*position, *quat_xyzw)))
 
 
 def _string(value: str, offset: int, align: int) -> tuple[bytes, int]:
@@ -157,12 +146,10 @@ def tf_message_cdr(
     """The CDR bytes of a TFMessage with one transform (encapsulation header included);
     by hand, as `pose_stamped_cdr`."""
     _check_stamp(sec, nanosec)
-    name = frame_id.encode()
-    head = _TF_HEAD.pack(1, sec, nanosec, len(name) + 1) + name + b"\x00"
-    end = 16 + len(name) + 1
-    pad = -end % 4
-    child, _ = _string(child_frame_id, end + pad, 8)
-    return b"".join((CDR_LE, head, b"\x00" * pad, child, _POSE.pack(*translation, *quat_xyzw)))
+    frame, end = _string(frame_id, _TF_HEAD.size, 4)
+    child, _ = _string(child_frame_id, end, 8)
+    head = _TF_HEAD.pack(1, sec, nanosec)
+    return b"".join((CDR_LE, head, frame, child, _POSE.pack(*translation, *quat_xyzw)))
 
 
 def stamp_of(t_utc_ns: int) -> tuple[int, int]:

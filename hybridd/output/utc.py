@@ -25,21 +25,14 @@ import time
 from collections.abc import Callable
 
 STEP_NS = 500_000  # a change of the offset beyond this is the wall clock stepped
-
-
-def utc_offset_ns(
-    tries: int = 7,
-    monotonic_ns: Callable[[], int] = time.monotonic_ns,
-    wall_ns: Callable[[], int] = time.time_ns,
-) -> int:
-    """`time.time_ns() - time.monotonic_ns()`, from the tightest of `tries` readings."""
-    return _tightest(tries, monotonic_ns, wall_ns)[0]
+TRIES = 7  # readings a measurement takes the tightest of
 
 
 def _tightest(
     tries: int, monotonic_ns: Callable[[], int], wall_ns: Callable[[], int]
 ) -> tuple[int, int]:
-    """(offset, the tightest reading's width) in ns: the offset is known to half the width."""
+    """`time.time_ns() - time.monotonic_ns()` from the tightest of `tries` readings, and
+    that reading's width (ns): the offset is known to half the width."""
     best: tuple[int, int] | None = None
     for _ in range(tries):
         a = monotonic_ns()
@@ -61,7 +54,7 @@ class UtcClock:
     ) -> None:
         self._monotonic_ns = monotonic_ns
         self._wall_ns = wall_ns
-        self.offset_ns = self._measure()
+        self.offset_ns = _tightest(TRIES, monotonic_ns, wall_ns)[0]
         self.steps = 0
         self.last_step_ns = 0  # the last step's size (UTC minus what it was), ns
         self.last_step_at_ns: int | None = None  # when it was seen, host monotonic ns
@@ -71,15 +64,12 @@ class UtcClock:
         """A clock whose offset is `offset_ns` exactly, and never steps (replays, tests)."""
         return cls(monotonic_ns=lambda: 0, wall_ns=lambda: offset_ns)
 
-    def _measure(self) -> int:
-        return utc_offset_ns(monotonic_ns=self._monotonic_ns, wall_ns=self._wall_ns)
-
     def follow(self) -> int | None:
         """Measure the offset again; a change beyond `STEP_NS` is adopted as a step of
         the wall clock, and returned (ns). None when the wall clock has not stepped, or
         when every reading was stretched (the thread preempted between its clock reads)
         too much to tell a step from the stretch."""
-        offset_ns, width_ns = _tightest(7, self._monotonic_ns, self._wall_ns)
+        offset_ns, width_ns = _tightest(TRIES, self._monotonic_ns, self._wall_ns)
         step_ns = offset_ns - self.offset_ns
         if abs(step_ns) <= STEP_NS or width_ns > STEP_NS // 4:
             return None
