@@ -141,3 +141,20 @@ def test_only_the_newest_dumps_are_kept(tmp_path):
     gone = prune_dumps(tmp_path, 2)
     assert [p.name for p in gone] == names[:3]
     assert sorted(p.name for p in tmp_path.iterdir()) == [*names[3:], "session.jsonl"]
+
+
+def test_the_command_ignores_sigusr1_before_its_imports():
+    """A dump asked for while the service starts (its imports take a second) must not kill
+    it: the command sets SIGUSR1 aside before numpy is even imported."""
+    spy = (
+        "import signal, sys\n"
+        "set_signal = signal.signal\n"
+        "def spy(sig, handler):\n"
+        "    if sig == signal.SIGUSR1:\n"
+        "        print(handler == signal.SIG_IGN, 'numpy' in sys.modules, flush=True)\n"
+        "    return set_signal(sig, handler)\n"
+        "signal.signal = spy\n"
+        "import hybridd.cli\n"
+    )
+    out = subprocess.run([sys.executable, "-c", spy], capture_output=True, text=True, check=True)
+    assert out.stdout.splitlines()[0] == "True False", out.stdout

@@ -17,6 +17,7 @@ from collections.abc import Sequence
 
 from hybridd import __version__
 from hybridd.cli import (
+    _signals,  # noqa: F401 (first: SIGUSR1 ignored before the imports below)
     calibrate,
     calibrate_beacons,
     calibrate_camera,

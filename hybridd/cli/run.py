@@ -69,7 +69,6 @@ async def _main(loaded: Loaded, record: Path | None = None) -> tuple[int, bool]:
     loop = asyncio.get_running_loop()
     for sig in (signal.SIGINT, signal.SIGTERM):
         loop.add_signal_handler(sig, stop.set)
-    signal.signal(signal.SIGUSR1, signal.SIG_IGN)  # until the daemon dumps on it, not death
     daemon = Daemon(loaded)
     if record is not None:
         from hybridd.recording.capture import CaptureWriter

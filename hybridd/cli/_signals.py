@@ -1,0 +1,15 @@
+"""SIGUSR1 ignored from the command's first moment, before its imports.
+
+`hybridd run` writes its flight recorder on SIGUSR1 once the daemon runs
+(`hybridd.daemon.app`). The signal's default action is to terminate, and
+the command's imports (numpy, scipy, the sub-commands) take about a second,
+so a `systemctl kill -s USR1 hybridd` in the second after a (re)start would
+kill the starting service. `hybridd.cli` imports this module before any
+other; no hybridd command uses SIGUSR1 for anything else.
+"""
+
+import signal
+import threading
+
+if threading.current_thread() is threading.main_thread():  # only there can it be set
+    signal.signal(signal.SIGUSR1, signal.SIG_IGN)
