@@ -49,11 +49,17 @@ def _direction(p: np.ndarray, rng: np.random.Generator, wavelength_m: float) -> 
 
 
 def _synthetic(
-    peak_mm: float, peak_deg: float, wavelength_m: float = 0.8, seed: int = 7
+    peak_mm: float,
+    peak_deg: float,
+    wavelength_m: float = 0.8,
+    seed: int = 7,
+    zones: tuple[tuple[np.ndarray, float, float], ...] | None = None,
 ) -> tuple[SurveyReadings, list]:
     """Three stands, 1200 readings each around them, biased by one zone (a bias direction
     that turns over `wavelength_m`, a Gaussian size) and noised as the configured model
-    says."""
+    says. `zones`: (centre, sigma, share of the peaks) of each zone instead of the one
+    at ZONE_C."""
+    zones = ((ZONE_C, ZONE_SIGMA, 1.0),) if zones is None else zones
     rng = np.random.default_rng(seed)
     noise = MagneticNoiseModel()
     parts = []
@@ -66,7 +72,11 @@ def _synthetic(
         R_world = Rotation.random(n, random_state=rng).as_matrix()
         T_world_rx = T_from_Rp(R_world, p_world)
         T_tx_rx = np.linalg.inv(T_world_tx) @ T_world_rx
-        w = np.exp(-0.5 * np.sum((p_world - ZONE_C) ** 2, axis=1) / ZONE_SIGMA**2)
+        # the zones' bends add up as their weights do (at most one is near any reading)
+        w = sum(
+            share * np.exp(-0.5 * np.sum((p_world - c) ** 2, axis=1) / sigma**2)
+            for c, sigma, share in zones
+        )
         field = np.random.default_rng(seed + 1)  # the same field at every stand
         u, v = _direction(p_world, field, wavelength_m), _direction(p_world, field, wavelength_m)
         sig = np.array([noise.sigmas(T[:3, 3]) for T in T_tx_rx])
@@ -118,6 +128,30 @@ def test_a_bend_common_to_a_tour_is_taken_for_the_stand(turning):
     fitted stand instead, and the peak comes out low (the command says so)."""
     common = survey(*_synthetic(peak_mm=20.0, peak_deg=3.0, wavelength_m=50.0))
     assert common.zones and common.zones[0].pos_mm < 0.8 * turning.zones[0].pos_mm
+
+
+def test_two_machines_apart_are_two_zones():
+    """A second, smaller bend at the other end of the surveyed ground is a zone of its
+    own; their sum has two bumps, so neither is the other's shape."""
+    far = np.array([0.8, -0.3, 1.1])
+    zones = ((ZONE_C + [0.9, 0.0, 0.0], 0.5, 1.0), (far, 0.45, 0.6))
+    fit = survey(*_synthetic(peak_mm=20.0, peak_deg=3.0, zones=zones))
+    assert len(fit.zones) == 2, fit.rejected
+    for z, (c, sigma, share) in zip(sorted(fit.zones, key=lambda z: -z.pos_mm), zones, strict=True):
+        assert np.linalg.norm(np.array(z.centre_m) - c) < 0.15
+        assert z.sigma_m == pytest.approx(sigma, rel=0.25)
+        assert z.pos_mm == pytest.approx(20.0 * share, rel=0.3)
+
+
+@pytest.mark.parametrize("seed", [2, 3])
+def test_one_zone_however_the_noise_falls(seed):
+    """Noise that happens to gather somewhere is no zone: a small one fitted there
+    explains the readings no better than chance (it was kept on these seeds before the
+    F test)."""
+    fit = survey(*_synthetic(peak_mm=20.0, peak_deg=3.0, seed=seed))
+    assert len(fit.zones) == 1, fit.zones
+    assert "no better than noise" in fit.rejected[0]
+    assert np.linalg.norm(np.array(fit.zones[0].centre_m) - ZONE_C) < 0.15
 
 
 def test_no_zone_where_the_field_is_not_bent():
@@ -202,6 +236,23 @@ def test_the_press_is_found(session, readings):
         t = scenario_s(np.array([(s.start_ns + s.end_ns) // 2]), session.header)
         T = sc.body(t)["transmitter"][0]
         assert np.linalg.norm(s.T_world_tx[:3, 3] - T[:3, 3]) < 0.015
+
+
+def test_the_press_is_one_zone_on_a_survey_it_was_split_on():
+    """Seed 6's survey: the press and the field's smooth bend beside it were fitted as
+    three zones before the one-bump rule compared a new zone with the others as they
+    were, the largest with 1.9 times the press's peak (the zone pushed aside by the new
+    one, which took its place)."""
+    s6 = emulated_session(seconds=120.0, seed=6, scenario="survey")
+    cfg = estimator_config_for_truth(s6.header)
+    fit = survey(*stands_of([readings_in_sight(observations(s6, cfg), cfg)]))
+    assert len(fit.zones) == 1, fit.zones
+    (z,) = fit.zones
+    true = emulated_distortion_zone()
+    assert np.linalg.norm(np.array(z.centre_m) - true["centre_m"]) < 0.5
+    assert z.sigma_m == pytest.approx(true["sigma_m"], rel=0.25)
+    assert 0.6 * true["pos_mm"] < z.pos_mm < 1.3 * true["pos_mm"]
+    assert 0.5 * true["rot_deg"] < z.rot_deg < 1.3 * true["rot_deg"]
 
 
 def _capture(tmp_path, session, name="survey.jsonl"):

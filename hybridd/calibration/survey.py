@@ -32,11 +32,20 @@ The steps:
   rotation, as a zone table has them). Fitted by maximum likelihood with
   `e` taken as Gamma distributed with three degrees of freedom (the
   squared length of a 3-vector error): scipy's `least_squares` on the
-  Gamma deviance residuals, whose sum of squares is the likelihood's. Zones
-  are added one at a time, each started at the cell of the floor where the
-  readings exceed the current model most, and kept only if its peak
-  reaches `min_peak_mm` or `min_peak_deg`; the stands are refitted with the
-  new weights after each.
+  Gamma deviance residuals, whose sum of squares is the likelihood's (its
+  Jacobian analytic: the fit's path then depends on the model alone, not
+  on finite-difference steps). Zones are added one at a time, each started
+  at the cell of the floor where the readings exceed the current model
+  most, the stands refitted with the new weights, and the zone kept only
+  if its fit settles, its peak reaches `min_peak_mm` or `min_peak_deg`,
+  its centre lies within its sigma of the surveyed ground, it is no other
+  zone's shape (two centres closer than their sigmas together make one
+  bump, compared with the others as refitted and as they were), and it
+  explains the readings better than noise would (an F test of the
+  deviances, `SIGNIFICANCE`). The first zone refused ends the search: a
+  greedy fit that kept the rules looser split one machine's bend into two
+  or three overlapping zones on some surveys, which count it twice where
+  they overlap.
 
 No library fits this model: scipy gives the optimiser, the rotations and
 the Gamma deviance is two lines. The uncertainties printed are the fit's
@@ -54,6 +63,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.optimize import least_squares
 from scipy.spatial.transform import Rotation
+from scipy.stats import f as f_dist
 
 from hybridd.fusion.estimator import EstimatorConfig
 from hybridd.fusion.observations import LaserObservation, MagneticObservation, Observation
@@ -72,6 +82,8 @@ GROUP_M = 0.1  # readings pooled per stand and cell of this size for the zone mo
 CENTRE_MARGIN_M = 1.0  # a zone's centre is looked for this far beyond the surveyed ground
 ROUNDS = 3
 K_BOUNDS = (0.999, 1.001)  # stand poses and zones fitted in turn
+MAX_EVALUATIONS = 300  # a zone model's fit, at most
+SIGNIFICANCE = 1e-3  # a zone must explain the readings better than chance does this often
 
 
 @dataclass(slots=True)
@@ -329,12 +341,43 @@ def _expected(theta: np.ndarray, pos_m: np.ndarray, n_p: np.ndarray, n_r: np.nda
     return E_p, E_r, w
 
 
+def _expected_jac(theta: np.ndarray, pos_m: np.ndarray, n_p: np.ndarray, n_r: np.ndarray):
+    """d E_p / d theta and d E_r / d theta (n, len(theta)), as `_expected` models them."""
+    k = len(theta)
+    J_p, J_r = np.zeros((len(pos_m), k)), np.zeros((len(pos_m), k))
+    J_p[:, 0], J_r[:, 1] = n_p, n_r
+    J_p[:, 2], J_r[:, 3] = 2 * theta[2], 2 * theta[3]
+    for z, (cx, cy, cz, log_s, a_p, a_r) in enumerate(theta[_BASE:].reshape(-1, _ZONE)):
+        j = _BASE + z * _ZONE
+        d = pos_m - (cx, cy, cz)
+        var = math.exp(2 * log_s)
+        d2 = np.sum(d**2, axis=1)
+        w = np.exp(-0.5 * d2 / var)
+        # d w / d centre = w d / var, d w / d log_s = w d2 / var; E gains (a w)^2
+        dw = np.column_stack([w[:, None] * d / var, w * d2 / var])
+        J_p[:, j : j + 4] = 2 * a_p**2 * w[:, None] * dw
+        J_r[:, j : j + 4] = 2 * a_r**2 * w[:, None] * dw
+        J_p[:, j + 4] = 2 * a_p * w**2
+        J_r[:, j + 5] = 2 * a_r * w**2
+    return J_p, J_r
+
+
 def _deviance(mean: np.ndarray, E: np.ndarray, shape: np.ndarray) -> np.ndarray:
     """Signed Gamma deviance residuals of means of squared errors against their
     expectations E: their squares sum to twice the negative log-likelihood, up to a
     constant."""
     ratio = np.maximum(mean, 1e-12) / E
     return np.sign(ratio - 1.0) * np.sqrt(2 * shape * np.maximum(ratio - 1.0 - np.log(ratio), 0))
+
+
+def _deviance_dE(mean: np.ndarray, E: np.ndarray, shape: np.ndarray) -> np.ndarray:
+    """d `_deviance` / d E: -(ratio - 1) shape / (r E), which tends to -sqrt(shape) / E as
+    the ratio tends to 1."""
+    ratio = np.maximum(mean, 1e-12) / E
+    r = _deviance(mean, E, shape)
+    near = np.abs(ratio - 1.0) < 1e-6
+    safe = np.where(near, 1.0, r)
+    return np.where(near, -np.sqrt(shape) / E, -(ratio - 1.0) * shape / (safe * E))
 
 
 class _Model:
@@ -372,7 +415,17 @@ class _Model:
             E_p, E_r, _ = _expected(theta, self.pos_m, self.n_p, self.n_r)
             return np.concatenate([_deviance(mean_p, E_p, shape), _deviance(mean_r, E_r, shape)])
 
-        return least_squares(res, x0, bounds=(lo, hi), x_scale="jac")
+        def jac(theta: np.ndarray) -> np.ndarray:
+            E_p, E_r, _ = _expected(theta, self.pos_m, self.n_p, self.n_r)
+            J_p, J_r = _expected_jac(theta, self.pos_m, self.n_p, self.n_r)
+            return np.vstack(
+                [_deviance_dE(mean_p, E_p, shape)[:, None] * J_p,
+                 _deviance_dE(mean_r, E_r, shape)[:, None] * J_r]
+            )  # fmt: skip
+
+        return least_squares(
+            res, x0, jac=jac, bounds=(lo, hi), x_scale="jac", max_nfev=MAX_EVALUATIONS
+        )
 
 
 def _worst_cell(pos_m: np.ndarray, excess: np.ndarray) -> np.ndarray | None:
@@ -417,6 +470,8 @@ def survey(
             stands = [fit_stand(readings, s, var_p, var_r) for s in stands]
             e_p, e_r = _squared_errors(readings, stands)
             sol = model.fit(e_p, e_r, theta)
+            if not sol.success:  # not settled: the trial is refused, no use going on
+                break
             E_p, E_r, _ = _expected(sol.x, pos_m, n_p, n_r)
             var_p, var_r = var_p.copy(), var_r.copy()
             var_p[idx] = E_p / 3 * 1e-6  # per axis, m^2
@@ -439,7 +494,12 @@ def survey(
         trial = np.concatenate([sol.x, [*centre, math.log(1.0), a_p, a_r]])
         tried = refit(trial, stands, var_p, var_r)
         *others, new = _zones(tried[0].x, tried[0], pos_m)
-        why = _why_not(new, others, min_peak_mm, min_peak_deg)
+        before = list(_zones(sol.x, sol, pos_m))
+        why = (
+            _unsettled(new, tried[0])
+            or _why_not(new, others, before, min_peak_mm, min_peak_deg)
+            or _no_gain(new, sol, tried[0])
+        )
         if why:
             rejected.append(why)
             break
@@ -459,22 +519,63 @@ def survey(
     )
 
 
-def _why_not(
-    z: FittedZone, others: list[FittedZone], min_peak_mm: float, min_peak_deg: float
-) -> str | None:
-    """Why a zone tried is not kept, or None to keep it. One inside another's sigma is the
-    other's shape (a Gaussian is a model; a real bend is not quite one), not a zone."""
-    where = (
+def _unsettled(z: FittedZone, with_) -> str | None:
+    """Why a zone tried is not kept if its fit has not settled: the fits of distinct
+    zones settle in tens of evaluations, two zones sliding over one bump (each the other's
+    shape) crawl on for hundreds."""
+    if with_.success:
+        return None
+    return f"{_where(z)}: its fit did not settle in {MAX_EVALUATIONS} evaluations"
+
+
+def _no_gain(z: FittedZone, without, with_) -> str | None:
+    """Why a zone tried is not kept if it explains the readings no better than noise
+    would (an F test of the fits' deviances against the dispersion of the fit with it:
+    the readings' errors are not the model's Gamma, so its own scale is used), or None."""
+    added = len(with_.x) - len(without.x)
+    dof = len(with_.fun) - len(with_.x)
+    dispersion = 2 * with_.cost / max(dof, 1)
+    f = 2 * (without.cost - with_.cost) / added / dispersion
+    critical = float(f_dist.ppf(1.0 - SIGNIFICANCE, added, dof))
+    if f >= critical:
+        return None
+    where = _where(z)
+    return f"{where}: explains the readings no better than noise (F {f:.1f} < {critical:.1f})"
+
+
+def _where(z: FittedZone) -> str:
+    return (
         f"a zone at {[round(c, 2) for c in z.centre_m]} m ({z.pos_mm:.1f} mm, {z.rot_deg:.2f} deg)"
     )
+
+
+def _why_not(
+    z: FittedZone,
+    others: list[FittedZone],
+    before: list[FittedZone],
+    min_peak_mm: float,
+    min_peak_deg: float,
+) -> str | None:
+    """Why a zone tried is not kept, or None to keep it. Two zones whose centres are closer
+    than their two sigmas together add up to a single bump (as two equal Gaussians do
+    within two sigmas): the new one is the other's shape (a Gaussian is a model; a real
+    bend is not quite one), not a zone, and kept it would count the bend twice where they
+    overlap. The others are compared as refitted with it (`others`) and as they were
+    (`before`): a zone that takes an old one's place and pushes it aside is that one
+    again."""
+    where = _where(z)
     if z.pos_mm < min_peak_mm and z.rot_deg < min_peak_deg:
         return f"{where}: below {min_peak_mm:g} mm and {min_peak_deg:g} deg"
     if z.nearest_m > z.sigma_m:
         return f"{where}: its centre {z.nearest_m:.2f} m from the surveyed ground, beyond its sigma"
-    for k, o in enumerate(others, 1):
-        d = math.dist(z.centre_m, o.centre_m)
-        if d < o.sigma_m:
-            return f"{where}: {d:.2f} m from zone {k}'s centre, inside its sigma"
+    for k, (o, was) in enumerate(zip(others, before, strict=True), 1):
+        for other, as_ in ((o, ""), (was, " as it was")):
+            d = math.dist(z.centre_m, other.centre_m)
+            if d < other.sigma_m + z.sigma_m:
+                return (
+                    f"{where}: {d:.2f} m from zone {k}'s centre{as_}, closer than their "
+                    f"sigmas together ({other.sigma_m + z.sigma_m:.2f} m): one bump"
+                )
     if z.pos_sd_mm > z.pos_mm / 2 and z.rot_sd_deg > z.rot_deg / 2:
         return f"{where}: its peak not determined (+- {z.pos_sd_mm:.1f} mm, {z.rot_sd_deg:.2f} deg)"
     return None
