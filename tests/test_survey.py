@@ -18,6 +18,10 @@ from scipy.spatial.transform import Rotation
 from hybridd.calibration.survey import (
     Stand,
     SurveyReadings,
+    _deviance,
+    _deviance_dE,
+    _expected,
+    _expected_jac,
     find_stands,
     readings_in_sight,
     stands_of,
@@ -101,6 +105,34 @@ def _joined(parts: list[SurveyReadings]) -> tuple[SurveyReadings, list]:
         stands.append(Stand(idx, int(r.t_ns[0]), int(r.t_ns[-1]), T0, 0))
         offset += len(r)
     return readings, stands
+
+
+def test_the_zone_models_jacobian_is_its_derivative():
+    """The analytic Jacobian the fit uses, against central differences, two zones."""
+    rng = np.random.default_rng(1)
+    n = 300
+    pos_m = rng.uniform(0.0, 3.0, size=(n, 3))
+    n_p, n_r = rng.uniform(0.5, 2.0, n), rng.uniform(0.05, 0.2, n)
+    mean_p, mean_r = 5 * rng.gamma(3.0, size=n), 0.5 * rng.gamma(3.0, size=n)
+    shape = 1.5 * rng.integers(1, 30, n)
+    mean_p[0] = _expected(np.array([1.0, 1.0, 1.2, 0.2]), pos_m[:1], n_p[:1], n_r[:1])[0][0]
+    theta = np.array([1.0, 1.0, 1.2, 0.2, 1.5, 1.5, 1.0, np.log(0.8), 15.0, 2.5,
+                      0.5, 2.0, 1.2, np.log(0.6), 5.0, 0.9])  # fmt: skip
+
+    def residuals(t):
+        E_p, E_r, _ = _expected(t, pos_m, n_p, n_r)
+        return np.concatenate([_deviance(mean_p, E_p, shape), _deviance(mean_r, E_r, shape)])
+
+    E_p, E_r, _ = _expected(theta, pos_m, n_p, n_r)
+    J_p, J_r = _expected_jac(theta, pos_m, n_p, n_r)
+    J = np.vstack([_deviance_dE(mean_p, E_p, shape)[:, None] * J_p,
+                   _deviance_dE(mean_r, E_r, shape)[:, None] * J_r])  # fmt: skip
+    step = 1e-6 * np.maximum(np.abs(theta), 1.0)
+    numeric = np.column_stack(
+        [(residuals(theta + h) - residuals(theta - h)) / (2 * h[k])
+         for k, h in enumerate(np.diag(step))]
+    )  # fmt: skip
+    assert np.abs(J - numeric).max() < 1e-6 * np.abs(numeric).max()
 
 
 @pytest.fixture(scope="module")
