@@ -241,6 +241,29 @@ def test_a_reference_on_its_own_clock_and_frame_is_aligned(tmp_path, scenario):
 # ------------------------------------------------------------ poses files
 
 
+def test_the_truth_moved_onto_the_host_is_the_truth_evaluate_compares_with(tmp_path, scenario):
+    """`Alignment.truth_on_host` (what `export --align` writes) undoes a reference's clock
+    and frame as `errors_of` reads them: the same poses as the unmoved truth's, stamped
+    as the host stamped those instants."""
+    A = np.eye(4)
+    A[:3, :3] = Rotation.from_euler("zyx", [-40.0, 5.0, 2.0], degrees=True).as_matrix()
+    A[:3, 3] = [-3.0, 12.0, 0.5]
+    offset_ns = 2_500_000_000  # the reference's clock 2.5 s ahead
+    write_truth(tmp_path / "ref.jsonl", scenario, T_truth_world=A, offset_ns=offset_ns)
+    write_truth(tmp_path / "world.jsonl", scenario)
+    moved = Alignment(offset_ns, A).truth_on_host(read_truth_file(tmp_path / "ref.jsonl"))
+    world = read_truth_file(tmp_path / "world.jsonl")
+    assert moved.tracks.keys() == world.tracks.keys()
+    for body, tr in world.tracks.items():
+        m = moved.tracks[body]
+        assert np.array_equal(m.t_ns, tr.t_ns)
+        assert np.abs(m.pos_m - tr.pos_m).max() < 1e-9
+        d = Rotation.from_quat(m.quat_wxyz, scalar_first=True).inv() * Rotation.from_quat(
+            tr.quat_wxyz, scalar_first=True
+        )
+        assert d.magnitude().max() < 1e-9
+
+
 def test_capture_and_replay_pose_lines_are_read(tmp_path, scenario):
     t_s = np.array([1.0, 1.01])
     poses = estimates(scenario, "head", "fixture", t_s, np.zeros((2, 3)), np.zeros((2, 3)),
@@ -342,6 +365,62 @@ def test_evaluate_command(tmp_path, scenario):
     proc.stdout.close()
     assert proc.wait(120) == 141
     assert b"Traceback" not in proc.stderr.read()
+
+
+def test_a_references_truth_exported_beside_the_poses_by_evaluates_alignment(tmp_path, scenario):
+    """evaluate fits the reference's clock and frame; export --align writes its truth on the
+    host's clock in the world frame, where the poses are: the bag's truth lies on them."""
+    pytest.importorskip("rosbags")
+    from mcap.reader import make_reader
+    from mcap_ros2.decoder import DecoderFactory
+
+    A = np.eye(4)
+    A[:3, :3] = Rotation.from_euler("z", 90.0, degrees=True).as_matrix()
+    A[:3, 3] = [5.0, -2.0, 0.0]
+    write_truth(tmp_path / "ref.jsonl", scenario, T_truth_world=A, offset_ns=6_000_000)
+    t_s = np.arange(1.0, 12.0, 0.01)
+    rng = np.random.default_rng(10)
+    cov = np.diag([1e-6] * 3 + [0.0005**2] * 3)
+    poses = estimates(scenario, "head", "fixture", t_s, rng.normal(0, 1e-4, (len(t_s), 3)),
+                      rng.normal(0, 1e-4, (len(t_s), 3)), cov)  # fmt: skip
+    write_echo(tmp_path / "poses.jsonl", poses)
+    out = _evaluate(tmp_path / "poses.jsonl", "--truth", tmp_path / "ref.jsonl", "--fit-frame",
+                    "--fit-time-offset", "--json", tmp_path / "eval.json")  # fmt: skip
+    assert out.returncode == 0, out.stderr
+
+    def export(*args):
+        return subprocess.run(
+            [sys.executable, "-m", "hybridd", "export", tmp_path / "poses.jsonl", *args],
+            capture_output=True, text=True, timeout=120,
+        )  # fmt: skip
+
+    run = export("--bag", tmp_path / "b", "--truth", tmp_path / "ref.jsonl",
+                 "--align", tmp_path / "eval.json")  # fmt: skip
+    assert run.returncode == 0, run.stderr
+    assert "aligned by" in run.stdout
+    (mcap_file,) = (tmp_path / "b").glob("*.mcap")
+    with open(mcap_file, "rb") as fh:
+        reader = make_reader(fh, decoder_factories=[DecoderFactory()])
+        truth = {(m.header.stamp.sec * 10**9 + m.header.stamp.nanosec): m.pose.position
+                 for _, ch, _, m in reader.iter_decoded_messages()
+                 if ch.topic == "/truth/fixture/pose"}  # fmt: skip
+    t_ns = np.array(sorted(truth))
+    xyz = np.array([[truth[t].x, truth[t].y, truth[t].z] for t in t_ns])
+    at = np.array([p.t_ns for p in poses])
+    assert t_ns[0] < at[0] and at[-1] < t_ns[-1]  # on the poses' clock: around them
+    # the truth between its 10 ms samples (linearly: some 0.03 mm off at a walk's turns)
+    on = np.column_stack([np.interp(at, t_ns, xyz[:, k]) for k in range(3)])
+    off_mm = 1e3 * np.linalg.norm(on - np.array([p.p_world_m for p in poses]), axis=1)
+    assert np.sqrt(np.mean(off_mm**2)) < 1.0  # the poses' own 0.17 mm noise, and the fit
+    # without the truth, or with a report that is not one: refused, nothing written
+    run = export("--bag", tmp_path / "c", "--align", tmp_path / "eval.json")
+    assert run.returncode == 2 and "give the truth file too" in run.stderr
+    run = export("--bag", tmp_path / "c", "--truth", tmp_path / "ref.jsonl", "--align",
+                 tmp_path / "poses.jsonl")  # fmt: skip
+    assert run.returncode == 2 and "poses.jsonl: not a `hybridd evaluate --json` report" in (
+        run.stderr
+    )
+    assert not (tmp_path / "c").exists()
 
 
 def test_evaluate_refuses_what_it_cannot_use(tmp_path, scenario, capsys):

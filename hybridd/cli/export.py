@@ -3,10 +3,12 @@
 POSES is any file `hybridd evaluate` reads: a capture (`hybridd run
 --record`; then also its laser cycles' PT fixes and the beacon frames), a
 replay's output (`hybridd replay`, `--smooth`) or `hybridd echo`'s.
-`--truth` adds a ground-truth file's bodies, as they are: on the host's
-monotonic clock and in the world frame (the emulator's `truth.jsonl`; a
-reference system's only once aligned, which `evaluate` fits but does not
-write). Topics and messages: `hybridd/recording/bag.py`.
+`--truth` adds a ground-truth file's bodies. They must be on the host's
+monotonic clock and in the world frame, as the emulator's `truth.jsonl`
+is, or be brought there by `--align`: the clock offset and frame that
+`hybridd evaluate --json` reports (given, or fitted with
+`--fit-time-offset --fit-frame`) for a reference system's truth. Topics and
+messages: `hybridd/recording/bag.py`.
 
 The bag is written into a hidden folder beside DIR and renamed to DIR when
 it is whole: an export that fails leaves nothing behind.
@@ -42,6 +44,13 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--bag", type=Path, required=True, help="the bag folder to write (new)")
     p.add_argument("--truth", type=Path, default=None, help="a ground-truth file to add")
     p.add_argument(
+        "--align",
+        type=Path,
+        default=None,
+        metavar="EVAL.json",
+        help="the truth's clock offset and frame from `hybridd evaluate --json` (with --truth)",
+    )
+    p.add_argument(
         "--frame-id",
         default=None,
         help="the world frame's id (default: a capture's [output.ros2] frame_id, or world)",
@@ -69,6 +78,7 @@ class _FromCapture:
 
 
 def run(args: argparse.Namespace) -> int:
+    from hybridd.evaluation.against_truth import read_alignment
     from hybridd.evaluation.poses_file import PoseFileError, read_poses_file
     from hybridd.evaluation.truth_file import TruthFileError, read_truth_file
 
@@ -81,11 +91,17 @@ def run(args: argparse.Namespace) -> int:
         return _refuse(f"--bag {out_dir}: exists already (a new folder is written)")
     if not out_dir.parent.is_dir():
         return _refuse(f"--bag {out_dir}: no folder {out_dir.parent} to write it in")
+    if args.align is not None and args.truth is None:
+        return _refuse("--align aligns a --truth: give the truth file too")
     try:
         poses = read_poses_file(args.poses)
         truth = read_truth_file(args.truth) if args.truth is not None else None
+        if truth is not None and args.align is not None:
+            truth = read_alignment(args.align).truth_on_host(truth)
     except (PoseFileError, TruthFileError) as exc:
         return _refuse(str(exc))
+    except ValueError as exc:  # the alignment's report
+        return _refuse(f"--align {exc}")
     extra = _FromCapture()
     if poses.capture_header is not None:
         try:
@@ -162,7 +178,8 @@ def _report(args, out_dir: Path, bag, counts, poses, truth, extra: _FromCapture)
                       f"it stepped by {steps} while recording)")  # fmt: skip
     parts = [f"{n_poses} poses of {len(poses.tracks)} components"]
     if truth is not None:
-        parts.append(f"{n_truth} truth samples of {len(truth.tracks)} bodies")
+        aligned = f" aligned by {args.align}" if args.align is not None else ""
+        parts.append(f"{n_truth} truth samples of {len(truth.tracks)} bodies{aligned}")
     if extra.laser:
         parts.append(f"{len(extra.laser)} laser cycles' fixes")
     print(f"wrote {out_dir}: {', '.join(parts)}; {bag.messages} messages, stamps {clock}")

@@ -34,9 +34,11 @@ would add its own offset: not fitted).
 
 from __future__ import annotations
 
+import json
 import math
 from collections.abc import Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
+from pathlib import Path
 
 import numpy as np
 from scipy.optimize import minimize_scalar
@@ -91,6 +93,45 @@ class Alignment:
     def truth_in_world(self, T_truth_body: np.ndarray) -> np.ndarray:
         """Truth poses (N, 4, 4) in the truth's frame -> hybridd's world."""
         return np.linalg.inv(self.T_truth_world) @ T_truth_body
+
+    def truth_on_host(self, truth: Truth) -> Truth:
+        """The whole truth on the host's clock and in hybridd's world frame: each sample
+        stamped t_truth - offset, its pose mapped by T_world_truth (what `hybridd export
+        --align` writes beside the poses)."""
+        R_world_truth = Rotation.from_matrix(self.T_truth_world[:3, :3]).inv()
+        p_world_truth = -R_world_truth.apply(self.T_truth_world[:3, 3])
+        tracks = {}
+        for body, tr in truth.tracks.items():
+            R = R_world_truth * Rotation.from_quat(tr.quat_wxyz, scalar_first=True)
+            tracks[body] = TruthTrack(
+                body,
+                tr.t_ns - self.time_offset_ns,
+                R_world_truth.apply(tr.pos_m) + p_world_truth,
+                R.as_quat(scalar_first=True),
+            )
+        return replace(truth, tracks=tracks)
+
+
+def read_alignment(path: Path) -> Alignment:
+    """The alignment a `hybridd evaluate --json` report holds; ValueError naming the file
+    and what is wrong."""
+    try:
+        doc = json.loads(path.read_text())
+        a = doc["alignment"]
+        T = np.array(a["T_truth_world"], dtype=float)
+        if T.shape != (4, 4) or not np.all(np.isfinite(T)):
+            raise ValueError("T_truth_world is not a 4x4 transform")
+        return Alignment(
+            time_offset_ns=int(a["time_offset_ns"]),
+            T_truth_world=T,
+            fitted_time=bool(a.get("fitted_time", False)),
+            fitted_frame=bool(a.get("fitted_frame", False)),
+        )
+    except OSError as exc:
+        raise ValueError(f"{path}: {exc.strerror or exc}") from None
+    except (ValueError, KeyError, TypeError) as exc:
+        what = f"no {exc}" if isinstance(exc, KeyError) else str(exc)
+        raise ValueError(f"{path}: not a `hybridd evaluate --json` report ({what})") from None
 
 
 def bodies_for(
