@@ -108,6 +108,15 @@ class Probe:
         self.session.close()
 
 
+async def run_command(*args: str) -> tuple[int, str]:
+    """A command's exit status and output (stdout and stderr together)."""
+    proc = await asyncio.create_subprocess_exec(
+        sys.executable, *args, stdout=asyncio.subprocess.PIPE, stderr=asyncio.subprocess.STDOUT
+    )
+    text, _ = await asyncio.wait_for(proc.communicate(), 30)
+    return int(proc.returncode or 0), text.decode()
+
+
 def t0_ns_of(truth_path: Path) -> int:
     with open(truth_path) as fh:
         return int(json.loads(fh.readline())["t0_ns"])
@@ -176,6 +185,12 @@ def test_daemon_end_to_end(tmp_path, capsys):
                 decode(r.ok.payload.to_bytes(), str(r.ok.key_expr)) if r.ok else
                 r.err.payload.to_bytes() for r in got])  # fmt: skip
 
+            # the operator's view, one answer and followed: healthy
+            status_cmd = ("-m", "hybridd", "status", "--config", str(cfg_path), "--no-scouting")
+            out["status"] = await run_command(*status_cmd)
+            out["status_json"] = await run_command(*status_cmd, "--json")
+            out["status_watch"] = await run_command(*status_cmd, "--watch", "--seconds", "1.5")
+
             # SIGUSR1: the flight recorder's last 3 s written as a capture, said in the status
             t_dump = time.monotonic()
             daemon.send_signal(signal.SIGUSR1)
@@ -197,6 +212,7 @@ def test_daemon_end_to_end(tmp_path, capsys):
                 )
 
             out["unplug_seen_s"] = await until(unplugged, 3, "the unplug in the status")
+            out["status_unplugged"] = await run_command(*status_cmd, "--quiet")
             last_hand = probe.poses_of("left_hand")[-1]
             # a late joiner in another process gets the last left-hand pose from the cache
             echo = await asyncio.create_subprocess_exec(
@@ -277,6 +293,19 @@ def test_daemon_end_to_end(tmp_path, capsys):
     halfway = (np.array(a.pos_m) + np.array(b.pos_m)) / 2  # linear between the two
     assert np.allclose(between.pos_m, halfway, atol=1e-6), (between.pos_m, halfway)
     assert state["status"]["ports"]["laser"]["state"] == "streaming"
+
+    # hybridd status: healthy while streaming (exit 0), the unplugged port named (exit 3)
+    rc, text = out["status"]
+    assert rc == 0 and "healthy" in text, text
+    for name in ("laser", "worker1/magnetic", "worker1/left_hand", "worker1/head"):
+        assert name in text, (name, text)
+    rc, text = out["status_json"]
+    assert rc == 0 and json.loads(text.splitlines()[0])["ports"]["laser"]["state"] == "streaming"
+    rc, text = out["status_watch"]
+    assert rc == 0 and "components" in text, text
+    rc, text = out["status_unplugged"]
+    assert rc == 3 and "port worker1/magnetic:" in text, text
+    assert "port laser" not in text, text
 
     # unplug seen within 1 s; the late joiner got the cached last pose
     assert out["unplug_seen_s"] < 1.0

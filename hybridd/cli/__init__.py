@@ -33,6 +33,7 @@ from hybridd.cli import (
     replay,
     run,
     simulate,
+    status,
     survey,
 )
 
@@ -41,6 +42,7 @@ COMMANDS = (
     check_config,
     config_schema,
     echo,
+    status,
     simulate,
     decode,
     probe,

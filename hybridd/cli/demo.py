@@ -39,6 +39,7 @@ from scipy.spatial.transform import Rotation
 
 from hybridd.cli._loop import run as run_loop
 from hybridd.cli.simulate import add_scenario_arguments, check_scenario_arguments, options_from_args
+from hybridd.cli.status import ports_table
 from hybridd.config.emulated import emulated_config, write_camera_calibration
 from hybridd.config.load import load_config
 from hybridd.config.toml_out import dumps
@@ -152,13 +153,7 @@ def _view(daemon, truth: Truth, t0_ns: int, config_path: Path) -> Group:
             f"{cs.timing.rate_hz():.1f}",
             str(cs.seq),
         )
-    ports = Table(title="ports")
-    for col in ("port", "state", "records", "rate Hz per source", "errors", "reconnects"):
-        ports.add_column(col)
-    for name, p in status["ports"].items():  # type: ignore[union-attr]
-        errors = sum(p[k] for k in ("crc_errors", "malformed", "phase_errors", "address_errors"))
-        rates = " ".join(f"{s}:{v['rate_hz']:.1f}" for s, v in p["sources"].items())
-        ports.add_row(name, p["state"], str(p["records"]), rates, str(errors), str(p["reconnects"]))
+    ports = ports_table(status)
     q, cpu = status["queue"], status["cpu"]
     foot = (
         f"queue dropped {q['dropped']}  ·  published {status['output']['published']}  ·  "  # type: ignore[index]

@@ -22,9 +22,8 @@ import queue
 import sys
 import threading
 import time
-from pathlib import Path
 
-from hybridd.config.load import load_config
+from hybridd.cli._zenoh import add_zenoh_arguments, config_refused, daemon_of, open_session
 from hybridd.config.problems import ConfigError
 
 
@@ -36,11 +35,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     p.add_argument("key", nargs="?", default=None, help="key expression (default: all poses)")
-    p.add_argument("--connect", action="append", default=[], metavar="ENDPOINT")
-    p.add_argument("--listen", action="append", default=[], metavar="ENDPOINT")
-    p.add_argument("--mode", choices=["peer", "client"], default="peer")
-    p.add_argument("--no-scouting", action="store_true", help="multicast and gossip scouting off")
-    p.add_argument("--config", type=Path, help="the daemon's configuration: connect to it")
+    add_zenoh_arguments(p)
     p.add_argument("--count", type=int, default=0, help="stop after N samples")
     p.add_argument("--seconds", type=float, default=0.0, help="stop after S seconds")
     p.add_argument(
@@ -52,20 +47,6 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--utc", action="store_true", help="--at is UTC ns, not host monotonic")
     p.set_defaults(func=run)
-
-
-def _from_daemon_config(args: argparse.Namespace) -> tuple[str, list[str]] | int:
-    try:
-        loaded = load_config(args.config, ports_must_exist=False)
-    except ConfigError as exc:
-        print(exc, file=sys.stderr)
-        return 2
-    z = loaded.config.zenoh
-    connect = [e.replace("0.0.0.0", "127.0.0.1").replace("[::]", "[::1]") for e in z.listen] + list(
-        z.connect
-    )
-    pose = "pose_at" if args.at is not None else "pose"
-    return f"{z.key_prefix}/{loaded.config.site.name}/*/*/{pose}", connect
 
 
 def line_of(key: str, payload: bytes) -> str | None:
@@ -110,30 +91,21 @@ def ask_pose_at(session, key: str, t_ns: int, utc: bool, timeout_s: float) -> in
 
 
 def run(args: argparse.Namespace) -> int:
-    import zenoh
     import zenoh.ext as zext
 
-    key = args.key or ("hybridd/**/pose_at" if args.at is not None else "hybridd/**/pose")
-    connect = list(args.connect)
-    if args.config is not None:
-        got = _from_daemon_config(args)
-        if isinstance(got, int):
-            return got
-        key = args.key or got[0]
-        connect += got[1]
-    conf = zenoh.Config()
-    conf.insert_json5("mode", json.dumps(args.mode))
-    if connect:
-        conf.insert_json5("connect/endpoints", json.dumps(connect))
-    if args.listen:
-        conf.insert_json5("listen/endpoints", json.dumps(args.listen))
-    scouting = "false" if args.no_scouting else "true"
-    conf.insert_json5("scouting/multicast/enabled", scouting)
-    conf.insert_json5("scouting/gossip/enabled", scouting)
     try:
-        session = zenoh.open(conf)
-    except zenoh.ZError as exc:
-        print(f"hybridd echo: cannot open a Zenoh session: {exc}", file=sys.stderr)
+        daemon = daemon_of(args)
+    except ConfigError as exc:
+        return config_refused(exc)
+    pose = "pose_at" if args.at is not None else "pose"
+    if args.key:
+        key = args.key
+    elif daemon.site is None:
+        key = f"{daemon.prefix}/**/{pose}"
+    else:
+        key = f"{daemon.prefix}/{daemon.site}/*/*/{pose}"
+    session = open_session(args, daemon.connect, "hybridd echo")
+    if session is None:
         return 1
     if args.at is not None:
         try:

@@ -25,6 +25,8 @@ Version 1, JSON:
      "flight_recorder": {"seconds", "events", "newest_age_s", "dumps", "last_dump",
                          "dump_errors", "last_error"}}   # when it is on
 
+`problems` reads a document as an operator would (`hybridd status`).
+
 Port names are the laser names and `<object>/magnetic`. A camera is also
 one of its object's components (its publications); `cameras` (only for an
 object that has some) adds the component it is mounted on, the span of the
@@ -174,3 +176,43 @@ def summary(doc: Mapping[str, object]) -> str:
     out = doc["output"]
     assert isinstance(out, dict)
     return f"ports streaming {streaming}/{len(ports)}; {los}; published {out['published']}"
+
+
+def problems(doc: Mapping[str, object], stale_ms: float = 1000.0) -> list[str]:
+    """What in a status document an operator should act on, one line each; empty when
+    the daemon is healthy. Line noise (bad bytes, counted and skipped) and a worker out
+    of the laser's sight (bridged) are its normal work, not problems; a port that does
+    not stream, an object never placed, a placed object's component silent for
+    `stale_ms`, and anything lost or failed since the start are."""
+    out: list[str] = []
+    if not doc.get("ready"):
+        out.append("not ready: the devices have not all started, or no pose is out yet")
+    ports = doc.get("ports")
+    for name, p in (ports if isinstance(ports, dict) else {}).items():
+        if p["state"] != "streaming":
+            why = f": {p['last_error']}" if p.get("last_error") else ""
+            out.append(f"port {name}: {p['state']} for {p['state_for_s']:.1f} s{why}")
+    objects = doc.get("objects")
+    for obj, o in (objects if isinstance(objects, dict) else {}).items():
+        if o["placement"] not in ("placed", "unknown"):
+            out.append(f"{obj}: {o['placement']}")
+            continue
+        for comp, c in o["components"].items():
+            if not c["published"]:
+                out.append(f"{obj}/{comp}: nothing published")
+            elif c["age_ms"] is not None and c["age_ms"] > stale_ms:
+                out.append(f"{obj}/{comp}: no pose for {c['age_ms'] / 1e3:.1f} s")
+    lost = (
+        ("queue", "dropped", "records dropped (the estimator fell behind)"),
+        ("tracker", "errors", "records the tracker failed on"),
+        ("output", "put_errors", "poses Zenoh refused"),
+        ("output", "query_errors", "queries answered with an error"),
+        ("flight_recorder", "dump_errors", "flight-recorder dumps failed"),
+    )
+    for block, key, what in lost:
+        b = doc.get(block)
+        n = b.get(key, 0) if isinstance(b, dict) else 0
+        if n:
+            why = f" (the last: {b['last_error']})" if b.get("last_error") else ""
+            out.append(f"{block}: {n} {what} since the start{why}")
+    return out

@@ -1,0 +1,254 @@
+"""`hybridd status`: is the running daemon tracking? Its status, as an operator reads it.
+
+Asks the daemon's state queryable (`<prefix>/<site>/state`) and prints its
+status document as tables: per port its state and for how long, records,
+rate per source, bad bytes and reconnects; per object its line of sight,
+outage and placement, and per component its source, rate, age and accuracy
+flag; then the problems, if any (`hybridd.daemon.status.problems`: a port
+that does not stream, an object not placed, a component gone silent,
+anything dropped or failed since the start). `--watch` follows the status
+the daemon publishes each second; `--json` prints the document instead.
+Give the daemon's `--config`, or `--connect` (and `--site`) as for `hybridd
+echo`.
+
+Exit status: 0 healthy, 3 problems (listed), 1 no daemon answered, 2 a bad
+option or configuration. In a monitoring script: `hybridd status --config
+/etc/hybridd/hybridd.toml --quiet || alert`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import queue
+import sys
+import time
+from collections.abc import Mapping
+
+from hybridd.cli._zenoh import add_zenoh_arguments, config_refused, daemon_of, open_session
+from hybridd.config.problems import ConfigError
+from hybridd.daemon.status import problems
+
+PROG = "hybridd status"
+UNHEALTHY = 3
+LOS_COLOUR = {"laser": "green", "bridged": "yellow", "magnetic-only": "red"}
+BAD_BYTES = ("crc_errors", "malformed", "phase_errors", "address_errors")
+
+
+def add_parser(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "status",
+        help="the running daemon's health: ports, objects, components, problems",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    add_zenoh_arguments(p)
+    p.add_argument("--site", default=None, help="the daemon's site (default: --config's, or any)")
+    p.add_argument("--json", action="store_true", help="print the status document as JSON")
+    p.add_argument("--quiet", action="store_true", help="print only the problems")
+    p.add_argument("--watch", action="store_true", help="follow the status live until Ctrl-C")
+    p.add_argument("--seconds", type=float, default=0.0, help="--watch: stop after S seconds")
+    p.add_argument(
+        "--stale-ms",
+        type=float,
+        default=1000.0,
+        help="a component with no pose for this long is a problem (default 1000)",
+    )
+    p.add_argument("--timeout", type=float, default=3.0, help="wait this long for an answer (s)")
+    p.set_defaults(func=run)
+
+
+def _fmt(x: float | None, spec: str, missing: str = "-") -> str:
+    return missing if x is None or (isinstance(x, float) and math.isnan(x)) else format(x, spec)
+
+
+def _duration(s: float) -> str:
+    s = int(s)
+    return f"{s // 3600}:{s % 3600 // 60:02d}:{s % 60:02d}"
+
+
+def _rates(sources: Mapping) -> str:
+    """Rates per source, one figure for sources that agree (a tracker's receivers)."""
+    rates = [v["rate_hz"] for v in sources.values()]
+    if not rates:
+        return "-"
+    if len(rates) > 1 and max(rates) - min(rates) < 0.5:
+        return f"{rates[0]:.1f} x{len(rates)}"
+    return " ".join(f"{r:.1f}" for r in rates)
+
+
+def ports_table(doc: Mapping):
+    """The ports of a status document, one row each (also the demo's)."""
+    from rich.table import Table
+
+    t = Table(title="ports", title_justify="left")
+    for col in ("port", "state", "for s", "records", "Hz", "bad", "reconnects"):
+        t.add_column(col, justify="left" if col in ("port", "state") else "right")
+    for name, p in doc["ports"].items():
+        state = p["state"] if p["state"] == "streaming" else f"[red]{p['state']}[/]"
+        t.add_row(name, state, f"{p.get('state_for_s', 0.0):.1f}", str(p["records"]),
+                  _rates(p["sources"]), str(sum(p[k] for k in BAD_BYTES)),
+                  str(p["reconnects"]))  # fmt: skip
+    return t
+
+
+def objects_table(doc: Mapping):
+    """Every object's line of sight, outage and placement."""
+    from rich.table import Table
+
+    t = Table(title="objects", title_justify="left")
+    for col in ("object", "line of sight", "outage s", "placement", "poses"):
+        t.add_column(col, justify="right" if col in ("outage s", "poses") else "left")
+    for obj, o in doc["objects"].items():
+        colour = LOS_COLOUR.get(o["los"], "white")
+        outage = o["outage_ms"] / 1e3 if o["outage_ms"] is not None else None
+        placement = o["placement"] if o["placement"] in ("placed", "unknown") else (
+            f"[red]{o['placement']}[/]"
+        )  # fmt: skip
+        t.add_row(obj, f"[{colour}]{o['los']}[/]", _fmt(outage, ".1f", "never seen"), placement,
+                  str(o["poses"]))  # fmt: skip
+    return t
+
+
+def components_table(doc: Mapping):
+    """Every component's latest pose: where it came from, how often, how old, trusted."""
+    from rich.table import Table
+
+    t = Table(title="components", title_justify="left")
+    for col in ("component", "source", "Hz", "age ms", "accuracy", "published"):
+        t.add_column(col, justify="left" if col in ("component", "source", "accuracy") else "right")
+    for obj, o in doc["objects"].items():
+        for comp, c in o["components"].items():
+            ok = c["accuracy_ok"]
+            flag = "-" if ok is None else ("ok" if ok else "[red]over limit[/]")
+            source = c["source"] or "[dim]none yet[/]"
+            colour = LOS_COLOUR.get(c["source"] or "", "white")
+            t.add_row(f"{obj}/{comp}", f"[{colour}]{source}[/]", f"{c['rate_hz']:.1f}",
+                      _fmt(c["age_ms"], ".0f"), flag, str(c["published"]))  # fmt: skip
+    return t
+
+
+def headline(doc: Mapping) -> str:
+    """Site, uptime, readiness and the totals, one line."""
+    cpu, out, q = doc.get("cpu") or {}, doc["output"], doc["queue"]
+    ready = "ready" if doc.get("ready") else "[red]not ready[/]"
+    parts = [
+        f"hybridd [bold]{doc['site']}[/]: up {_duration(doc['uptime_s'])}, {ready}",
+        f"published {out['published']}",
+        f"queue {q['depth']}/{q['capacity']} (dropped {q['dropped']})",
+    ]
+    if "percent" in cpu:
+        parts.append(f"CPU {cpu['percent']:.0f} %")
+    return ", ".join(parts)
+
+
+def render(doc: Mapping, stale_ms: float):
+    """The whole view of one status document."""
+    from rich.console import Group
+
+    found = problems(doc, stale_ms)
+    verdict = (
+        "[green]healthy[/]"
+        if not found
+        else "[red]problems:[/]\n" + "\n".join(f"  - {p}" for p in found)
+    )
+    return Group(
+        headline(doc), ports_table(doc), objects_table(doc), components_table(doc), verdict
+    )
+
+
+def _ask(session, key: str, timeout_s: float) -> list[dict]:
+    """The status documents of the daemons that answer the state query."""
+    docs = []
+    for reply in session.get(key, timeout=timeout_s):
+        if reply.ok is None:
+            continue
+        try:
+            state = json.loads(reply.ok.payload.to_bytes())
+        except (UnicodeDecodeError, json.JSONDecodeError):
+            continue
+        if isinstance(state, dict) and isinstance(state.get("status"), dict):
+            docs.append(state["status"])
+    return sorted(docs, key=lambda d: str(d.get("site")))
+
+
+def _watch(session, key: str, args: argparse.Namespace) -> int:
+    """Follow the published status (one daemon's, the first that speaks) until Ctrl-C or
+    `--seconds`; the exit status of the last document seen."""
+    from rich.console import Console
+    from rich.live import Live
+
+    docs: queue.Queue[dict] = queue.Queue()
+
+    def on_status(sample) -> None:  # a Zenoh thread: handed over, never rendered there
+        try:
+            doc = json.loads(sample.payload.to_bytes())
+        except (UnicodeDecodeError, json.JSONDecodeError):
+            return
+        if isinstance(doc, dict) and "ports" in doc:
+            docs.put(doc)
+
+    sub = session.declare_subscriber(key, on_status)
+    deadline = time.monotonic() + args.seconds if args.seconds > 0 else math.inf
+    last: dict | None = None
+    try:
+        first = docs.get(timeout=min(args.timeout, max(deadline - time.monotonic(), 0.0)))
+    except queue.Empty:
+        sub.undeclare()
+        return _nobody(key, args.timeout)
+    last = first
+    try:
+        with Live(render(first, args.stale_ms), console=Console(), auto_refresh=False) as live:
+            while time.monotonic() < deadline:
+                try:
+                    last = docs.get(timeout=min(1.0, max(deadline - time.monotonic(), 0.01)))
+                except queue.Empty:
+                    continue
+                live.update(render(last, args.stale_ms), refresh=True)
+    except KeyboardInterrupt:
+        pass
+    finally:
+        sub.undeclare()
+    return UNHEALTHY if problems(last, args.stale_ms) else 0
+
+
+def _nobody(key: str, timeout_s: float) -> int:
+    print(f"{PROG}: no daemon answered on {key} within {timeout_s:g} s (not running, or not "
+          "reachable: give its --config, or --connect its endpoint)", file=sys.stderr)  # fmt: skip
+    return 1
+
+
+def run(args: argparse.Namespace) -> int:
+    from rich.console import Console
+
+    try:
+        daemon = daemon_of(args)
+    except ConfigError as exc:
+        return config_refused(exc)
+    site = args.site or daemon.site or "*"
+    session = open_session(args, daemon.connect, PROG)
+    if session is None:
+        return 1
+    try:
+        if args.watch:
+            return _watch(session, f"{daemon.prefix}/{site}/status", args)
+        key = f"{daemon.prefix}/{site}/state"
+        docs = _ask(session, key, args.timeout)
+        if not docs:
+            return _nobody(key, args.timeout)
+        console = Console()
+        unhealthy = False
+        for doc in docs:
+            found = problems(doc, args.stale_ms)
+            unhealthy |= bool(found)
+            if args.json:
+                print(json.dumps(doc), flush=True)
+            elif args.quiet:
+                for p in found:
+                    print(f"{doc['site']}: {p}", flush=True)
+            else:
+                console.print(render(doc, args.stale_ms))
+        return UNHEALTHY if unhealthy else 0
+    finally:
+        session.close()

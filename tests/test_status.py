@@ -1,0 +1,103 @@
+"""`hybridd status`'s verdict: what in a status document is a problem, and what is not.
+
+The command itself runs against a live daemon in `tests/test_daemon_e2e.py`."""
+
+from __future__ import annotations
+
+import copy
+
+from rich.console import Console
+
+from hybridd.cli.status import render
+from hybridd.daemon.status import problems
+
+HEALTHY = {
+    "v": 1, "site": "floor", "uptime_s": 3725.2, "ready": True,
+    "ports": {
+        "laser": {"role": "laser", "state": "streaming", "state_for_s": 3700.0, "records": 9,
+                  "reconnects": 0, "last_error": "", "crc_errors": 3, "malformed": 1,
+                  "phase_errors": 0, "address_errors": 0,
+                  "sources": {"laser": {"rate_hz": 45.4, "jitter_ms": 0.2}}},
+        "w1/magnetic": {"role": "magnetic", "state": "streaming", "state_for_s": 3700.0,
+                        "records": 9, "reconnects": 1, "last_error": "", "crc_errors": 0,
+                        "malformed": 0, "phase_errors": 2, "address_errors": 0,
+                        "sources": {"rx1": {"rate_hz": 66.7, "jitter_ms": 0.1},
+                                    "rx2": {"rate_hz": 66.6, "jitter_ms": 0.1}}},
+    },
+    "objects": {
+        "w1": {"los": "bridged", "outage_ms": 2500.0, "placement": "placed", "poses": 10,
+               "components": {
+                   "head": {"published": 5, "rate_hz": 66.7, "source": "bridged",
+                            "accuracy_ok": False, "age_ms": 12.0},
+                   "left_hand": {"published": 5, "rate_hz": 66.7, "source": "bridged",
+                                 "accuracy_ok": True, "age_ms": 7.0}}},
+    },
+    "tracker": {"records": 18, "unknown_port": 0, "poses": 10, "errors": 0},
+    "queue": {"capacity": 4096, "depth": 0, "max_depth": 3, "enqueued": 18, "dropped": 0},
+    "output": {"published": 10, "put_errors": 0, "status_published": 3, "queries": 0,
+               "query_errors": 0},
+    "cpu": {"percent": 12.0},
+}  # fmt: skip
+
+
+def _doc(**changes) -> dict:
+    doc = copy.deepcopy(HEALTHY)
+    for path, value in changes.items():
+        *keys, last = path.split("__")
+        d = doc
+        for k in keys:
+            d = d[k]
+        d[last] = value
+    return doc
+
+
+def test_a_healthy_daemon_has_no_problem_even_out_of_sight_and_over_its_limit():
+    # bad bytes counted and skipped, a worker bridged, a flag down: the daemon's normal work
+    assert problems(HEALTHY) == []
+
+
+def test_each_problem_is_named():
+    doc = _doc(ready=False, queue__dropped=4, output__put_errors=2)
+    doc["ports"]["w1/magnetic"].update(state="silent", state_for_s=3.25, last_error="no data")
+    doc["objects"]["w1"]["components"]["left_hand"]["age_ms"] = 1500.0
+    doc["objects"]["w2"] = {"los": "magnetic-only", "outage_ms": None,
+                            "placement": "awaiting-laser", "poses": 0,
+                            "components": {"head": {"published": 0, "rate_hz": 0.0,
+                                                    "source": None, "accuracy_ok": None,
+                                                    "age_ms": None}}}  # fmt: skip
+    doc["flight_recorder"] = {"dump_errors": 1, "last_error": "disk full"}
+    assert problems(doc) == [
+        "not ready: the devices have not all started, or no pose is out yet",
+        "port w1/magnetic: silent for 3.2 s: no data",
+        "w1/left_hand: no pose for 1.5 s",
+        "w2: awaiting-laser",  # its components wait for it: not listed one by one
+        "queue: 4 records dropped (the estimator fell behind) since the start",
+        "output: 2 poses Zenoh refused since the start",
+        "flight_recorder: 1 flight-recorder dumps failed since the start (the last: disk full)",
+    ]
+    # how long is too long for a component is the caller's
+    assert problems(_doc(objects__w1__components__head__age_ms=400.0), stale_ms=300.0) == [
+        "w1/head: no pose for 0.4 s"
+    ]
+
+
+def test_the_view_shows_every_port_object_and_component_and_the_verdict():
+    console = Console(width=100, record=True)
+    console.print(render(HEALTHY, 1000.0))
+    text = console.export_text()
+    assert "floor: up 1:02:05, ready" in text
+    for word in ("laser", "w1/magnetic", "66.7 x2", "w1/head", "w1/left_hand", "bridged",
+                 "over limit", "healthy"):  # fmt: skip
+        assert word in text, (word, text)
+    rows = {
+        cells[1]: cells[2:-1]
+        for line in text.splitlines()
+        if (cells := [c.strip() for c in line.split("│")])[0] == "" and len(cells) > 2
+    }
+    # state, for s, records, Hz, bad (every kind of bad record summed), reconnects
+    assert rows["laser"] == ["streaming", "3700.0", "9", "45.4", "4", "0"]
+    assert rows["w1/magnetic"] == ["streaming", "3700.0", "9", "66.7 x2", "2", "1"]
+    console = Console(width=100, record=True)
+    console.print(render(_doc(queue__dropped=1), 1000.0))
+    text = console.export_text()
+    assert "problems:" in text and "1 records dropped" in text
