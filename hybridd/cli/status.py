@@ -202,9 +202,12 @@ def _watch(session, key: str, args: argparse.Namespace) -> int:
         with Live(render(first, args.stale_ms), console=Console(), auto_refresh=False) as live:
             while time.monotonic() < deadline:
                 try:
-                    last = docs.get(timeout=min(1.0, max(deadline - time.monotonic(), 0.01)))
+                    doc = docs.get(timeout=min(1.0, max(deadline - time.monotonic(), 0.01)))
                 except queue.Empty:
                     continue
+                if doc.get("site") != first.get("site"):  # another daemon's, on a wildcard
+                    continue
+                last = doc
                 live.update(render(last, args.stale_ms), refresh=True)
     except KeyboardInterrupt:
         pass
