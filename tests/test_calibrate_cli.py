@@ -100,7 +100,7 @@ def test_live_calibration_against_the_emulated_stations(tmp_path):
 
     rc, out, err, truth = uvloop.run(main())
     assert rc == 0, err
-    counts = [int(n) for n in re.findall(r"station (\d+) captured", out)]
+    counts = [int(n) for n in re.findall(r"(\d+) station\(s\) captured", out)]
     assert counts and max(counts) >= 7, out  # the subprocesses start a station or so late
     cal = calfile.read(tmp_path / "cal.toml")
     X_true = np.array(truth[0]["X_fixture_refrx"])
@@ -131,8 +131,6 @@ def test_live_time_offset_of_the_emulated_streams(tmp_path):
             sim.ports["laser"],
             "--magnetic",
             sim.ports["magnetic"],
-            "--out",
-            str(tmp_path / "unused.toml"),
             "--max-seconds",
             "14",
             stdout=asyncio.subprocess.PIPE,

@@ -121,6 +121,8 @@ def test_demo_runs_the_shop_floor_and_stops_by_itself(tmp_path):
     comps = last["components"]
     assert set(comps) == {"worker1/head", "worker1/left_hand", "worker1/right_hand"}
     assert all(c["published"] > 20 and c["median_err_mm"] is not None for c in comps.values())
+    assert all(c["placement"] == "placed" and c["pred_mm"] > 0 for c in comps.values())
+    assert last["cpu_percent"] > 0
     assert list(tmp_path.iterdir()) == []  # its folder (configuration, ground truth) removed
 
 
@@ -144,7 +146,7 @@ def test_the_demos_view_says_what_an_unpublished_component_waits_for():
     example = Path(__file__).resolve().parents[1] / "config" / "hybridd.example.toml"
     daemon = Daemon(load_config(example, ports_must_exist=False))
     console = Console(record=True, width=200)
-    console.print(_view(daemon, Truth(None, {}), 0, example))  # type: ignore[arg-type]
+    console.print(_view(daemon, Truth(None, {}), 0, example, False))  # type: ignore[arg-type]
     text = console.export_text()
     for comp in ("head", "left_hand", "right_hand"):
         row = next(line for line in text.splitlines() if f"worker1/{comp}" in line)
@@ -163,5 +165,6 @@ def test_simulate_writes_a_configuration_that_works_from_anywhere(tmp_path):
     assert out.returncode == 0, out.stderr
     info = json.loads(out.stdout.splitlines()[0])
     assert info["ports"]["laser"] == str(tmp_path / "sim" / "laser")
+    assert info["truth"] == str(tmp_path / "sim" / "truth.jsonl")  # absolute as well
     text = (tmp_path / "floor.toml").read_text()
     assert f'port = "{tmp_path / "sim" / "magnetic"}"' in text

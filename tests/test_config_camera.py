@@ -94,7 +94,8 @@ def test_two_cameras_need_two_names_and_ros2_names_must_be_tokens(tmp_path, caps
 def test_the_emulated_configuration_with_a_camera_validates(tmp_path):
     ports = {}
     for name in ("laser", "magnetic"):
-        (tmp_path / name).touch()
+        (tmp_path / name).unlink(missing_ok=True)
+        (tmp_path / name).symlink_to("/dev/null")  # a tty stand-in: a character device
         ports[name] = str(tmp_path / name)
     cal = write_camera_calibration(tmp_path / "camera.toml")
     path = tmp_path / "hybridd.toml"

@@ -27,10 +27,12 @@ CALIBRATION = ROOT / "config" / "calibration" / "worker1.toml"
 
 
 def example_doc(tmp_path: Path) -> dict:
-    """The example as a dict, its ports made real files under tmp_path."""
+    """The example as a dict, its ports made real devices under tmp_path (links to /dev/null,
+    as /dev/serial/by-id links to a tty)."""
     doc = tomllib.loads(EXAMPLE.read_text())
     for name in ("laser", "magnetic"):
-        (tmp_path / name).touch()
+        (tmp_path / name).unlink(missing_ok=True)
+        (tmp_path / name).symlink_to("/dev/null")  # a tty stand-in: a character device
     doc["laser"][0]["port"] = str(tmp_path / "laser")
     doc["object"][0]["magnetic"]["port"] = str(tmp_path / "magnetic")
     doc["object"][0]["calibration"] = str(CALIBRATION)
@@ -78,6 +80,9 @@ CASES = [
     ("laser.0.latency_ms", -1.0, "laser[0].latency_ms", "greater than or equal to 0"),
     ("laser.0.port", "/nonexistent/ttyUSB9", "laser[0].port", "does not exist"),
     ("object.0.calibration", "nope.toml", "object[0].calibration", "does not exist"),
+    # a path that exists but is no tty: pyserial's ioctl fails on it at every retry
+    ("laser.0.port", "/etc/hostname", "laser[0].port", "is a file, not a serial device"),
+    ("object.0.magnetic.port", "/tmp", "object[0].magnetic.port", "is a folder, not a serial"),
     (
         "object.0.magnetic.addresses",
         [1, 2, 2, 3],

@@ -81,6 +81,10 @@ def test_replay_of_a_recorded_session_gives_the_live_poses(tmp_path):
         fed = [(e["t_rx_ns"], e.get("seq", e.get("pos_m") and tuple(e["pos_m"])))
                for e in recorded if e["port"] == port]  # fmt: skip
         assert len(fed) > 100 and again == fed, port  # exactly what the tracker was fed
+    # --check alone is the verdict: no poses on stdout
+    verdict = _hybridd("replay", capture, "--check")
+    assert verdict.returncode == 0 and " 0 different" in verdict.stderr, verdict.stderr
+    assert verdict.stdout == ""
     # another estimator on the same records, for comparison
     paper = subprocess.run(
         [sys.executable, "-m", "hybridd", "replay", str(capture), "--mode", "paper",

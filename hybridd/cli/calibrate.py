@@ -54,7 +54,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         description=__doc__,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    p.add_argument("--out", type=Path, required=True, help="calibration file to write (TOML)")
+    p.add_argument(
+        "--out", type=Path, help="calibration file to write (TOML; not for --time-offset)"
+    )
     p.add_argument("--stations", type=Path, help="offline: stations file (JSON lines)")
     p.add_argument(
         "--config",
@@ -263,7 +265,7 @@ async def _live(args: argparse.Namespace) -> int:
             prog = collector.progress(windows, time.monotonic_ns())
             state = "still" if prog.still_now else "moving / waiting"
             if prog.stations != last_count or prog.done:
-                print(f"[{state}] station {prog.stations} captured; {prog.hint}", flush=True)
+                print(f"[{state}] {prog.stations} station(s) captured; {prog.hint}", flush=True)
                 last_count = prog.stations
             if prog.done:
                 break
@@ -281,7 +283,13 @@ async def _live(args: argparse.Namespace) -> int:
     except CalibrationError as exc:
         print(f"hybridd calibrate: {len(windows)} stations: {exc}", file=sys.stderr)
         return 1
-    return _write(args, r)
+    rc = _write(args, r)
+    if r.sigma_rot_deg > args.target_deg or r.sigma_trans_mm > args.target_mm:
+        print(f"hybridd calibrate: the target was not reached: {r.sigma_rot_deg:.3f} deg / "
+              f"{r.sigma_trans_mm:.2f} mm 1-sigma against {args.target_deg:g} / "
+              f"{args.target_mm:g} (stopped at --max-seconds or Ctrl-C): the file is written; "
+              "more stations, turned about other axes, do better", file=sys.stderr)  # fmt: skip
+    return rc
 
 
 def _report_offset(collector: StationCollector) -> int:
@@ -338,6 +346,10 @@ def _from_config(args: argparse.Namespace) -> str | None:
 
 
 def run(args: argparse.Namespace) -> int:
+    if args.out is None and not args.time_offset:
+        print("hybridd calibrate: give --out FILE, the calibration file to write",
+              file=sys.stderr)  # fmt: skip
+        return 2
     if args.stations is not None:
         return _offline(args)
     if args.config is not None:

@@ -1,7 +1,8 @@
 """`hybridd demo`: the emulated shop floor and the daemon, live, in one command.
 
 Starts the emulated laser controller and magnetic tracker on
-pseudo-terminals, writes a configuration for them (shown at the end), and
+pseudo-terminals, writes a configuration for them (kept, and shown at the end,
+with `--keep`), and
 runs the real daemon against it in the same process: serial transport,
 start-up sequences, tracker, Zenoh publisher (an embedded peer; `hybridd
 echo` in another terminal sees the poses). The live view shows, per
@@ -9,11 +10,13 @@ component, the published pose, its source (laser, bridged, magnetic-only),
 its error against the emulator's ground truth, the predicted error, the
 outage timer and the rate; per port its state and counters. Until Ctrl-C or
 `--seconds`. `--plain` prints one JSON line per second instead (as it does
-when stdout is not a terminal). The session's folder (its configuration,
-the ground truth) is removed at the end unless `--keep`. `--camera`
-mounts the emulated camera on the worker's fixture (its true mounting as the
-calibration): one more component, whose truth is the fixture's true pose
-composed with the mounting, and its `pose_at` queryable.
+when stdout is not a terminal): per port its counters, per component the
+same figures as the view (or what its object waits for), the CPU. The
+session's folder (its configuration, the ground truth) is removed at the end
+unless `--keep`. `--camera` mounts the emulated camera on the worker's
+fixture (its true mounting as the calibration): one more component, whose
+truth is the fixture's true pose composed with the mounting, and its
+`pose_at` queryable.
 """
 
 from __future__ import annotations
@@ -121,7 +124,7 @@ def _fmt(x: float | None, spec: str) -> str:
     return "-" if x is None or (isinstance(x, float) and math.isnan(x)) else format(x, spec)
 
 
-def _view(daemon, truth: Truth, t0_ns: int, config_path: Path) -> Group:
+def _view(daemon, truth: Truth, t0_ns: int, config_path: Path, kept: bool) -> Group:
     status = daemon.status()
     comps = Table(
         title=f"hybridd demo: emulated shop floor, {(time.monotonic_ns() - t0_ns) / 1e9:6.1f} s"
@@ -136,7 +139,7 @@ def _view(daemon, truth: Truth, t0_ns: int, config_path: Path) -> Group:
         # a component not published yet: what its object waits for (the laser, the transmitter)
         waiting = status["objects"][obj]["placement"]  # type: ignore[index]
         e_pos, e_rot = truth.last.get((obj, comp), (math.nan, math.nan))
-        pred = math.sqrt(max(sum(m.cov[i * 7] for i in range(3, 6)), 0.0)) * 1e3 if m else None
+        pred = _predicted_mm(m) if m else None
         colour = {"laser": "green", "bridged": "yellow", "magnetic-only": "red"}.get(
             m.source if m else "", "white"
         )
@@ -158,7 +161,8 @@ def _view(daemon, truth: Truth, t0_ns: int, config_path: Path) -> Group:
     foot = (
         f"queue dropped {q['dropped']}  ·  published {status['output']['published']}  ·  "  # type: ignore[index]
         f"CPU {cpu['percent']:.0f} %  ·  keys {daemon.keys.base}/<object>/<component>/pose  ·  "  # type: ignore[index]
-        f"config {config_path}  ·  Ctrl-C to stop"
+        f"config {config_path}{'' if kept else ' (removed at the end; --keep keeps it)'}  ·  "
+        "Ctrl-C to stop"
     )
     return Group(comps, ports, foot)
 
@@ -168,18 +172,31 @@ def _plain(daemon, truth: Truth, t0_ns: int, port_names: dict[str, str]) -> str:
     doc: dict[str, object] = {"t_s": round((time.monotonic_ns() - t0_ns) / 1e9, 3)}
     for emulated, port in port_names.items():  # the emulator's: laser (laser2), magnetic (...)
         doc[emulated] = status["ports"][port]  # type: ignore[index]
-    doc["components"] = {
-        f"{o}/{c}": {
+    comps = {}
+    for (o, c), cs in daemon.components.items():
+        m, err = cs.last, truth.last.get((o, c))
+        obj = status["objects"][o]  # type: ignore[index]
+        comps[f"{o}/{c}"] = {
             "published": cs.seq,
             "rate_hz": round(cs.timing.rate_hz(), 2),
-            "source": cs.last.source if cs.last else None,
-            "err_mm": round(truth.last[(o, c)][0], 2) if (o, c) in truth.last else None,
-            "median_err_mm": round(truth.median_mm((o, c)), 2) if (o, c) in truth.last else None,
+            "source": m.source if m else None,
+            "placement": obj["placement"],  # what an unpublished component waits for
+            "outage_ms": obj["outage_ms"],
+            "err_mm": round(err[0], 2) if err else None,
+            "median_err_mm": round(truth.median_mm((o, c)), 2) if err else None,
+            "err_deg": round(err[1], 3) if err else None,
+            "pred_mm": round(_predicted_mm(m), 2) if m else None,
+            "accuracy_ok": m.accuracy_ok if m else None,
         }
-        for (o, c), cs in daemon.components.items()
-    }
+    doc["components"] = comps
     doc["queue_dropped"] = status["queue"]["dropped"]  # type: ignore[index]
+    doc["cpu_percent"] = status["cpu"]["percent"]  # type: ignore[index]
     return json.dumps(doc)
+
+
+def _predicted_mm(m) -> float:
+    """The RMS position error a pose's covariance predicts, mm."""
+    return math.sqrt(max(sum(m.cov[i * 7] for i in range(3, 6)), 0.0)) * 1e3
 
 
 async def _main(args: argparse.Namespace) -> int:
@@ -248,7 +265,7 @@ async def _main(args: argparse.Namespace) -> int:
                         print(_plain(daemon, truth, floor.t0_ns, port_names), flush=True)
             else:
                 with Live(
-                    _view(daemon, truth, floor.t0_ns, config_path),
+                    _view(daemon, truth, floor.t0_ns, config_path, args.keep),
                     console=console,
                     refresh_per_second=4,
                 ) as live:
@@ -256,7 +273,7 @@ async def _main(args: argparse.Namespace) -> int:
                         with contextlib.suppress(TimeoutError):
                             await asyncio.wait_for(stop.wait(), 0.25)
                         truth.update(latest())
-                        live.update(_view(daemon, truth, floor.t0_ns, config_path))
+                        live.update(_view(daemon, truth, floor.t0_ns, config_path, args.keep))
         finally:
             stop.set()
             rc = await task

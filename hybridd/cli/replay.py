@@ -31,6 +31,7 @@ from __future__ import annotations
 import argparse
 import bisect
 import json
+import os
 import sys
 from collections import deque
 from collections.abc import Callable, Iterator
@@ -66,7 +67,11 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     p.add_argument("capture", type=Path)
-    p.add_argument("--out", default="-", help="poses as JSON lines (default: stdout)")
+    p.add_argument(
+        "--out",
+        default=None,
+        help="poses as JSON lines, - for stdout (default: stdout; with --check, none)",
+    )
     p.add_argument(
         "--check",
         action="store_true",
@@ -199,8 +204,9 @@ def run(args: argparse.Namespace) -> int:
         mode = args.mode or cfg.estimator.mode
         mode = "hybridd" if mode == "hybrid" else mode
         sink = Tracker(specs.lasers, specs.objects, lambda n, c: make_estimator(mode, n, c))
+    target = args.out if args.out is not None else (os.devnull if args.check else "-")
     try:
-        out = sys.stdout if args.out == "-" else open(args.out, "w")  # noqa: SIM115
+        out = sys.stdout if target == "-" else open(target, "w")  # noqa: SIM115
     except OSError as exc:
         return _refuse(f"--out {args.out}: {exc.strerror or exc}")
 

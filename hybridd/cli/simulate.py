@@ -207,11 +207,11 @@ async def _main(args: argparse.Namespace) -> int:
         loop.add_signal_handler(sig, stop.set)
     async with ShopFloor(opts) as floor:
         # absolute (the links themselves, not the ptys they point to): the configuration
-        # written works from any directory, as a daemon's does
+        # written works from any directory, as a daemon's does; the truth's path too
         ports = {name: os.path.abspath(path) for name, path in floor.ports.items()}
         info = {
             "ports": ports,
-            "truth": str(floor.truth_path),
+            "truth": os.path.abspath(floor.truth_path),
             "t0_ns": floor.t0_ns,
             "laser_baud": opts.laser_baud,
             "magnetic_baud": opts.magnetic_baud,

@@ -14,7 +14,9 @@ then). `ports_must_exist` selects which.
 from __future__ import annotations
 
 import math
+import os
 import re
+import stat
 from collections import Counter
 from pathlib import Path
 
@@ -66,6 +68,17 @@ def _duplicate_names(table: str, names: list[str]) -> list[Problem]:
     return out
 
 
+def _not_a_tty(port: str) -> str | None:
+    """What a port path that exists is when it is not a character device, else None."""
+    try:
+        mode = os.stat(port).st_mode  # through symlinks, as /dev/serial/by-id's are
+    except OSError:
+        return None  # missing: said elsewhere
+    if stat.S_ISCHR(mode):
+        return None
+    return "a folder" if stat.S_ISDIR(mode) else "a file" if stat.S_ISREG(mode) else "no tty"
+
+
 def check(cfg: HybriddConfig, base_dir: Path, *, ports_must_exist: bool = True) -> list[Problem]:
     """Every cross-key and file-system problem of a configuration that parsed."""
     out: list[Problem] = []
@@ -99,7 +112,16 @@ def check(cfg: HybriddConfig, base_dir: Path, *, ports_must_exist: bool = True) 
         if port in seen:
             out.append(Problem(key, f"port {port} is also used by {seen[port]}"))
         seen.setdefault(port, key)
-        if is_device_path(port) and not Path(port).exists():
+        kind = _not_a_tty(port) if is_device_path(port) else None
+        if kind:
+            out.append(
+                Problem(
+                    key,
+                    f"port {port} is {kind}, not a serial device (a tty such as "
+                    "/dev/ttyUSB0 or /dev/serial/by-id/..., or a pyserial URL)",
+                )
+            )
+        elif is_device_path(port) and not Path(port).exists():
             if ports_must_exist:
                 out.append(
                     Problem(
