@@ -14,7 +14,7 @@ import socket
 import subprocess
 import sys
 import time
-from collections.abc import AsyncIterator, Callable, Iterator
+from collections.abc import AsyncIterator, Awaitable, Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -214,11 +214,12 @@ def make_reader(name: str, url: str, opts: DriverOptions, silence_timeout_s: flo
 
 async def record_emulated_session(
     tmp_path: Path, sim_args: list[str], done: Callable[[Simulator], bool], timeout_s: float,
-    what: str,
+    what: str, during: Callable[[asyncio.subprocess.Process, Path], Awaitable[None]] | None = None,
 ) -> tuple[int, Path]:  # fmt: skip
     """The emulator (`simulate SIM_ARGS`) and `hybridd run --record tmp_path/session.jsonl`
     on its ports until `done(simulator)`, then SIGTERM: (the daemon's exit status, the
-    ground-truth file). The daemon's output goes to tmp_path/daemon.log."""
+    ground-truth file). `during(daemon, config path)` runs first, if given. The daemon's
+    output goes to tmp_path/daemon.log."""
     sim = await start_simulator(tmp_path / "sim", *sim_args)
     cfg = tmp_path / "hybridd.toml"
     cfg.write_text(dumps(emulated_config(sim.ports, listen=[f"tcp/127.0.0.1:{free_tcp_port()}"])))
@@ -226,6 +227,8 @@ async def record_emulated_session(
         capture = str(tmp_path / "session.jsonl")
         async with hybridd_run(tmp_path / "daemon.log", "--config", str(cfg), "--record",
                                capture) as daemon:  # fmt: skip
+            if during is not None:
+                await during(daemon, cfg)
             await until(lambda: done(sim), timeout_s, what)
             daemon.send_signal(signal.SIGTERM)
             rc = await asyncio.wait_for(daemon.wait(), 10.0)

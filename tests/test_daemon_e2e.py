@@ -16,6 +16,7 @@ from __future__ import annotations
 import asyncio
 import collections
 import contextlib
+import copy
 import itertools
 import json
 import os
@@ -191,6 +192,36 @@ def test_daemon_end_to_end(tmp_path, capsys):
             out["status_json"] = await run_command(*status_cmd, "--json")
             out["status_watch"] = await run_command(*status_cmd, "--watch", "--seconds", "1.5")
 
+            # SIGHUP reloads the file: a tighter head limit is taken live (the head's poses
+            # flagged from then on, its track going on); a file that does not parse, or one
+            # that changes what is read at start, changes nothing; the original, taken again
+            original = cfg_path.read_text()
+
+            async def reload(text: str, outcome: str) -> dict:
+                n = probe.status_since(0)[-1]["reload"]["count"]
+                cfg_path.write_text(text)
+                t_hup = time.monotonic()
+                daemon.send_signal(signal.SIGHUP)
+
+                def reloaded() -> list[dict]:
+                    return [d for d in probe.status_since(t_hup) if d["reload"]["count"] > n]
+
+                await until(lambda: bool(reloaded()), 5, outcome)
+                return reloaded()[0]
+
+            tight = copy.deepcopy(doc)
+            tight["object"][0]["fixture"]["accuracy_limit_mm"] = 0.001
+            out["reload_tight"] = (await reload(dumps(tight), "applied"))["reload"]
+            t_tight_ns = time.monotonic_ns()
+            await until(lambda: len(probe.poses_of("head", t_tight_ns)) > 20, 5, "head poses")
+            out["heads_tight"] = probe.poses_of("head", t_tight_ns)
+            out["reload_bad"] = (await reload("[site\n", "refused"))["reload"]
+            moved = copy.deepcopy(tight)
+            moved["laser"][0]["baud"] = 460800
+            out["reload_moved"] = (await reload(dumps(moved), "restart needed"))["reload"]
+            out["status_moved"] = await run_command(*status_cmd, "--quiet")
+            out["reload_back"] = (await reload(original, "applied"))["reload"]
+
             # SIGUSR1: the flight recorder's last 3 s written as a capture, said in the status
             t_dump = time.monotonic()
             daemon.send_signal(signal.SIGUSR1)
@@ -306,6 +337,21 @@ def test_daemon_end_to_end(tmp_path, capsys):
     rc, text = out["status_unplugged"]
     assert rc == 3 and "port worker1/magnetic:" in text, text
     assert "port laser" not in text, text
+
+    # reloads: the limits taken live, the rest refused whole, the daemon running on
+    assert out["reload_tight"] == {"count": 1, "applied": 1, "last": "applied", "problems": []}
+    assert not any(m.accuracy_ok for m in out["heads_tight"])  # 0.001 mm: none is within it
+    bad = out["reload_bad"]
+    assert bad["last"] == "refused" and bad["applied"] == 1
+    assert any("hybridd.toml:" in p for p in bad["problems"]), bad
+    moved = out["reload_moved"]
+    assert moved["last"] == "restart needed" and moved["problems"] == [
+        "needs a restart: laser[0].baud"
+    ]
+    rc, text = out["status_moved"]
+    assert rc == 3 and "the last reload was restart needed" in text, text
+    assert out["reload_back"]["last"] == "applied" and out["reload_back"]["applied"] == 2
+    assert "reload applied: object[0].fixture.accuracy_limit_mm" in daemon_log
 
     # unplug seen within 1 s; the late joiner got the cached last pose
     assert out["unplug_seen_s"] < 1.0

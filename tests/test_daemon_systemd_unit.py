@@ -39,6 +39,7 @@ def test_the_unit_says_what_the_issue_asks():
     assert {"char-ttyUSB rw", "char-ttyACM rw"} <= set(s["Service.DeviceAllow"])
     assert s["Service.RestartPreventExitStatus"] == ["2"]  # a bad config is not retried
     assert "run --config /etc/hybridd/hybridd.toml" in s["Service.ExecStart"][0]
+    assert s["Service.ExecReload"] == ["/bin/kill -HUP $MAINPID"]  # SIGHUP: the reload
     # real-time scheduling is an opt-in drop-in (a kernel may refuse it: the unit would not
     # start); the daemon itself may never raise it
     assert "Service.CPUSchedulingPolicy" not in s and s["Service.RestrictRealtime"] == ["yes"]

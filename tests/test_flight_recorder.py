@@ -74,21 +74,36 @@ def test_a_dump_is_a_capture_and_tee_feeds_both(tmp_path):
         tee.wire("worker1/magnetic", 5 + k, "rx", b"\x01\x02")
         tee.poses([_pose(k)])
     tee.utc(99, 1_780_000_000_000_000_000)
-    assert seen == ["reset"] + ["record", "wire", "poses"] * 3 + ["utc"]
     doc = emulated_config({"laser": "/dev/null", "magnetic": "/dev/null"})
+    tee.config(100, dumps(doc))  # a reload's file
+    assert seen == ["reset"] + ["record", "wire", "poses"] * 3 + ["utc", "config"]
     path = tmp_path / "dump.jsonl"
     n = write_dump(path, fr.window(), dumps(doc), tmp_path, {}, 1_780_000_000_000_000_000)
-    assert n == 11
+    assert n == 12
     header, events = read_capture(path)
     assert header["utc_offset_ns"] == 1_780_000_000_000_000_000
     events = list(events)
     assert [e["type"] for e in events] == (["reset"] + ["magnetic", "bytes", "pose"] * 3
-                                           + ["utc"])  # fmt: skip
-    assert events[1]["pos_m"] == [0.0, 0.2, 0.3] and events[-2]["p_m"] == [2.0, 2.0, 2.0]
+                                           + ["utc", "config"])  # fmt: skip
+    assert events[1]["pos_m"] == [0.0, 0.2, 0.3] and events[-3]["p_m"] == [2.0, 2.0, 2.0]
+    assert events[-1] == {"type": "config", "t_ns": 100, "config": dumps(doc)}
     # a capture like any: replay reads it (one receiver's records, no laser: no poses)
     out = subprocess.run([sys.executable, "-m", "hybridd", "replay", str(path)],
                          capture_output=True, text=True, timeout=120)  # fmt: skip
     assert out.returncode == 0, out.stderr
+
+
+def test_a_window_after_a_reload_is_dumped_with_the_file_in_force_at_its_start():
+    """A reload's `config` event that has left the window is what its header must say."""
+    clock = Clock()
+    fr = FlightRecorder(1_000_000_000, clock=clock)
+    assert fr.config_text is None  # the daemon's own, until a reload
+    fr.config(clock.t_ns, "the reloaded file")
+    for k in range(30):
+        clock.t_ns += 100_000_000
+        fr.record("worker1/magnetic", _rec(k), False)
+    assert fr.config_text == "the reloaded file"
+    assert all(kind == "record" for _, kind, _ in fr.window())
 
 
 def test_a_dump_starts_with_each_ports_start_up_and_the_windows_utc_offset(tmp_path):
@@ -157,4 +172,9 @@ def test_the_command_ignores_sigusr1_before_its_imports():
         "import hybridd.cli\n"
     )
     out = subprocess.run([sys.executable, "-c", spy], capture_output=True, text=True, check=True)
-    assert out.stdout.splitlines()[0] == "True False", out.stdout
+    assert out.stdout.splitlines() == ["True False"], out.stdout  # SIGHUP left as it was
+    # `hybridd run`: SIGHUP too (it reloads once the daemon runs), as early
+    spy = spy.replace("sig == signal.SIGUSR1", "sig in (signal.SIGUSR1, signal.SIGHUP)")
+    spy = spy.replace("import hybridd.cli", "sys.argv[1:] = ['-v', 'run']\nimport hybridd.cli")
+    out = subprocess.run([sys.executable, "-c", spy], capture_output=True, text=True, check=True)
+    assert out.stdout.splitlines() == ["True False", "True False"], out.stdout

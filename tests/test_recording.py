@@ -3,16 +3,24 @@
 from __future__ import annotations
 
 import json
+import signal
 import subprocess
 import sys
 import time
+import tomllib
 from collections import Counter
 from pathlib import Path
 
 import numpy as np
 import pytest
 import uvloop
-from e2e_helpers import occluded, occluded_spans_s, record_emulated_session, replay_checked
+from e2e_helpers import (
+    occluded,
+    occluded_spans_s,
+    record_emulated_session,
+    replay_checked,
+    until,
+)
 from rosbags.highlevel import AnyReader
 
 from hybridd.camera.poses import read_poses
@@ -49,19 +57,35 @@ def _hybridd(*args: object) -> subprocess.CompletedProcess:
 def test_replay_of_a_recorded_session_gives_the_live_poses(tmp_path):
     capture = tmp_path / "session.jsonl"
 
+    async def reload_tighter_hands(daemon, cfg_path) -> None:
+        """A reload halfway: the hands' limit down to 0.001 mm, every hand pose flagged from
+        there on; a replay that did not take it where the live run did would differ."""
+        await until(lambda: _records_in(capture) > 300, 40.0, "records before the reload")
+        doc = tomllib.loads(cfg_path.read_text())
+        for comp in doc["object"][0]["component"]:
+            comp["accuracy_limit_mm"] = 0.001
+        cfg_path.write_text(dumps(doc))
+        daemon.send_signal(signal.SIGHUP)
+        log = tmp_path / "daemon.log"
+        await until(lambda: "reload applied" in log.read_text(), 10.0, "the reload applied")
+
     # the capture is buffered: wait for a good part of a few seconds of records to land
     main = record_emulated_session(tmp_path, ["--seconds", "40", "--seed", "12"],
                                    lambda sim: _records_in(capture) > 1000, 40.0,
-                                   "records in the capture")  # fmt: skip
+                                   "records in the capture", reload_tighter_hands)  # fmt: skip
     rc, truth = uvloop.run(main)
     assert rc == 0
     header, events = read_capture(capture)
     assert "[site]" in header["config"]
+    events = list(events)
     kinds = [e["type"] for e in events]
     assert kinds.count("pose") > 1000 and kinds.count("laser") > 100
+    (at,) = [i for i, k in enumerate(kinds) if k == "config"]  # the reload, among the records
+    hands = [e for e in events[at:] if e["type"] == "pose" and e["component"] != "head"]
+    assert len(hands) > 100 and not any(e["accuracy_ok"] for e in hands)
     out, poses = replay_checked(capture, tmp_path / "poses.jsonl")
     assert out.returncode == 0, out.stderr
-    assert " 0 different" in out.stderr
+    assert " 0 different" in out.stderr and "1 reloads' limits and zones taken" in out.stderr
     assert len(poses) == kinds.count("pose")
     assert {p["component"] for p in poses} == {"head", "left_hand", "right_hand"}
     # the bytes on the wire: decoded again, they give every record the tracker was fed

@@ -31,6 +31,7 @@ from __future__ import annotations
 import argparse
 import bisect
 import json
+import logging
 import os
 import sys
 from collections import deque
@@ -40,6 +41,8 @@ from typing import IO
 
 from hybridd.camera.errors import PosesFileError
 from hybridd.camera.poses import pose_line, read_instants
+from hybridd.config.load import parse_config
+from hybridd.config.specs import accuracy_limits, distortion_zones
 from hybridd.fusion.modes import make_estimator
 from hybridd.fusion.observations import PoseEstimate
 from hybridd.fusion.pose_history import UNBOUNDED_NS, OutsideHistoryError, PoseHistory
@@ -56,6 +59,8 @@ from hybridd.recording.capture import (
 )
 
 PROG = "hybridd replay"
+
+log = logging.getLogger("hybridd.replay")
 MAX_GAP_MS = 100.0  # --at: two poses further apart than this around an image: a tracking gap
 
 
@@ -225,6 +230,22 @@ def run(args: argparse.Namespace) -> int:
     return status
 
 
+def _retune(sink: RecordSink, text: str, where: str, n: int) -> int:
+    """A `config` event: a reload's accuracy limits and zones, taken by the tracker's
+    estimators as live (1), or left out by the smoother (0: it smooths with the header's)."""
+    if not isinstance(sink, Tracker):
+        log.warning("%s: event %d: a reload's limits and zones are not smoothed with", where, n)
+        return 0
+    cfg, problems = parse_config(text)
+    if cfg is None:
+        raise ValueError(f"the reloaded configuration does not parse: {problems[0].message}")
+    zones = distortion_zones(cfg)
+    for obj in cfg.object:
+        if obj.name in sink.estimators:
+            sink.retune(obj.name, accuracy_limits(obj), zones)
+    return 1
+
+
 def _feed(
     events: Iterator[dict],
     sink: RecordSink,
@@ -236,7 +257,7 @@ def _feed(
     the last at the end); with `check`, its poses against the live run's; `where` names
     the capture in errors."""
     pending: deque = deque()
-    n_records = n_poses = checked = mismatches = 0
+    n_records = n_poses = checked = mismatches = retuned = 0
     for n_events, ev in enumerate(events, 1):
         kind = ev["type"]
         try:
@@ -253,6 +274,8 @@ def _feed(
                     pending.extend(poses)
             elif kind == "reset":
                 sink.reset_port(ev["port"])
+            elif kind == "config":
+                retuned += _retune(sink, ev["config"], where, n_events)
             elif kind == "pose" and check:
                 checked += 1
                 if not pending or not same_pose(pending.popleft(), ev):
@@ -270,6 +293,8 @@ def _feed(
         summary = f"{PROG}: {n_records} records, {n_poses} smoothed poses"
         if sink.late:
             summary += f" ({sink.late} observations came too late to be smoothed, left out)"
+    if retuned:
+        summary += f", {retuned} reloads' limits and zones taken where the live run took them"
     unknown = getattr(getattr(sink, "stats", None), "unknown_port", 0)
     if unknown:  # a record of a port the capture's configuration does not have
         summary += f", {unknown} records of ports the configuration does not have (left out)"

@@ -114,9 +114,8 @@ def cameras_of(obj: Object, base_dir: Path) -> list[CameraSpec]:
     return out
 
 
-def estimator_config(cfg: HybriddConfig, obj: Object, base_dir: Path) -> EstimatorConfig:
-    est = cfg.estimator
-    m = est.magnetic
+def accuracy_limits(obj: Object) -> dict[str, AccuracyLimit]:
+    """Each of an object's components' accuracy limit, in the estimator's units."""
     fx = obj.fixture
     limits = {
         fx.component: AccuracyLimit(fx.accuracy_limit_mm / 1e3, math.radians(fx.accuracy_limit_deg))
@@ -125,6 +124,18 @@ def estimator_config(cfg: HybriddConfig, obj: Object, base_dir: Path) -> Estimat
         limits[c.name] = AccuracyLimit(
             c.accuracy_limit_mm / 1e3, math.radians(c.accuracy_limit_deg)
         )
+    return limits
+
+
+def distortion_zones(cfg: HybriddConfig) -> tuple[distortion.DistortionZone, ...]:
+    """The site's surveyed distortion zones, in the estimator's units."""
+    return tuple(distortion_zone(z) for z in cfg.estimator.distortion_zone)
+
+
+def estimator_config(cfg: HybriddConfig, obj: Object, base_dir: Path) -> EstimatorConfig:
+    est = cfg.estimator
+    m = est.magnetic
+    fx = obj.fixture
     base = EstimatorConfig(
         X_fixture_refrx=X_of(obj, base_dir),
         fixture=FixtureGeometry(np.asarray(fx.pts_m, float), tuple(fx.pt_ids)),
@@ -144,10 +155,10 @@ def estimator_config(cfg: HybriddConfig, obj: Object, base_dir: Path) -> Estimat
             pos_floor_m=m.pos_floor_mm / 1e3,
             rot_floor_rad=math.radians(m.rot_floor_deg),
         ),
-        limits=limits,
+        limits=accuracy_limits(obj),
         laser_fresh_ns=round(est.laser_fresh_ms * 1e6),
         max_bridge_s=est.max_bridge_s,
-        distortion_zones=tuple(distortion_zone(z) for z in est.distortion_zone),
+        distortion_zones=distortion_zones(cfg),
     )
 
 

@@ -29,18 +29,21 @@ import logging
 import os
 import signal
 import time
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import orjson
 import zenoh
 
-from hybridd.config.load import Loaded
-from hybridd.config.specs import plan
+from hybridd.config.load import Loaded, load_config
+from hybridd.config.problems import ConfigError
+from hybridd.config.specs import accuracy_limits, distortion_zones, plan
 from hybridd.daemon.cpu import CpuMeter
 from hybridd.daemon.gc_pauses import GcPauses, freeze_startup_heap
 from hybridd.daemon.pipeline import ComponentState, PosePipeline
 from hybridd.daemon.pose_at import PoseAt, Reply, histories_for, targets_for
 from hybridd.daemon.publisher import PosePublisher
+from hybridd.daemon.reload import named, plan_reload
 from hybridd.daemon.sd_notify import Notifier, watchdog_interval_s
 from hybridd.daemon.status import status_document, summary
 from hybridd.drivers import make_driver
@@ -107,6 +110,20 @@ def _json(doc: dict) -> bytes:
 
 class _StopRequestedError(Exception):
     """Raised in the TaskGroup's body to unwind every task."""
+
+
+@dataclass(slots=True)
+class Reloads:
+    """SIGHUP's reloads so far, for the status."""
+
+    count: int = 0
+    applied: int = 0
+    last: str | None = None  # applied, unchanged, refused, restart needed
+    problems: list[str] = field(default_factory=list)  # the last one's
+
+    def as_dict(self) -> dict[str, object]:
+        return {"count": self.count, "applied": self.applied, "last": self.last,
+                "problems": list(self.problems)}  # fmt: skip
 
 
 class Daemon:
@@ -191,6 +208,7 @@ class Daemon:
             loaded.base_dir,
             calibration_files(cfg, loaded.base_dir),
         )
+        self.reloads = Reloads()
         self._recorders: list[Recorder] = []
         self.flight: FlightRecorder | None = None
         if cfg.service.flight_recorder_s > 0:
@@ -225,6 +243,7 @@ class Daemon:
             self._dump_failed(f"cannot create a file in {exc.filename or 'dump_dir'}: {exc}")
             return
         text, base_dir, files = self.capture_header
+        text = flight.config_text or text  # a reload's, if one was in force at its start
         offset = flight.utc_offset_ns  # in force at the window's start: the header's
         task = asyncio.get_running_loop().create_task(
             self._write_dump(path, events, text, base_dir, files, offset)
@@ -400,15 +419,62 @@ class Daemon:
     # ------------------------------------------------------------ run
 
     async def run(self, stop: asyncio.Event) -> int:
-        # SIGUSR1 dumps the flight recorder from here on (its default action would kill us)
+        # SIGUSR1 dumps the flight recorder from here on, SIGHUP reloads the configuration
+        # (their default action would kill us)
         loop = asyncio.get_running_loop()
         loop.add_signal_handler(signal.SIGUSR1, self.dump_flight_recorder)
+        loop.add_signal_handler(signal.SIGHUP, self.reload)
         try:
             return await self._run(stop)
         finally:
-            with contextlib.suppress(RuntimeError, ValueError):  # the loop may be closing
-                loop.remove_signal_handler(signal.SIGUSR1)
-            signal.signal(signal.SIGUSR1, signal.SIG_IGN)  # not the default: terminate
+            for sig in (signal.SIGUSR1, signal.SIGHUP):
+                with contextlib.suppress(RuntimeError, ValueError):  # the loop may be closing
+                    loop.remove_signal_handler(sig)
+                signal.signal(sig, signal.SIG_IGN)  # not the default: terminate
+
+    def reload(self) -> None:
+        """SIGHUP: the configuration file read again; its accuracy limits and distortion
+        zones taken if nothing else changed (`hybridd.daemon.reload`), else nothing."""
+        self.notifier.notify(RELOADING=1, MONOTONIC_USEC=time.monotonic_ns() // 1000)
+        try:
+            self.reloads.last = self._reload()
+        finally:
+            if self.ready:
+                self.notifier.ready()
+            self._kick.set()  # the status says so at once
+
+    def _reload(self) -> str:
+        """Try the reload; what came of it: applied, unchanged, refused or restart needed."""
+        r = self.reloads
+        r.count += 1
+        r.problems = []
+        try:
+            loaded = load_config(self.config_path, ports_must_exist=False)
+        except ConfigError as exc:
+            r.problems = [p.line(exc.file) for p in exc.problems]
+            for line in r.problems:
+                log.error("reload refused, running on as before: %s", line)
+            return "refused"
+        for w in loaded.warnings:
+            log.warning("reload: %s", w.line(str(self.config_path)))
+        change = plan_reload(self.cfg, loaded.config)
+        if change.restart:
+            r.problems = [f"needs a restart: {k}" for k in change.restart]
+            log.warning("reload not applied, running on as before: these keys are read at "
+                        "start, restart to take them: %s", named(change.restart))  # fmt: skip
+            return "restart needed"
+        if not change.live:
+            log.info("reload: nothing changed")
+            return "unchanged"
+        zones = distortion_zones(loaded.config)
+        for obj in loaded.config.object:
+            self.tracker.retune(obj.name, accuracy_limits(obj), zones)
+        self.cfg = loaded.config
+        if self.pipeline.recorder is not None:  # a replay takes it at the same place
+            self.pipeline.recorder.config(time.monotonic_ns(), loaded.path.read_text())
+        r.applied += 1
+        log.warning("reload applied: %s", named(change.live))
+        return "applied"
 
     async def _run(self, stop: asyncio.Event) -> int:
         # compiled (or loaded from numba's cache) before any port opens: a cold start would

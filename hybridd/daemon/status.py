@@ -22,6 +22,7 @@ Version 1, JSON:
                 "ros2_published"},
      "cpu": {"process_s", "percent", "max_rss_mib",
              "gc_collections", "gc_max_pause_ms"},   # since the previous status
+     "reload": {"count", "applied", "last", "problems"},   # SIGHUP's (hybridd.daemon.reload)
      "flight_recorder": {"seconds", "events", "newest_age_s", "dumps", "last_dump",
                          "dump_errors", "last_error"}}   # when it is on
 
@@ -127,6 +128,7 @@ def status_document(d: Daemon, now_ns: int, cpu: Mapping[str, float]) -> dict[st
         "queue": d.pipeline.stats.as_dict(len(d.pipeline.queue)),
         "output": d.output.stats.as_dict(),
         "cpu": dict(cpu),
+        "reload": d.reloads.as_dict(),
         **_flight(d, now_ns),
     }
 
@@ -202,6 +204,10 @@ def problems(doc: Mapping[str, object], stale_ms: float = 1000.0) -> list[str]:
                 out.append(f"{obj}/{comp}: nothing published")
             elif c["age_ms"] is not None and c["age_ms"] > stale_ms:
                 out.append(f"{obj}/{comp}: no pose for {c['age_ms'] / 1e3:.1f} s")
+    reload = doc.get("reload")
+    if isinstance(reload, dict) and reload.get("last") in ("refused", "restart needed"):
+        first = f": {reload['problems'][0]}" if reload.get("problems") else ""
+        out.append(f"the last reload was {reload['last']}, running on as before{first}")
     lost = (
         ("queue", "dropped", "records dropped (the estimator fell behind)"),
         ("tracker", "errors", "records the tracker failed on"),

@@ -23,7 +23,7 @@ from __future__ import annotations
 
 import math
 from collections import deque
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Literal
 
 import numpy as np
@@ -188,11 +188,21 @@ class ObjectEstimator:
         # (`_disagreement`)
         self._disagreement_m: dict[str, np.ndarray] = {}
         # per component: its accuracy limit as (pos m^2, rot rad^2) variance sums
-        self._limit_var = {
+        self._limit_var = self._limit_vars()
+
+    def _limit_vars(self) -> dict[str, tuple[float, float]]:
+        c = self.config
+        return {
             n: (lim.pos_m**2, lim.rot_rad**2)
-            for n in (config.head_name, *config.components.values())
-            for lim in (config.limits.get(n, _DEFAULT_LIMIT),)
+            for n in (c.head_name, *c.components.values())
+            for lim in (c.limits.get(n, _DEFAULT_LIMIT),)
         }
+
+    def retune(self, limits: dict[str, AccuracyLimit], zones: tuple[DistortionZone, ...]) -> None:
+        """New accuracy limits and distortion zones (a reloaded configuration), for the
+        observations from now on; the object's track carries on."""
+        self.config = replace(self.config, limits=dict(limits), distortion_zones=tuple(zones))
+        self._limit_var = self._limit_vars()
 
     @property
     def _gait_M(self) -> np.ndarray | None:

@@ -13,12 +13,13 @@ parent component with their own (`hybridd.fusion.rigid_mount`).
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Protocol
 
 import numpy as np
 
-from hybridd.fusion.estimator import EstimatorConfig, ObjectEstimator
+from hybridd.fusion.distortion import DistortionZone
+from hybridd.fusion.estimator import AccuracyLimit, EstimatorConfig, ObjectEstimator
 from hybridd.fusion.feeds import LaserFeed, MagneticFeed
 from hybridd.fusion.observations import Observation, PoseEstimate
 from hybridd.fusion.rigid_mount import RigidMount
@@ -172,6 +173,18 @@ class Tracker:
             for m in self.mounts.get((p.object, p.component), ()):
                 out.append(m.apply(p))
         return out
+
+    def retune(
+        self, name: str, limits: dict[str, AccuracyLimit], zones: tuple[DistortionZone, ...]
+    ) -> None:
+        """Object `name`'s accuracy limits and the distortion zones, from the next
+        observation on (a reloaded configuration); its estimator's track carries on."""
+        est = self.estimators[name]
+        retune = getattr(est, "retune", None)
+        if retune is not None:
+            retune(limits, zones)
+        else:  # the baselines read their configuration as they go
+            est.config = replace(est.config, limits=dict(limits), distortion_zones=tuple(zones))
 
     def set_estimator(self, name: str, estimator: Estimator) -> None:
         """Put `estimator` in place of object `name`'s (an instrumented one, in a benchmark)

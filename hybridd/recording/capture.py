@@ -9,8 +9,11 @@ decoder's "bytes were lost" flag), `reset` when a port's device was
 restarted (its clock mapping starts again), `pose` for every pose the
 live tracker produced, `utc` where the wall clock was stepped (`t_ns`, and
 the new `offset_ns` from host monotonic to UTC; the header's
-`utc_offset_ns` is the one at the start), and `bytes`: what went over each port's wire, as it
-was read (`dir` "rx", with its arrival time) or written ("tx", start-up
+`utc_offset_ns` is the one at the start), `config` where a reload took a
+new configuration's accuracy limits and distortion zones (`t_ns`, and the
+file's text in `config`; `hybridd.daemon.reload`), and `bytes`: what went
+over each port's wire, as it was read (`dir` "rx", with its arrival time)
+or written ("tx", start-up
 and stop commands), and "flush" where a start-up discarded the input and
 reset the decoder (`data` base64). A replay uses the records (the same
 numbers, so the same poses); `hybridd decode --port` decodes the bytes
@@ -232,6 +235,11 @@ class CaptureWriter:
     def utc(self, t_ns: int, offset_ns: int) -> None:
         """The wall clock was stepped: UTC is host monotonic + `offset_ns` from `t_ns` on."""
         self._write({"type": "utc", "t_ns": t_ns, "offset_ns": offset_ns})
+
+    def config(self, t_ns: int, text: str) -> None:
+        """A reload took a new configuration (its accuracy limits and distortion zones) at
+        host time `t_ns`: a replay takes it at the same place among the records."""
+        self._write({"type": "config", "t_ns": t_ns, "config": text})
 
     def poses(self, poses: list[PoseEstimate]) -> None:
         for p in poses:

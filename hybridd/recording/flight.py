@@ -52,6 +52,7 @@ class Recorder(Protocol):
     def reset(self, port: str) -> None: ...
     def poses(self, poses: list[PoseEstimate]) -> None: ...
     def utc(self, t_ns: int, offset_ns: int) -> None: ...
+    def config(self, t_ns: int, text: str) -> None: ...
 
 
 class FlightRecorder:
@@ -68,6 +69,8 @@ class FlightRecorder:
         self.events: deque[Event] = deque()
         # the UTC offset in force at the window's first event (a capture header's)
         self.utc_offset_ns = utc_offset_ns
+        # the configuration in force then, if a reload changed it (None: the daemon's own)
+        self.config_text: str | None = None
         # per port, its last start-up: from its `reset` to its first record
         self._startup: dict[str, list[Event]] = {}
         self._starting: set[str] = set()
@@ -86,6 +89,8 @@ class FlightRecorder:
             _, old_kind, old = ev.popleft()
             if old_kind == "utc":
                 self.utc_offset_ns = old[1]
+            elif old_kind == "config":
+                self.config_text = old[1]
         return event
 
     def record(self, port: str, rec: LaserCycle | MagneticRecord, lost: bool) -> None:
@@ -118,6 +123,9 @@ class FlightRecorder:
 
     def utc(self, t_ns: int, offset_ns: int) -> None:
         self._add("utc", (t_ns, offset_ns))
+
+    def config(self, t_ns: int, text: str) -> None:
+        self._add("config", (t_ns, text))
 
     def window(self) -> list[Event]:
         """What a dump holds: each port's start-up from before the window, then the window
@@ -194,6 +202,10 @@ class Tee:
     def utc(self, t_ns: int, offset_ns: int) -> None:
         for r in self.recorders:
             r.utc(t_ns, offset_ns)
+
+    def config(self, t_ns: int, text: str) -> None:
+        for r in self.recorders:
+            r.config(t_ns, text)
 
     def close(self) -> None:
         for r in self.recorders:

@@ -1,0 +1,114 @@
+"""Reloading the configuration: what a reload may take live, and the estimator taking it.
+
+The daemon's SIGHUP path runs live in `tests/test_daemon_e2e.py`, and a reload's `config`
+event in a capture replays bit for bit in `tests/test_recording.py`."""
+
+from __future__ import annotations
+
+import copy
+from dataclasses import replace
+
+import pytest
+
+from hybridd.config.emulated import emulated_config, emulated_distortion_zone
+from hybridd.config.model import HybriddConfig
+from hybridd.config.specs import accuracy_limits, distortion_zones
+from hybridd.daemon.reload import differences, named, plan_reload
+from hybridd.evaluation.replay import (
+    emulated_session,
+    estimator_config_for_truth,
+    replay,
+    tracker_for_truth,
+)
+from hybridd.fusion.estimator import AccuracyLimit
+
+PORTS = {"laser": "/dev/null", "magnetic": "/dev/null"}
+
+
+def _cfg(doc: dict) -> HybriddConfig:
+    return HybriddConfig.model_validate(doc)
+
+
+def test_limits_and_zones_are_live_and_the_rest_needs_a_restart():
+    doc = emulated_config(PORTS)
+    base = _cfg(doc)
+    assert plan_reload(base, _cfg(copy.deepcopy(doc))).live == []  # nothing changed
+    tuned = copy.deepcopy(doc)
+    tuned["object"][0]["fixture"]["accuracy_limit_mm"] = 3.0
+    tuned["object"][0]["component"][1]["accuracy_limit_deg"] = 0.5
+    tuned["estimator"]["distortion_zone"] = [emulated_distortion_zone(), {
+        **emulated_distortion_zone(), "centre_m": [10.0, 0.0, 1.0]}]  # fmt: skip
+    plan = plan_reload(base, _cfg(tuned))
+    assert plan.restart == []
+    assert plan.live == [
+        "estimator.distortion_zone",  # one more zone: the list, as one key
+        "object[0].component[1].accuracy_limit_deg",
+        "object[0].fixture.accuracy_limit_mm",
+    ]
+    # anything else, even beside a live change: all or nothing
+    moved = copy.deepcopy(tuned)
+    moved["laser"][0]["baud"] = 460800
+    moved["object"][0]["magnetic"]["port"] = "/dev/ttyUSB7"
+    plan = plan_reload(base, _cfg(moved))
+    assert plan.restart == ["laser[0].baud", "object[0].magnetic.port"]
+    more = copy.deepcopy(doc)
+    more["object"].append({**copy.deepcopy(doc["object"][0]), "name": "worker2"})
+    more["object"][1]["magnetic"]["port"] = "/dev/ttyUSB8"
+    assert plan_reload(base, _cfg(more)).restart == ["object"]  # an object added
+
+
+def test_differences_name_keys_as_check_config_does():
+    assert differences({"a": {"b": [1, {"c": 2}]}}, {"a": {"b": [1, {"c": 3}]}}) == ["a.b[1].c"]
+    assert differences({"a": 1}, {"a": 1, "b": 2}) == ["b"]
+    assert named([f"k{i}" for i in range(14)]).endswith("k11 and 2 more")
+
+
+def test_a_retuned_estimator_flags_by_the_new_limits_and_keeps_its_track():
+    """Halfway through a session the head's limit goes down to 0.01 mm: from then on every
+    head pose is flagged, and the poses themselves are those of the untouched run."""
+    session = emulated_session(seconds=6.0, seed=4)
+    cfg = estimator_config_for_truth(session.header)
+    plain = replay(session, tracker_for_truth(session.header, cfg))
+    tracker = tracker_for_truth(session.header, cfg)
+    t_switch = plain[len(plain) // 2].t_ns
+    tight = {**cfg.limits, cfg.head_name: AccuracyLimit(1e-5, 1.0)}
+    feed = tracker.on_record
+    (name,) = tracker.estimators
+
+    def on_record(port, record, maybe_lost=False):
+        if record.t_rx_ns >= t_switch and tracker.estimators[name].config.limits != tight:
+            tracker.retune(name, tight, cfg.distortion_zones)
+        return feed(port, record, maybe_lost)
+
+    tracker.on_record = on_record  # type: ignore[method-assign]
+    tuned = replay(session, tracker)
+    assert [(p.component, p.t_ns) for p in tuned] == [(p.component, p.t_ns) for p in plain]
+    for a, b in zip(plain, tuned, strict=True):
+        assert (a.p_world_m == b.p_world_m).all() and (a.cov == b.cov).all()
+    heads = [(a, b) for a, b in zip(plain, tuned, strict=True) if a.component == cfg.head_name]
+    late = [(a, b) for a, b in heads if b.t_ns > t_switch + 50_000_000]
+    assert late and all(a.accuracy_ok for a, _ in late[:20])  # ok under the old limit ...
+    assert not any(b.accuracy_ok for _, b in late)  # ... flagged under the new one
+    assert all(a.accuracy_ok == b.accuracy_ok for a, b in heads if b.t_ns < t_switch)
+
+
+@pytest.mark.parametrize("mode", ["paper", "hold"])
+def test_the_baselines_take_a_reload_too(mode):
+    session = emulated_session(seconds=3.0, seed=4)
+    cfg = estimator_config_for_truth(session.header)
+    tracker = tracker_for_truth(session.header, cfg, mode)
+    (name,) = tracker.estimators
+    tracker.retune(name, {cfg.head_name: AccuracyLimit(1e-5, 1e-5)}, ())
+    heads = [p for p in replay(session, tracker) if p.component == cfg.head_name]
+    assert heads and not any(p.accuracy_ok for p in heads)
+
+
+def test_the_configurations_limits_and_zones_in_the_estimators_units():
+    doc = emulated_config(PORTS)
+    doc["object"][0]["fixture"]["accuracy_limit_mm"] = 4.0
+    cfg = _cfg(doc)
+    limits = accuracy_limits(cfg.object[0])
+    assert limits[cfg.object[0].fixture.component].pos_m == pytest.approx(0.004)
+    (zone,) = distortion_zones(cfg)
+    assert zone == replace(zone)  # a value, comparable
+    assert zone.sigma_m == emulated_distortion_zone()["sigma_m"]
