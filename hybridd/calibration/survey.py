@@ -38,14 +38,16 @@ The steps:
   at the cell of the floor where the readings exceed the current model
   most, the stands refitted with the new weights, and the zone kept only
   if its fit settles, its peak reaches `min_peak_mm` or `min_peak_deg`,
-  its centre lies within its sigma of the surveyed ground, it is no other
-  zone's shape (two centres closer than their sigmas together make one
-  bump, compared with the others as refitted and as they were), and it
-  explains the readings better than noise would (an F test of the
-  deviances, `SIGNIFICANCE`). The first zone refused ends the search: a
-  greedy fit that kept the rules looser split one machine's bend into two
-  or three overlapping zones on some surveys, which count it twice where
-  they overlap.
+  its centre lies within its sigma of the surveyed ground, and it is no
+  other zone's shape (two centres closer than their sigmas together,
+  compared with the others as refitted and as they were; `_why_not` says
+  why that is wider than the geometry). The first zone refused ends the
+  search: a greedy fit that kept the rules looser split one machine's bend
+  into two or three overlapping zones on some surveys, which count it twice
+  where they overlap. No significance test is made: neighbouring readings
+  share their bias, so the fit's degrees of freedom are far fewer than its
+  readings, and a zone at the tail of a real one's bend (where the fitted
+  stands took up part of it) can pass the peak thresholds.
 
 No library fits this model: scipy gives the optimiser, the rotations and
 the Gamma deviance is two lines. The uncertainties printed are the fit's
@@ -63,7 +65,6 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.optimize import least_squares
 from scipy.spatial.transform import Rotation
-from scipy.stats import f as f_dist
 
 from hybridd.fusion.estimator import EstimatorConfig
 from hybridd.fusion.observations import LaserObservation, MagneticObservation, Observation
@@ -82,8 +83,7 @@ GROUP_M = 0.1  # readings pooled per stand and cell of this size for the zone mo
 CENTRE_MARGIN_M = 1.0  # a zone's centre is looked for this far beyond the surveyed ground
 ROUNDS = 3
 K_BOUNDS = (0.999, 1.001)  # stand poses and zones fitted in turn
-MAX_EVALUATIONS = 300  # a zone model's fit, at most
-SIGNIFICANCE = 1e-3  # a zone must explain the readings better than chance does this often
+EVALUATIONS_PER_PARAMETER = 20  # a zone model's fit, at most (distinct zones need ~5)
 
 
 @dataclass(slots=True)
@@ -423,9 +423,8 @@ class _Model:
                  _deviance_dE(mean_r, E_r, shape)[:, None] * J_r]
             )  # fmt: skip
 
-        return least_squares(
-            res, x0, jac=jac, bounds=(lo, hi), x_scale="jac", max_nfev=MAX_EVALUATIONS
-        )
+        limit = EVALUATIONS_PER_PARAMETER * len(x0)
+        return least_squares(res, x0, jac=jac, bounds=(lo, hi), x_scale="jac", max_nfev=limit)
 
 
 def _worst_cell(pos_m: np.ndarray, excess: np.ndarray) -> np.ndarray | None:
@@ -495,11 +494,7 @@ def survey(
         tried = refit(trial, stands, var_p, var_r)
         *others, new = _zones(tried[0].x, tried[0], pos_m)
         before = list(_zones(sol.x, sol, pos_m))
-        why = (
-            _unsettled(new, tried[0])
-            or _why_not(new, others, before, min_peak_mm, min_peak_deg)
-            or _no_gain(new, sol, tried[0])
-        )
+        why = _unsettled(new, tried[0]) or _why_not(new, others, before, min_peak_mm, min_peak_deg)
         if why:
             rejected.append(why)
             break
@@ -525,22 +520,7 @@ def _unsettled(z: FittedZone, with_) -> str | None:
     shape) crawl on for hundreds."""
     if with_.success:
         return None
-    return f"{_where(z)}: its fit did not settle in {MAX_EVALUATIONS} evaluations"
-
-
-def _no_gain(z: FittedZone, without, with_) -> str | None:
-    """Why a zone tried is not kept if it explains the readings no better than noise
-    would (an F test of the fits' deviances against the dispersion of the fit with it:
-    the readings' errors are not the model's Gamma, so its own scale is used), or None."""
-    added = len(with_.x) - len(without.x)
-    dof = len(with_.fun) - len(with_.x)
-    dispersion = 2 * with_.cost / max(dof, 1)
-    f = 2 * (without.cost - with_.cost) / added / dispersion
-    critical = float(f_dist.ppf(1.0 - SIGNIFICANCE, added, dof))
-    if f >= critical:
-        return None
-    where = _where(z)
-    return f"{where}: explains the readings no better than noise (F {f:.1f} < {critical:.1f})"
+    return f"{_where(z)}: its fit did not settle in {with_.nfev} evaluations"
 
 
 def _where(z: FittedZone) -> str:
@@ -556,13 +536,16 @@ def _why_not(
     min_peak_mm: float,
     min_peak_deg: float,
 ) -> str | None:
-    """Why a zone tried is not kept, or None to keep it. Two zones whose centres are closer
-    than their two sigmas together add up to a single bump (as two equal Gaussians do
-    within two sigmas): the new one is the other's shape (a Gaussian is a model; a real
-    bend is not quite one), not a zone, and kept it would count the bend twice where they
-    overlap. The others are compared as refitted with it (`others`) and as they were
-    (`before`): a zone that takes an old one's place and pushes it aside is that one
-    again."""
+    """Why a zone tried is not kept, or None to keep it. A zone whose centre is closer to
+    another's than their two sigmas together is taken for that one's shape (a Gaussian is
+    a model; a real bend is not quite one), not a zone of its own: kept, it would count
+    the bend twice where they overlap. The rule is deliberately wider than the geometry
+    needs: two equal zones' squared bends (what the model adds up) already make two bumps
+    beyond sqrt(2) sigma apart, but on the emulated press a rule at sqrt(2) let a second
+    zone split one machine's bend (held-out survey seeds 5 and 6), which doubled the hands'
+    predicted error there. The others are compared as refitted with it (`others`) and as
+    they were (`before`): a zone that takes an old one's place and pushes it aside is that
+    one again."""
     where = _where(z)
     if z.pos_mm < min_peak_mm and z.rot_deg < min_peak_deg:
         return f"{where}: below {min_peak_mm:g} mm and {min_peak_deg:g} deg"
