@@ -145,3 +145,13 @@ def test_live_time_offset_of_the_emulated_streams(tmp_path):
     result = json.loads(out.splitlines()[0])
     assert abs(result["offset_ms"]) < 3.0
     assert result["correlation"] > 0.5
+
+
+def test_options_that_do_not_go_together_exit_2_saying_why(tmp_path):
+    path = tmp_path / "stations.jsonl"
+    path.write_text("")
+    out = hybridd("calibrate", "--stations", str(path))
+    assert out.returncode == 2 and "give --out FILE" in out.stderr
+    out = hybridd("calibrate", "--stations", str(path), "--time-offset")
+    assert out.returncode == 2 and "--time-offset is measured live" in out.stderr
+    assert "Traceback" not in out.stderr

@@ -1,11 +1,18 @@
-"""`hybridd status`'s verdict: what in a status document is a problem, and what is not.
+"""`hybridd status`: what in a status document is a problem, and what is not; what the
+command says of a daemon that answers wrongly or falls silent (a stand-in daemon: a real
+Zenoh queryable on loopback).
 
-The command itself runs against a live daemon in `tests/test_daemon_e2e.py`."""
+The command runs against a live daemon in `tests/test_daemon_e2e.py`."""
 
 from __future__ import annotations
 
 import copy
+import json
+import subprocess
+import sys
 
+import zenoh
+from e2e_helpers import free_tcp_port
 from rich.console import Console
 
 from hybridd.cli.status import render
@@ -57,7 +64,10 @@ def test_a_healthy_daemon_has_no_problem_even_out_of_sight_and_over_its_limit():
 
 
 def test_each_problem_is_named():
-    doc = _doc(ready=False, queue__dropped=4, output__put_errors=2)
+    doc = _doc(ready=False, queue__dropped=4, output__put_errors=2, output__query_errors=3,
+               tracker__errors=1)  # fmt: skip
+    doc["objects"]["w1"]["components"]["right_hand"] = {"published": 0, "rate_hz": 0.0,
+        "source": None, "accuracy_ok": None, "age_ms": None}  # fmt: skip
     doc["ports"]["w1/magnetic"].update(state="silent", state_for_s=3.25, last_error="no data")
     doc["objects"]["w1"]["components"]["left_hand"]["age_ms"] = 1500.0
     doc["objects"]["w2"] = {"los": "magnetic-only", "outage_ms": None,
@@ -70,9 +80,12 @@ def test_each_problem_is_named():
         "not ready: the devices have not all started, or no pose is out yet",
         "port w1/magnetic: silent for 3.2 s: no data",
         "w1/left_hand: no pose for 1.5 s",
+        "w1/right_hand: nothing published",
         "w2: awaiting-laser",  # its components wait for it: not listed one by one
         "queue: 4 records dropped (the estimator fell behind) since the start",
+        "tracker: 1 records the tracker failed on since the start",
         "output: 2 poses Zenoh refused since the start",
+        "output: 3 queries answered with an error since the start",
         "flight_recorder: 1 flight-recorder dumps failed since the start (the last: disk full)",
     ]
     # how long is too long for a component is the caller's
@@ -101,3 +114,56 @@ def test_the_view_shows_every_port_object_and_component_and_the_verdict():
     console.print(render(_doc(queue__dropped=1), 1000.0))
     text = console.export_text()
     assert "problems:" in text and "1 records dropped" in text
+
+
+def _stand_in(endpoint: str, answers: dict):
+    """A Zenoh peer listening on `endpoint` whose `hybridd/<site>/state` queryables answer
+    as `answers` says: a document (a reply) or bytes (an error reply)."""
+    conf = zenoh.Config()
+    conf.insert_json5("mode", '"peer"')
+    conf.insert_json5("scouting/multicast/enabled", "false")
+    conf.insert_json5("scouting/gossip/enabled", "false")
+    conf.insert_json5("listen/endpoints", json.dumps([endpoint]))
+    session = zenoh.open(conf)
+
+    def answer(site: str, what):
+        def on_query(q) -> None:
+            if isinstance(what, bytes):
+                q.reply_err(what)
+            else:
+                q.reply(f"hybridd/{site}/state", json.dumps({"status": what}))
+
+        return on_query
+
+    kept = [session.declare_queryable(f"hybridd/{site}/state", answer(site, what))
+            for site, what in answers.items()]  # fmt: skip
+    return session, kept
+
+
+def _status(endpoint: str, *args: str) -> subprocess.CompletedProcess:
+    return subprocess.run(
+        [sys.executable, "-m", "hybridd", "status", "--connect", endpoint, "--no-scouting",
+         "--timeout", "1", *args], capture_output=True, text=True, timeout=60,
+    )  # fmt: skip
+
+
+def test_what_answers_wrongly_is_said_and_a_silent_daemon_is_not_healthy():
+    endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
+    session, _kept = _stand_in(endpoint, {"floor": HEALTHY, "broken": b"boom",
+                                          "odd": {**HEALTHY, "ports": []}})  # fmt: skip
+    try:
+        out = _status(endpoint, "--site", "floor")
+        assert out.returncode == 0 and "healthy" in out.stdout, out.stderr
+        out = _status(endpoint, "--site", "broken")
+        assert out.returncode == 1 and "answered an error: boom" in out.stderr, out.stderr
+        out = _status(endpoint, "--site", "odd")  # drawn, it would crash the view
+        assert out.returncode == 1 and "not a status document" in out.stderr, out.stderr
+        assert "Traceback" not in out.stderr
+        # followed: the first document from the state, then nothing more is published
+        out = _status(endpoint, "--site", "floor", "--watch", "--seconds", "3")
+        assert out.returncode == 1, (out.stdout, out.stderr)
+        assert "no status from floor for" in out.stdout, out.stdout
+        out = _status(endpoint, "--site", "floor", "--watch", "--json")
+        assert out.returncode == 2 and "not allowed with" in out.stderr
+    finally:
+        session.close()

@@ -346,6 +346,10 @@ def _from_config(args: argparse.Namespace) -> str | None:
 
 
 def run(args: argparse.Namespace) -> int:
+    if args.time_offset and args.stations is not None:
+        print("hybridd calibrate: --time-offset is measured live (--laser and --magnetic, or "
+              "--config), not from a --stations file", file=sys.stderr)  # fmt: skip
+        return 2
     if args.out is None and not args.time_offset:
         print("hybridd calibrate: give --out FILE, the calibration file to write",
               file=sys.stderr)  # fmt: skip

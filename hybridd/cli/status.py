@@ -7,13 +7,15 @@ outage and placement, and per component its source, rate, age and accuracy
 flag; then the problems, if any (`hybridd.daemon.status.problems`: a port
 that does not stream, an object not placed, a component gone silent,
 anything dropped or failed since the start). `--watch` follows the status
-the daemon publishes each second; `--json` prints the document instead.
+the daemon publishes each second (and says when it falls silent); `--json`
+prints the document instead.
 Give the daemon's `--config`, or `--connect` (and `--site`) as for `hybridd
 echo`.
 
-Exit status: 0 healthy, 3 problems (listed), 1 no daemon answered, 2 a bad
-option or configuration. In a monitoring script: `hybridd status --config
-/etc/hybridd/hybridd.toml --quiet || alert`.
+Exit status: 0 healthy, 3 problems (listed), 1 no daemon answered (or, with
+`--watch`, it fell silent for `--timeout`), 2 a bad option or configuration.
+In a monitoring script: `hybridd status --config /etc/hybridd/hybridd.toml
+--quiet || alert`.
 """
 
 from __future__ import annotations
@@ -45,9 +47,10 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     )
     add_zenoh_arguments(p)
     p.add_argument("--site", default=None, help="the daemon's site (default: --config's, or any)")
-    p.add_argument("--json", action="store_true", help="print the status document as JSON")
-    p.add_argument("--quiet", action="store_true", help="print only the problems")
-    p.add_argument("--watch", action="store_true", help="follow the status live until Ctrl-C")
+    how = p.add_mutually_exclusive_group()
+    how.add_argument("--json", action="store_true", help="print the status document as JSON")
+    how.add_argument("--quiet", action="store_true", help="print only the problems")
+    how.add_argument("--watch", action="store_true", help="follow the status live until Ctrl-C")
     p.add_argument("--seconds", type=float, default=0.0, help="--watch: stop after S seconds")
     p.add_argument(
         "--stale-ms",
@@ -158,25 +161,44 @@ def render(doc: Mapping, stale_ms: float):
     )
 
 
-def _ask(session, key: str, timeout_s: float) -> list[dict]:
-    """The status documents of the daemons that answer the state query."""
-    docs = []
+def is_status(doc: object) -> bool:
+    """Has `doc` the shape of a status document (version 1), so the view can read it?"""
+    return (
+        isinstance(doc, dict)
+        and all(isinstance(doc.get(k), dict) for k in ("ports", "objects", "output", "queue"))
+        and all(isinstance(p, dict) for p in doc["ports"].values())
+        and all(isinstance(o, dict) for o in doc["objects"].values())
+    )
+
+
+def _ask(session, key: str, timeout_s: float) -> tuple[list[dict], list[str]]:
+    """The status documents of the daemons that answer the state query, and what those
+    that answered something else said."""
+    docs, errors = [], []
     for reply in session.get(key, timeout=timeout_s):
         if reply.ok is None:
+            raw = reply.err.payload.to_bytes()
+            errors.append(f"an error: {raw.decode(errors='replace')[:200]}")
             continue
         try:
             state = json.loads(reply.ok.payload.to_bytes())
         except (UnicodeDecodeError, json.JSONDecodeError):
+            errors.append(f"{reply.ok.key_expr}: not JSON")
             continue
-        if isinstance(state, dict) and isinstance(state.get("status"), dict):
-            docs.append(state["status"])
-    return sorted(docs, key=lambda d: str(d.get("site")))
+        status = state.get("status") if isinstance(state, dict) else None
+        if is_status(status):
+            docs.append(status)
+        else:
+            errors.append(f"{reply.ok.key_expr}: not a status document (version 1)")
+    return sorted(docs, key=lambda d: str(d.get("site"))), errors
 
 
-def _watch(session, key: str, args: argparse.Namespace) -> int:
-    """Follow the published status (one daemon's, the first that speaks) until Ctrl-C or
-    `--seconds`; the exit status of the last document seen."""
-    from rich.console import Console
+def _watch(session, daemon_key: str, args: argparse.Namespace) -> int:
+    """Follow one daemon's status (the first that answers) until Ctrl-C or `--seconds`:
+    its state queried first (a daemon may publish its status seldom: `status_hz`), then
+    what it publishes. A daemon silent for `--timeout` is said to be, and the exit status
+    is the last view's: 0 healthy, 3 problems, 1 silent."""
+    from rich.console import Console, Group
     from rich.live import Live
 
     docs: queue.Queue[dict] = queue.Queue()
@@ -186,37 +208,50 @@ def _watch(session, key: str, args: argparse.Namespace) -> int:
             doc = json.loads(sample.payload.to_bytes())
         except (UnicodeDecodeError, json.JSONDecodeError):
             return
-        if isinstance(doc, dict) and "ports" in doc:
+        if is_status(doc):
             docs.put(doc)
 
-    sub = session.declare_subscriber(key, on_status)
-    deadline = time.monotonic() + args.seconds if args.seconds > 0 else math.inf
+    sub = session.declare_subscriber(f"{daemon_key}/status", on_status)
     last: dict | None = None
+    silent_s = 0.0
     try:
-        first = docs.get(timeout=min(args.timeout, max(deadline - time.monotonic(), 0.0)))
-    except queue.Empty:
-        sub.undeclare()
-        return _nobody(key, args.timeout)
-    last = first
-    try:
-        with Live(render(first, args.stale_ms), console=Console(), auto_refresh=False) as live:
+        found, errors = _ask(session, f"{daemon_key}/state", args.timeout)
+        if not found:
+            return _nobody(f"{daemon_key}/state", args.timeout, errors)
+        last = found[0]
+        heard = time.monotonic()
+        deadline = heard + args.seconds if args.seconds > 0 else math.inf
+
+        def view():
+            if silent_s <= args.timeout:
+                return render(last, args.stale_ms)
+            return Group(render(last, args.stale_ms),
+                         f"[red]no status from {last['site']} for {silent_s:.0f} s[/]")  # fmt: skip
+
+        with Live(view(), console=Console(), auto_refresh=False) as live:
             while time.monotonic() < deadline:
                 try:
                     doc = docs.get(timeout=min(1.0, max(deadline - time.monotonic(), 0.01)))
                 except queue.Empty:
-                    continue
-                if doc.get("site") != first.get("site"):  # another daemon's, on a wildcard
-                    continue
-                last = doc
-                live.update(render(last, args.stale_ms), refresh=True)
+                    doc = None
+                if doc is not None and doc.get("site") == last.get("site"):  # not another's
+                    last, heard = doc, time.monotonic()
+                silent_s = time.monotonic() - heard
+                live.update(view(), refresh=True)
     except KeyboardInterrupt:
         pass
     finally:
         sub.undeclare()
+    if last is None or silent_s > args.timeout:
+        return 1
     return UNHEALTHY if problems(last, args.stale_ms) else 0
 
 
-def _nobody(key: str, timeout_s: float) -> int:
+def _nobody(key: str, timeout_s: float, errors: list[str]) -> int:
+    if errors:  # something answered, but not a status
+        for e in errors:
+            print(f"{PROG}: {key} answered {e}", file=sys.stderr)
+        return 1
     print(f"{PROG}: no daemon answered on {key} within {timeout_s:g} s (not running, or not "
           "reachable: give its --config, or --connect its endpoint)", file=sys.stderr)  # fmt: skip
     return 1
@@ -235,11 +270,13 @@ def run(args: argparse.Namespace) -> int:
         return 1
     try:
         if args.watch:
-            return _watch(session, f"{daemon.prefix}/{site}/status", args)
+            return _watch(session, f"{daemon.prefix}/{site}", args)
         key = f"{daemon.prefix}/{site}/state"
-        docs = _ask(session, key, args.timeout)
+        docs, errors = _ask(session, key, args.timeout)
         if not docs:
-            return _nobody(key, args.timeout)
+            return _nobody(key, args.timeout, errors)
+        for e in errors:  # beside the daemons that did answer
+            print(f"{PROG}: {key} answered {e}", file=sys.stderr)
         console = Console()
         unhealthy = False
         for doc in docs:
