@@ -77,6 +77,16 @@ def estimates(scenario, component, body, t_s, err_rot_rad, err_pos_m, cov, sourc
     return out
 
 
+HEAD_COV = np.diag([1e-6] * 3 + [0.0005**2] * 3)
+
+
+def noisy_heads(scenario, t_s, seed: int, rot_sd_rad: float, pos_sd_m: float) -> list:
+    """Head poses at `t_s` with seeded white errors of these sizes and `HEAD_COV`."""
+    rng = np.random.default_rng(seed)
+    return estimates(scenario, "head", "fixture", t_s, rng.normal(0, rot_sd_rad, (len(t_s), 3)),
+                     rng.normal(0, pos_sd_m, (len(t_s), 3)), HEAD_COV)  # fmt: skip
+
+
 def write_echo(path, poses):
     """As `hybridd echo` prints them (the Zenoh payload's JSON), with a status line."""
     with open(path, "w") as fh:
@@ -218,10 +228,7 @@ def test_a_reference_on_its_own_clock_and_frame_is_aligned(tmp_path, scenario):
     write_truth(tmp_path / "truth.jsonl", scenario, T_truth_world=A, offset_ns=offset_ns)
     truth = read_truth_file(tmp_path / "truth.jsonl")
     t_s = np.arange(1.0, 15.0, 0.02)
-    rng = np.random.default_rng(8)
-    cov = np.diag([1e-6] * 3 + [0.0005**2] * 3)
-    poses = estimates(scenario, "head", "fixture", t_s, rng.normal(0, 1e-3, (len(t_s), 3)),
-                      rng.normal(0, 5e-4, (len(t_s), 3)), cov)  # fmt: skip
+    poses = noisy_heads(scenario, t_s, 8, 1e-3, 5e-4)
     write_echo(tmp_path / "poses.jsonl", poses)
     track = read_poses_file(tmp_path / "poses.jsonl").tracks[("w", "head")]
     pair = [(track, truth.tracks["fixture"])]
@@ -317,10 +324,8 @@ def test_evaluate_command(tmp_path, scenario):
     offset_ns = -4_000_000
     write_truth(tmp_path / "truth.jsonl", scenario, offset_ns=offset_ns)
     t_s = np.arange(1.0, 12.0, 0.01)
-    rng = np.random.default_rng(9)
-    cov = np.diag([1e-6] * 3 + [0.0005**2] * 3)
-    poses = estimates(scenario, "head", "fixture", t_s, rng.normal(0, 1e-3, (len(t_s), 3)),
-                      rng.normal(0, 5e-4, (len(t_s), 3)), cov)  # fmt: skip
+    poses = noisy_heads(scenario, t_s, 9, 1e-3, 5e-4)
+    cov = HEAD_COV
     # a hand 4 mm off per axis and, for 3 s, 30 mm: `laser` as its fixture is, but not what
     # the time offset is fitted on
     hand_err = np.full((len(t_s), 3), 0.004)
@@ -378,11 +383,7 @@ def test_a_references_truth_exported_beside_the_poses_by_evaluates_alignment(tmp
     A[:3, :3] = Rotation.from_euler("z", 90.0, degrees=True).as_matrix()
     A[:3, 3] = [5.0, -2.0, 0.0]
     write_truth(tmp_path / "ref.jsonl", scenario, T_truth_world=A, offset_ns=6_000_000)
-    t_s = np.arange(1.0, 12.0, 0.01)
-    rng = np.random.default_rng(10)
-    cov = np.diag([1e-6] * 3 + [0.0005**2] * 3)
-    poses = estimates(scenario, "head", "fixture", t_s, rng.normal(0, 1e-4, (len(t_s), 3)),
-                      rng.normal(0, 1e-4, (len(t_s), 3)), cov)  # fmt: skip
+    poses = noisy_heads(scenario, np.arange(1.0, 12.0, 0.01), 10, 1e-4, 1e-4)
     write_echo(tmp_path / "poses.jsonl", poses)
     out = _evaluate(tmp_path / "poses.jsonl", "--truth", tmp_path / "ref.jsonl", "--fit-frame",
                     "--fit-time-offset", "--json", tmp_path / "eval.json")  # fmt: skip
