@@ -351,6 +351,11 @@ def test_daemon_end_to_end(tmp_path, capsys):
     rc, text = out["status_moved"]
     assert rc == 3 and "the last reload was restart needed" in text, text
     assert out["reload_back"]["last"] == "applied" and out["reload_back"]["applied"] == 2
+    # systemd told of each: RELOADING=1 (with the monotonic clock), then READY=1 again
+    lines = out["notify"]
+    at = [i for i, m in enumerate(lines) if m == "RELOADING=1"]
+    assert len(at) == 4 and all(lines[i + 1].startswith("MONOTONIC_USEC=") for i in at)
+    assert "READY=1" in lines[at[-1] + 2 :], lines[at[-1] :][:4]
     assert "reload applied: object[0].fixture.accuracy_limit_mm" in daemon_log
 
     # unplug seen within 1 s; the late joiner got the cached last pose

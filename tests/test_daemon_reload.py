@@ -7,12 +7,14 @@ from __future__ import annotations
 
 import copy
 from dataclasses import replace
+from pathlib import Path
 
 import pytest
 
 from hybridd.config.emulated import emulated_config, emulated_distortion_zone
 from hybridd.config.model import HybriddConfig
 from hybridd.config.specs import accuracy_limits, distortion_zones
+from hybridd.config.toml_out import dumps
 from hybridd.daemon.reload import differences, named, plan_reload
 from hybridd.evaluation.replay import (
     emulated_session,
@@ -22,7 +24,7 @@ from hybridd.evaluation.replay import (
 )
 from hybridd.fusion.estimator import AccuracyLimit
 
-PORTS = {"laser": "/dev/null", "magnetic": "/dev/null"}
+PORTS = {"laser": "/dev/null", "magnetic": "/dev/zero"}  # two character devices
 
 
 def _cfg(doc: dict) -> HybriddConfig:
@@ -112,3 +114,76 @@ def test_the_configurations_limits_and_zones_in_the_estimators_units():
     (zone,) = distortion_zones(cfg)
     assert zone == replace(zone)  # a value, comparable
     assert zone.sigma_m == emulated_distortion_zone()["sigma_m"]
+
+
+# ------------------------------------------------------------ the daemon's reload, in-process
+
+
+def _daemon(path):
+    from hybridd.config.load import load_config
+    from hybridd.daemon.app import Daemon
+    from hybridd.daemon.sd_notify import Notifier
+
+    return Daemon(load_config(path, ports_must_exist=False), Notifier(env={}))
+
+
+def _head_limit_m(daemon) -> float:
+    return daemon.tracker.estimators["worker1"].config.limits["head"].pos_m
+
+
+def test_a_reload_reads_the_file_a_link_points_to_now(tmp_path):
+    """/etc entries that are links (deployment tools re-point them): the file as named."""
+    doc = emulated_config(PORTS)
+    (tmp_path / "v1.toml").write_text(dumps(doc))
+    doc["object"][0]["fixture"]["accuracy_limit_mm"] = 3.0
+    (tmp_path / "v2.toml").write_text(dumps(doc))
+    link = tmp_path / "hybridd.toml"
+    link.symlink_to(tmp_path / "v1.toml")
+    daemon = _daemon(link)
+    link.unlink()
+    link.symlink_to(tmp_path / "v2.toml")
+    daemon.reload()
+    assert daemon.reloads.last == "applied" and _head_limit_m(daemon) == pytest.approx(0.003)
+
+
+def test_a_calibration_file_rewritten_under_its_name_needs_a_restart(tmp_path):
+    calib = Path(__file__).parents[1] / "config" / "calibration" / "worker1.toml"
+    (tmp_path / "cal.toml").write_text(calib.read_text())
+    doc = emulated_config(PORTS)
+    doc["object"][0].pop("X_fixture_refrx", None)
+    doc["object"][0]["calibration"] = "cal.toml"
+    (tmp_path / "hybridd.toml").write_text(dumps(doc))
+    daemon = _daemon(tmp_path / "hybridd.toml")
+    text = calib.read_text()
+    (tmp_path / "cal.toml").write_text(text + "\n# recalibrated\n")  # the same path, new text
+    daemon.reload()
+    assert daemon.reloads.last == "restart needed"
+    assert daemon.reloads.problems == ["needs a restart: (a calibration file's contents changed)"]
+
+
+def test_a_reload_that_fails_takes_nothing_and_says_so(tmp_path):
+    doc = emulated_config(PORTS)
+    path = tmp_path / "hybridd.toml"
+    path.write_text(dumps(doc))
+    daemon = _daemon(path)
+
+    class FullDisk:  # a recording whose disk is full when the reload comes
+        def __getattr__(self, name):
+            return lambda *args: None
+
+        def config(self, t_ns, text):
+            raise OSError(28, "No space left on device")
+
+    daemon.record_to(FullDisk())  # type: ignore[arg-type]
+    before = _head_limit_m(daemon)
+    doc["object"][0]["fixture"]["accuracy_limit_mm"] = 3.0
+    path.write_text(dumps(doc))
+    daemon.reload()
+    assert daemon.reloads.last == "failed" and "No space left" in daemon.reloads.problems[0]
+    assert _head_limit_m(daemon) == before  # not taken: the recording would not show it
+    assert daemon.cfg.object[0].fixture.accuracy_limit_mm != 3.0
+    # a refused file: its errors, not its warnings, are what the status shows
+    path.write_text(dumps(doc).replace('name = "shopfloor"', 'name = "shop floor"'))
+    daemon.reload()
+    assert daemon.reloads.last == "refused"
+    assert all("warning" not in p for p in daemon.reloads.problems) and daemon.reloads.problems

@@ -80,7 +80,7 @@ async def _main(loaded: Loaded, record: Path | None = None) -> tuple[int, bool]:
             return 2, True
         daemon.record_to(writer)
     try:
-        rc = await daemon.run(stop)
+        rc = await daemon.run(stop, reload_on_hup=True)
     except BaseExceptionGroup as eg:
         log.error("the daemon failed", exc_info=eg)
         rc = 1

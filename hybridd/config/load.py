@@ -21,8 +21,10 @@ from hybridd.config.problems import ConfigError, Problem, dotted
 @dataclass(frozen=True, slots=True)
 class Loaded:
     config: HybriddConfig
-    path: Path
+    path: Path  # resolved: its folder is where relative paths in the file start
     warnings: list[Problem]
+    given: Path | None = None  # as the caller named it (a symlink re-pointed is read anew)
+    text: str = ""  # what was parsed
 
     @property
     def base_dir(self) -> Path:
@@ -74,4 +76,4 @@ def load_config(path: str | Path, *, ports_must_exist: bool = True) -> Loaded:
     errors = [x for x in problems if x.severity == "error"]
     if errors or cfg is None:
         raise ConfigError(str(p), problems)
-    return Loaded(cfg, p.resolve(), [x for x in problems if x.severity == "warning"])
+    return Loaded(cfg, p.resolve(), [x for x in problems if x.severity == "warning"], p, text)

@@ -118,7 +118,7 @@ class Reloads:
 
     count: int = 0
     applied: int = 0
-    last: str | None = None  # applied, unchanged, refused, restart needed
+    last: str | None = None  # applied, unchanged, refused, restart needed, failed
     problems: list[str] = field(default_factory=list)  # the last one's
 
     def as_dict(self) -> dict[str, object]:
@@ -133,6 +133,8 @@ class Daemon:
         cfg = loaded.config
         self.cfg = cfg
         self.config_path = loaded.path
+        self._reload_from = loaded.given or loaded.path  # a symlink re-pointed: read anew
+        self._base_dir = loaded.base_dir
         self.plan = plan(cfg, loaded.base_dir)
         mode = "hybridd" if cfg.estimator.mode == "hybrid" else cfg.estimator.mode
         self.tracker = Tracker(
@@ -204,11 +206,12 @@ class Daemon:
         # a capture's header, as at start (the files may change while it runs): for
         # --record's and the flight recorder's
         self.capture_header = (
-            loaded.path.read_text(),
+            loaded.text or loaded.path.read_text(),
             loaded.base_dir,
             calibration_files(cfg, loaded.base_dir),
         )
         self.reloads = Reloads()
+        self._stop: asyncio.Event | None = None
         self._recorders: list[Recorder] = []
         self.flight: FlightRecorder | None = None
         if cfg.service.flight_recorder_s > 0:
@@ -418,16 +421,20 @@ class Daemon:
 
     # ------------------------------------------------------------ run
 
-    async def run(self, stop: asyncio.Event) -> int:
-        # SIGUSR1 dumps the flight recorder from here on, SIGHUP reloads the configuration
-        # (their default action would kill us)
+    async def run(self, stop: asyncio.Event, *, reload_on_hup: bool = False) -> int:
+        """Run until `stop`; the exit status. `reload_on_hup`: SIGHUP reloads the
+        configuration (`hybridd run`; the demo, in a terminal, keeps SIGHUP's default)."""
+        # SIGUSR1 dumps the flight recorder from here on (its default action would kill us)
         loop = asyncio.get_running_loop()
+        self._stop = stop
+        handled = [signal.SIGUSR1, *([signal.SIGHUP] if reload_on_hup else [])]
         loop.add_signal_handler(signal.SIGUSR1, self.dump_flight_recorder)
-        loop.add_signal_handler(signal.SIGHUP, self.reload)
+        if reload_on_hup:
+            loop.add_signal_handler(signal.SIGHUP, self.reload)
         try:
             return await self._run(stop)
         finally:
-            for sig in (signal.SIGUSR1, signal.SIGHUP):
+            for sig in handled:
                 with contextlib.suppress(RuntimeError, ValueError):  # the loop may be closing
                     loop.remove_signal_handler(sig)
                 signal.signal(sig, signal.SIG_IGN)  # not the default: terminate
@@ -435,43 +442,61 @@ class Daemon:
     def reload(self) -> None:
         """SIGHUP: the configuration file read again; its accuracy limits and distortion
         zones taken if nothing else changed (`hybridd.daemon.reload`), else nothing."""
+        if self._stop is not None and self._stop.is_set():
+            log.warning("reload ignored: the daemon is stopping")
+            return
         self.notifier.notify(RELOADING=1, MONOTONIC_USEC=time.monotonic_ns() // 1000)
+        r = self.reloads
+        r.count += 1
+        r.problems = []
         try:
-            self.reloads.last = self._reload()
+            r.last = self._reload()
+        except Exception as exc:  # a bug, or the recording's disk full: said, nothing taken
+            log.exception("reload failed, running on as before")
+            r.last, r.problems = "failed", [repr(exc)]
         finally:
             if self.ready:
                 self.notifier.ready()
             self._kick.set()  # the status says so at once
 
     def _reload(self) -> str:
-        """Try the reload; what came of it: applied, unchanged, refused or restart needed."""
+        """Try the reload; what came of it: applied, unchanged, refused or restart needed.
+        Nothing is taken unless it all is: the recording's `config` event is written
+        before the estimators take it."""
         r = self.reloads
-        r.count += 1
-        r.problems = []
         try:
-            loaded = load_config(self.config_path, ports_must_exist=False)
+            loaded = load_config(self._reload_from, ports_must_exist=False)
         except ConfigError as exc:
-            r.problems = [p.line(exc.file) for p in exc.problems]
+            errors = [p for p in exc.problems if p.severity == "error"]
+            for p in exc.problems:
+                if p.severity != "error":
+                    log.warning("reload: %s", p.line(exc.file))
+            r.problems = [p.line(exc.file) for p in errors]
             for line in r.problems:
                 log.error("reload refused, running on as before: %s", line)
             return "refused"
         for w in loaded.warnings:
-            log.warning("reload: %s", w.line(str(self.config_path)))
+            log.warning("reload: %s", w.line(str(self._reload_from)))
         change = plan_reload(self.cfg, loaded.config)
-        if change.restart:
-            r.problems = [f"needs a restart: {k}" for k in change.restart]
-            log.warning("reload not applied, running on as before: these keys are read at "
-                        "start, restart to take them: %s", named(change.restart))  # fmt: skip
+        restart = list(change.restart)
+        if loaded.base_dir != self._base_dir:
+            restart.append(f"(the file now lives in {loaded.base_dir}, not {self._base_dir})")
+        elif calibration_files(loaded.config, loaded.base_dir) != self.capture_header[2]:
+            restart.append("(a calibration file's contents changed)")
+        if restart:
+            r.problems = [f"needs a restart: {k}" for k in restart]
+            log.warning("reload not applied, running on as before: these are read at "
+                        "start, restart to take them: %s", named(restart))  # fmt: skip
             return "restart needed"
         if not change.live:
             log.info("reload: nothing changed")
             return "unchanged"
+        if self.pipeline.recorder is not None:  # a replay takes it at the same place
+            self.pipeline.recorder.config(time.monotonic_ns(), loaded.text)
         zones = distortion_zones(loaded.config)
         for obj in loaded.config.object:
             self.tracker.retune(obj.name, accuracy_limits(obj), zones)
         self.cfg = loaded.config
-        if self.pipeline.recorder is not None:  # a replay takes it at the same place
-            self.pipeline.recorder.config(time.monotonic_ns(), loaded.path.read_text())
         r.applied += 1
         log.warning("reload applied: %s", named(change.live))
         return "applied"

@@ -1,16 +1,18 @@
 """A configuration reloaded on SIGHUP (`systemctl reload hybridd`): what changed, and
 whether the running daemon can take it.
 
-Taken live: each fixture's and component's accuracy limit
-(`accuracy_limit_mm`, `accuracy_limit_deg`) and the surveyed distortion
+Taken live: each fixture's and receiver component's accuracy limit
+(`accuracy_limit_mm`, `accuracy_limit_deg`; a camera's is its mount's, made
+at start) and the surveyed distortion
 zones (`[[estimator.distortion_zone]]`), what a site tunes after a survey or
 a look at its flags, and what it should not have to drop its objects' tracks
 for (after a restart each object waits for the laser to place it again).
 Everything else (ports, objects, fixtures, calibration, the estimator's
-noise, Zenoh, the outputs, ...) is read at start: a reload that changes any
-of it applies nothing and names those keys, all or nothing, so the daemon
-never runs on half of one file and half of another; `systemctl restart
-hybridd` takes them. A file `check-config` refuses is refused with its
+noise, Zenoh, the outputs, a calibration file's contents, ...) is read at
+start: a reload that changes any of it applies nothing and names those keys
+(the daemon compares the calibration files' text itself: `Daemon._reload`),
+all or nothing, so the daemon never runs on half of one file and half of
+another; `systemctl restart hybridd` takes them. A file `check-config` refuses is refused with its
 problems, and the daemon runs on as it was.
 """
 

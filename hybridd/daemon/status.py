@@ -205,7 +205,7 @@ def problems(doc: Mapping[str, object], stale_ms: float = 1000.0) -> list[str]:
             elif c["age_ms"] is not None and c["age_ms"] > stale_ms:
                 out.append(f"{obj}/{comp}: no pose for {c['age_ms'] / 1e3:.1f} s")
     reload = doc.get("reload")
-    if isinstance(reload, dict) and reload.get("last") in ("refused", "restart needed"):
+    if isinstance(reload, dict) and reload.get("last") in ("refused", "restart needed", "failed"):
         first = f": {reload['problems'][0]}" if reload.get("problems") else ""
         out.append(f"the last reload was {reload['last']}, running on as before{first}")
     lost = (
