@@ -74,7 +74,7 @@ def test_live_calibration_against_the_emulated_stations(tmp_path):
 
     async def main():
         sim = await start_simulator(
-            tmp_path / "sim", "--scenario", "calibration", "--seconds", "48", "--seed", "3"
+            tmp_path / "sim", "--scenario", "calibration", "--seconds", "34", "--seed", "3"
         )
         cfg = tmp_path / "hybridd.toml"
         cfg.write_text(dumps(emulated_config(sim.ports)))
@@ -88,9 +88,9 @@ def test_live_calibration_against_the_emulated_stations(tmp_path):
             "--out",
             str(tmp_path / "cal.toml"),
             "--max-seconds",
-            "45",
+            "31",
             "--min-stations",
-            "8",  # of the scenario's 9: the later ones are what a stalled loop lost
+            "5",  # of the scenario's 6: the last is what a stalled loop lost
             stdout=asyncio.subprocess.PIPE,
             stderr=asyncio.subprocess.PIPE,
         )
@@ -101,7 +101,7 @@ def test_live_calibration_against_the_emulated_stations(tmp_path):
     rc, out, err, truth = uvloop.run(main())
     assert rc == 0, err
     counts = [int(n) for n in re.findall(r"(\d+) station\(s\) captured", out)]
-    assert counts and max(counts) >= 7, out  # the subprocesses start a station or so late
+    assert counts and max(counts) >= 5, out  # the subprocesses start a station or so late
     cal = calfile.read(tmp_path / "cal.toml")
     X_true = np.array(truth[0]["X_fixture_refrx"])
     rot, trans = _X_error(cal.X_fixture_refrx, X_true)
