@@ -422,6 +422,12 @@ def test_a_references_truth_exported_beside_the_poses_by_evaluates_alignment(tmp
         run.stderr
     )
     assert not (tmp_path / "c").exists()
+    doc = json.loads((tmp_path / "eval.json").read_text())
+    doc["alignment"]["T_truth_world"][0][0] = 2.0  # scaled: no frame a fit gives
+    (tmp_path / "scaled.json").write_text(json.dumps(doc))
+    run = export("--bag", tmp_path / "c", "--truth", tmp_path / "ref.jsonl", "--align",
+                 tmp_path / "scaled.json")  # fmt: skip
+    assert run.returncode == 2 and "not a rigid transform" in run.stderr
 
 
 def test_evaluate_refuses_what_it_cannot_use(tmp_path, scenario, capsys):

@@ -121,6 +121,10 @@ def read_alignment(path: Path) -> Alignment:
         T = np.array(a["T_truth_world"], dtype=float)
         if T.shape != (4, 4) or not np.all(np.isfinite(T)):
             raise ValueError("T_truth_world is not a 4x4 transform")
+        R = T[:3, :3]
+        rigid = np.allclose(R @ R.T, np.eye(3), atol=1e-6) and np.linalg.det(R) > 0
+        if not rigid or not np.allclose(T[3], [0.0, 0.0, 0.0, 1.0]):
+            raise ValueError("T_truth_world is not a rigid transform")
         return Alignment(
             time_offset_ns=int(a["time_offset_ns"]),
             T_truth_world=T,
