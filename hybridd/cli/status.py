@@ -137,9 +137,9 @@ def headline(doc: Mapping) -> str:
     cpu, out, q = doc.get("cpu") or {}, doc["output"], doc["queue"]
     ready = "ready" if doc.get("ready") else "[red]not ready[/]"
     parts = [
-        f"hybridd [bold]{doc['site']}[/]: up {_duration(doc['uptime_s'])}, {ready}",
-        f"published {out['published']}",
-        f"queue {q['depth']}/{q['capacity']} (dropped {q['dropped']})",
+        f"[bold]{doc['site']}[/]: up {_duration(doc['uptime_s'])}, {ready}",
+        f"{out['published']} published",
+        f"queue {q['depth']}/{q['capacity']} ({q['dropped']} dropped)",
     ]
     if "percent" in cpu:
         parts.append(f"CPU {cpu['percent']:.0f} %")
