@@ -332,8 +332,12 @@ def test_daemon_end_to_end(tmp_path, capsys):
         assert name in text, (name, text)
     rc, text = out["status_json"]
     assert rc == 0 and json.loads(text.splitlines()[0])["ports"]["laser"]["state"] == "streaming"
-    rc, text = out["status_watch"]
-    assert rc == 0 and "components" in text, text
+    rc, text = out["status_watch"]  # not a terminal: a line a status, as a log
+    assert (
+        rc == 0
+        and text.splitlines()
+        and all(line.endswith("shopfloor: healthy") for line in text.splitlines())
+    ), text
     rc, text = out["status_unplugged"]
     assert rc == 3 and "port worker1/magnetic:" in text, text
     assert "port laser" not in text, text
@@ -349,7 +353,11 @@ def test_daemon_end_to_end(tmp_path, capsys):
         "needs a restart: laser[0].baud"
     ]
     rc, text = out["status_moved"]
-    assert rc == 3 and "the last reload was restart needed" in text, text
+    assert (
+        rc == 3
+        and "the last reload not applied, running on as before: needs a restart: laser[0].baud"
+        in text
+    ), text
     assert out["reload_back"]["last"] == "applied" and out["reload_back"]["applied"] == 2
     # systemd told of each: RELOADING=1 (with the monotonic clock), then READY=1 again
     lines = out["notify"]

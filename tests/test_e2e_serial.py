@@ -167,6 +167,9 @@ def test_unplug_is_reported_within_1_s_and_reading_resumes_after_replug(tmp_path
                 1.0,
                 f"{name} reported",
             )
+            st = reader.port.stats
+            await until(lambda s=st: s.last_error.startswith("cannot open"), 5.0, "a reopen")
+            unplugged_error = st.last_error  # the OS's reason, not pyserial's text
             n_before = sum(isinstance(e, kind) for e in reader.events)
             assert (await sim.command(f"replug {name}"))["ok"] == "replug"
             await until(
@@ -176,17 +179,23 @@ def test_unplug_is_reported_within_1_s_and_reading_resumes_after_replug(tmp_path
                 10.0,
                 f"{name} streaming again",
             )
-            results[name] = (took, reader.port.stats.reconnects, reader.port.stats.state)
+            # streaming again: the open failure is over, the rates are this session's
+            rates = [t.rate_hz() for t in st.sources.values()]
+            results[name] = (took, st.reconnects, st.state, unplugged_error, st.last_error, rates)
         for r in readers.values():
             await r.stop()
         await sim.stop()
         return results
 
     results = uvloop.run(main())
-    for name, (took, reconnects, state) in results.items():
+    for name, (took, reconnects, state, unplugged, error, rates) in results.items():
         assert took < 1.0, name
         assert reconnects >= 1, name
         assert state == "streaming", name
+        assert unplugged == "cannot open: No such file or directory", (name, unplugged)
+        assert not error.startswith("cannot open"), (name, error)
+        nominal = 45.45 if name == "laser" else 200 / 3
+        assert rates and all(r > 0.8 * nominal for r in rates), (name, rates)
 
 
 def _silent_pty() -> tuple[int, int, str]:

@@ -85,7 +85,7 @@ def test_replay_of_a_recorded_session_gives_the_live_poses(tmp_path):
     assert len(hands) > 100 and not any(e["accuracy_ok"] for e in hands)
     out, poses = replay_checked(capture, tmp_path / "poses.jsonl")
     assert out.returncode == 0, out.stderr
-    assert " 0 different" in out.stderr and "1 reloads' limits and zones taken" in out.stderr
+    assert " 0 different" in out.stderr and "1 reload(s)' limits and zones taken" in out.stderr
     assert len(poses) == kinds.count("pose")
     assert {p["component"] for p in poses} == {"head", "left_hand", "right_hand"}
     # the bytes on the wire: decoded again, they give every record the tracker was fed

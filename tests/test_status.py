@@ -11,6 +11,7 @@ import json
 import subprocess
 import sys
 
+import pytest
 import zenoh
 from e2e_helpers import free_tcp_port
 from rich.console import Console
@@ -68,7 +69,9 @@ def test_each_problem_is_named():
                tracker__errors=1)  # fmt: skip
     doc["objects"]["w1"]["components"]["right_hand"] = {"published": 0, "rate_hz": 0.0,
         "source": None, "accuracy_ok": None, "age_ms": None}  # fmt: skip
-    doc["ports"]["w1/magnetic"].update(state="silent", state_for_s=3.25, last_error="no data")
+    doc["ports"]["w1/magnetic"].update(state="silent", state_for_s=0.4, record_age_s=3.25,
+                                       last_error="silent for 3 s")  # fmt: skip
+    doc["ports"]["laser"].update(state="backoff", record_age_s=None, last_error="")
     doc["objects"]["w1"]["components"]["left_hand"]["age_ms"] = 1500.0
     doc["objects"]["w2"] = {"los": "magnetic-only", "outage_ms": None,
                             "placement": "awaiting-laser", "poses": 0,
@@ -78,7 +81,8 @@ def test_each_problem_is_named():
     doc["flight_recorder"] = {"dump_errors": 1, "last_error": "disk full"}
     assert problems(doc) == [
         "not ready: the devices have not all started, or no pose is out yet",
-        "port w1/magnetic: silent for 3.2 s: no data",
+        "port laser: backoff, no data yet",
+        "port w1/magnetic: silent, no data for 3.2 s: silent for 3 s",  # over its retries
         "w1/left_hand: no pose for 1.5 s",
         "w1/right_hand: nothing published",
         "w2: awaiting-laser",  # its components wait for it: not listed one by one
@@ -167,3 +171,28 @@ def test_what_answers_wrongly_is_said_and_a_silent_daemon_is_not_healthy():
         assert out.returncode == 2 and "not allowed with" in out.stderr
     finally:
         session.close()
+
+
+def test_a_file_being_edited_still_names_its_daemon(tmp_path, capsys):
+    """check-config refuses it (the daemon runs on the file it read): its site and Zenoh
+    keys still say where to ask, with a warning; a file that is not TOML cannot."""
+    import argparse
+
+    from hybridd.cli._zenoh import daemon_of
+    from hybridd.config.emulated import emulated_config
+    from hybridd.config.problems import ConfigError
+    from hybridd.config.toml_out import dumps
+
+    doc = emulated_config({"laser": "/dev/null", "magnetic": "/dev/zero"},
+                          listen=["tcp/0.0.0.0:17447"])  # fmt: skip
+    doc["laser"][0]["baud"] = 115201  # no such line speed
+    path = tmp_path / "hybridd.toml"
+    path.write_text(dumps(doc))
+    args = argparse.Namespace(config=path, connect=["tcp/10.0.0.9:7447"])
+    d = daemon_of(args)
+    assert (d.prefix, d.site) == ("hybridd", "shopfloor")
+    assert d.connect == ["tcp/127.0.0.1:17447", "tcp/10.0.0.9:7447"]
+    assert "laser[0].baud" in capsys.readouterr().err
+    path.write_text(dumps(doc).replace("[site]", "[site"))
+    with pytest.raises(ConfigError):
+        daemon_of(args)

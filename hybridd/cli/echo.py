@@ -96,7 +96,7 @@ def run(args: argparse.Namespace) -> int:
     try:
         daemon = daemon_of(args)
     except ConfigError as exc:
-        return config_refused(exc)
+        return config_refused(exc, "hybridd echo")
     pose = "pose_at" if args.at is not None else "pose"
     if args.key:
         key = args.key

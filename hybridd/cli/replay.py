@@ -294,7 +294,7 @@ def _feed(
         if sink.late:
             summary += f" ({sink.late} observations came too late to be smoothed, left out)"
     if retuned:
-        summary += f", {retuned} reloads' limits and zones taken where the live run took them"
+        summary += f", {retuned} reload(s)' limits and zones taken where the live run took them"
     unknown = getattr(getattr(sink, "stats", None), "unknown_port", 0)
     if unknown:  # a record of a port the capture's configuration does not have
         summary += f", {unknown} records of ports the configuration does not have (left out)"

@@ -7,8 +7,9 @@ outage and placement, and per component its source, rate, age and accuracy
 flag; then the problems, if any (`hybridd.daemon.status.problems`: a port
 that does not stream, an object not placed, a component gone silent,
 anything dropped or failed since the start). `--watch` follows the status
-the daemon publishes each second (and says when it falls silent); `--json`
-prints the document instead.
+the daemon publishes each second (and says when it falls silent); not on a
+terminal, it prints one line a status instead (time, site, `healthy` or its
+problems), a log of it. `--json` prints the document instead.
 Give the daemon's `--config`, or `--connect` (and `--site`) as for `hybridd
 echo`.
 
@@ -21,6 +22,7 @@ In a monitoring script: `hybridd status --config /etc/hybridd/hybridd.toml
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import math
 import queue
@@ -89,10 +91,12 @@ def ports_table(doc: Mapping):
     for col in ("port", "state", "for s", "records", "Hz", "bad", "reconnects"):
         t.add_column(col, justify="left" if col in ("port", "state") else "right")
     for name, p in doc["ports"].items():
-        state = p["state"] if p["state"] == "streaming" else f"[red]{p['state']}[/]"
-        t.add_row(name, state, f"{p.get('state_for_s', 0.0):.1f}", str(p["records"]),
-                  _rates(p["sources"]), str(sum(p[k] for k in BAD_BYTES)),
-                  str(p["reconnects"]))  # fmt: skip
+        if p["state"] == "streaming":  # for how long; else for how long without data
+            state, for_s, rates = p["state"], p.get("state_for_s"), _rates(p["sources"])
+        else:  # its rates would be the last session's
+            state, for_s, rates = f"[red]{p['state']}[/]", p.get("record_age_s"), "-"
+        t.add_row(name, state, _fmt(for_s, ".1f"), str(p["records"]), rates,
+                  str(sum(p[k] for k in BAD_BYTES)), str(p["reconnects"]))  # fmt: skip
     return t
 
 
@@ -114,8 +118,9 @@ def objects_table(doc: Mapping):
     return t
 
 
-def components_table(doc: Mapping):
-    """Every component's latest pose: where it came from, how often, how old, trusted."""
+def components_table(doc: Mapping, stale_ms: float = math.inf):
+    """Every component's latest pose: where it came from, how often, how old, trusted (a
+    pose older than `stale_ms` dimmed, its rate left out: both are history)."""
     from rich.table import Table
 
     t = Table(title="components", title_justify="left")
@@ -127,8 +132,13 @@ def components_table(doc: Mapping):
             flag = "-" if ok is None else ("ok" if ok else "[red]over limit[/]")
             source = c["source"] or "[dim]none yet[/]"
             colour = LOS_COLOUR.get(c["source"] or "", "white")
-            t.add_row(f"{obj}/{comp}", f"[{colour}]{source}[/]", f"{c['rate_hz']:.1f}",
-                      _fmt(c["age_ms"], ".0f"), flag, str(c["published"]))  # fmt: skip
+            old = c["age_ms"] is not None and c["age_ms"] > stale_ms
+            if old:
+                colour, flag = "dim", f"[dim]{flag}[/]"
+            rate = "-" if old else f"{c['rate_hz']:.1f}"
+            age = _fmt(c["age_ms"], ".0f")
+            t.add_row(f"{obj}/{comp}", f"[{colour}]{source}[/]", rate,
+                      f"[red]{age}[/]" if old else age, flag, str(c["published"]))  # fmt: skip
     return t
 
 
@@ -157,7 +167,11 @@ def render(doc: Mapping, stale_ms: float):
         else "[red]problems:[/]\n" + "\n".join(f"  - {p}" for p in found)
     )
     return Group(
-        headline(doc), ports_table(doc), objects_table(doc), components_table(doc), verdict
+        headline(doc),
+        ports_table(doc),
+        objects_table(doc),
+        components_table(doc, stale_ms),
+        verdict,
     )
 
 
@@ -228,16 +242,30 @@ def _watch(session, daemon_key: str, args: argparse.Namespace) -> int:
             return Group(render(last, args.stale_ms),
                          f"[red]no status from {last['site']} for {silent_s:.0f} s[/]")  # fmt: skip
 
-        with Live(view(), console=Console(), auto_refresh=False) as live:
+        def line() -> str:  # not on a terminal (a log): one line a document, or silence
+            if silent_s > args.timeout:
+                what = f"no status from {last['site']} for {silent_s:.0f} s"
+            else:
+                what = "; ".join(problems(last, args.stale_ms)) or "healthy"
+            return f"{time.strftime('%Y-%m-%dT%H:%M:%S')} {last['site']}: {what}"
+
+        live = Live(view(), console=Console(), auto_refresh=False) if sys.stdout.isatty() else None
+        with live or contextlib.nullcontext():
+            if live is None:
+                print(line(), flush=True)
             while time.monotonic() < deadline:
                 try:
                     doc = docs.get(timeout=min(1.0, max(deadline - time.monotonic(), 0.01)))
                 except queue.Empty:
                     doc = None
-                if doc is not None and doc.get("site") == last.get("site"):  # not another's
+                fresh = doc is not None and doc.get("site") == last.get("site")  # not another's
+                if fresh:
                     last, heard = doc, time.monotonic()
                 silent_s = time.monotonic() - heard
-                live.update(view(), refresh=True)
+                if live is not None:
+                    live.update(view(), refresh=True)
+                elif fresh or silent_s > args.timeout:
+                    print(line(), flush=True)
     except KeyboardInterrupt:
         pass
     finally:
@@ -263,7 +291,7 @@ def run(args: argparse.Namespace) -> int:
     try:
         daemon = daemon_of(args)
     except ConfigError as exc:
-        return config_refused(exc)
+        return config_refused(exc, PROG)
     site = args.site or daemon.site or "*"
     session = open_session(args, daemon.connect, PROG)
     if session is None:

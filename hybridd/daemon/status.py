@@ -4,6 +4,7 @@ Version 1, JSON:
 
     {"v": 1, "site", "t_mono_ns", "t_utc_ns", "uptime_s", "ready",
      "ports": {PORT: {"role": "laser"|"magnetic", "object", "url", "state_for_s",
+                      "record_age_s",   # since its last data record; null before one
                       ...the transport's counters (PortStats.as_dict): "state",
                       "opens", "reconnects", "silences", "records", "crc_errors",
                       ..., "sources": {SRC: {"rate_hz", "jitter_ms"}}}},
@@ -63,6 +64,10 @@ def status_document(d: Daemon, now_ns: int, cpu: Mapping[str, float]) -> dict[st
             "object": pp.object,
             "url": pp.settings.url,
             "state_for_s": round((now_ns - st.state_since_ns) / 1e9, 3) if st.state_since_ns else 0,
+            # how long it has been without data, over its reconnects' states (null: none yet)
+            "record_age_s": round((now_ns - st.last_record_ns) / 1e9, 3)
+            if st.last_record_ns
+            else None,
             **st.as_dict(),
         }
     objects = {}
@@ -193,7 +198,9 @@ def problems(doc: Mapping[str, object], stale_ms: float = 1000.0) -> list[str]:
     for name, p in (ports if isinstance(ports, dict) else {}).items():
         if p["state"] != "streaming":
             why = f": {p['last_error']}" if p.get("last_error") else ""
-            out.append(f"port {name}: {p['state']} for {p['state_for_s']:.1f} s{why}")
+            age = p.get("record_age_s")
+            since = f"no data for {age:.1f} s" if age is not None else "no data yet"
+            out.append(f"port {name}: {p['state']}, {since}{why}")
     objects = doc.get("objects")
     for obj, o in (objects if isinstance(objects, dict) else {}).items():
         if o["placement"] not in ("placed", "unknown"):
@@ -205,9 +212,10 @@ def problems(doc: Mapping[str, object], stale_ms: float = 1000.0) -> list[str]:
             elif c["age_ms"] is not None and c["age_ms"] > stale_ms:
                 out.append(f"{obj}/{comp}: no pose for {c['age_ms'] / 1e3:.1f} s")
     reload = doc.get("reload")
-    if isinstance(reload, dict) and reload.get("last") in ("refused", "restart needed", "failed"):
-        first = f": {reload['problems'][0]}" if reload.get("problems") else ""
-        out.append(f"the last reload was {reload['last']}, running on as before{first}")
+    said = {"refused": "refused", "restart needed": "not applied", "failed": "failed"}
+    if isinstance(reload, dict) and reload.get("last") in said:
+        how = f"the last reload {said[reload['last']]}, running on as before"
+        out += [f"{how}: {p}" for p in reload.get("problems") or []] or [how]
     lost = (
         ("queue", "dropped", "records dropped (the estimator fell behind)"),
         ("tracker", "errors", "records the tracker failed on"),

@@ -18,6 +18,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import logging
+import os
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -171,9 +172,17 @@ class SerialPort:
                 asyncio.get_running_loop(), lambda: _LineProtocol(self), s.url, baudrate=s.baudrate
             )
         except (OSError, serial.SerialException) as exc:
-            self._report("disconnected", f"cannot open: {exc}")
+            # pyserial's text names the port twice; the OS's reason is what to act on
+            errno = getattr(exc, "errno", None)
+            why = os.strerror(errno) if isinstance(errno, int) else str(exc)
+            self._report("disconnected", f"cannot open: {why}")
             return None
         self.stats.opens += 1
+        # opened: a failure to open is over (the log has it; a silence or a failed start-up
+        # stays the last error until another); rates from this session on
+        if self.stats.last_error.startswith("cannot open"):
+            self.stats.last_error = ""
+        self.stats.sources.clear()
         return transport, proto
 
     async def run_once(self, sequence: Callable[[Decoder], Startup]) -> StartupResult:
