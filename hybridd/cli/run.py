@@ -95,9 +95,13 @@ def run(args: argparse.Namespace) -> int:
     if isinstance(loaded, int):
         return loaded
     logging.getLogger("hybridd").setLevel(min(logging.getLogger().level, logging.INFO))
-    rc, clean = run_loop(_main(loaded, args.record))
-    if not clean:  # a Zenoh session that would not close would hang interpreter exit
-        sys.stdout.flush()
-        sys.stderr.flush()
-        os._exit(rc)
-    return rc
+    rc, _clean = run_loop(_main(loaded, args.record))
+    # The interpreter's finalization is skipped, clean close or not: a Zenoh session that
+    # would not close would hang it, and a Zenoh thread that calls back into Python while
+    # it runs is unwound by CPython through pyo3's catch_unwind, which aborts the process
+    # ("FATAL: exception not rethrown", seen once at a SIGTERM; pyo3 PR #4874), a crash to
+    # systemd. Everything is written and closed by now: only the streams are flushed.
+    logging.shutdown()
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(rc)
