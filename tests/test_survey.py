@@ -126,8 +126,8 @@ def test_the_zone_models_jacobian_is_its_derivative():
         E_p, E_r, _ = _expected(t, pos_m, n_p, n_r)
         return np.concatenate([_deviance(mean_p, E_p, shape), _deviance(mean_r, E_r, shape)])
 
-    E_p, E_r, _ = _expected(theta, pos_m, n_p, n_r)
-    J_p, J_r = _expected_jac(theta, pos_m, n_p, n_r)
+    E_p, E_r, w = _expected(theta, pos_m, n_p, n_r)
+    J_p, J_r = _expected_jac(theta, pos_m, n_p, n_r, w)
     J = np.vstack([_deviance_dE(mean_p, E_p, shape)[:, None] * J_p,
                    _deviance_dE(mean_r, E_r, shape)[:, None] * J_r])  # fmt: skip
     step = 1e-6 * np.maximum(np.abs(theta), 1.0)

@@ -341,8 +341,11 @@ def _expected(theta: np.ndarray, pos_m: np.ndarray, n_p: np.ndarray, n_r: np.nda
     return E_p, E_r, w
 
 
-def _expected_jac(theta: np.ndarray, pos_m: np.ndarray, n_p: np.ndarray, n_r: np.ndarray):
-    """d E_p / d theta and d E_r / d theta (n, len(theta)), as `_expected` models them."""
+def _expected_jac(
+    theta: np.ndarray, pos_m: np.ndarray, n_p: np.ndarray, n_r: np.ndarray, w_all: np.ndarray
+):
+    """d E_p / d theta and d E_r / d theta (n, len(theta)), as `_expected` models them;
+    `w_all` the zones' weights `_expected` gave at `theta`."""
     k = len(theta)
     J_p, J_r = np.zeros((len(pos_m), k)), np.zeros((len(pos_m), k))
     J_p[:, 0], J_r[:, 1] = n_p, n_r
@@ -352,7 +355,7 @@ def _expected_jac(theta: np.ndarray, pos_m: np.ndarray, n_p: np.ndarray, n_r: np
         d = pos_m - (cx, cy, cz)
         var = math.exp(2 * log_s)
         d2 = np.sum(d**2, axis=1)
-        w = np.exp(-0.5 * d2 / var)
+        w = w_all[:, z]
         # d w / d centre = w d / var, d w / d log_s = w d2 / var; E gains (a w)^2
         dw = np.column_stack([w[:, None] * d / var, w * d2 / var])
         J_p[:, j : j + 4] = 2 * a_p**2 * w[:, None] * dw
@@ -416,8 +419,8 @@ class _Model:
             return np.concatenate([_deviance(mean_p, E_p, shape), _deviance(mean_r, E_r, shape)])
 
         def jac(theta: np.ndarray) -> np.ndarray:
-            E_p, E_r, _ = _expected(theta, self.pos_m, self.n_p, self.n_r)
-            J_p, J_r = _expected_jac(theta, self.pos_m, self.n_p, self.n_r)
+            E_p, E_r, w = _expected(theta, self.pos_m, self.n_p, self.n_r)
+            J_p, J_r = _expected_jac(theta, self.pos_m, self.n_p, self.n_r, w)
             return np.vstack(
                 [_deviance_dE(mean_p, E_p, shape)[:, None] * J_p,
                  _deviance_dE(mean_r, E_r, shape)[:, None] * J_r]

@@ -42,7 +42,7 @@ from scipy.spatial.transform import Rotation
 
 from hybridd.cli._loop import run as run_loop
 from hybridd.cli.simulate import add_scenario_arguments, check_scenario_arguments, options_from_args
-from hybridd.cli.status import ports_table
+from hybridd.cli.status import fmt, ports_table
 from hybridd.config.emulated import emulated_config, write_camera_calibration
 from hybridd.config.load import load_config
 from hybridd.config.toml_out import dumps
@@ -120,10 +120,6 @@ class Truth:
         return float(np.median(v)) if v else math.nan
 
 
-def _fmt(x: float | None, spec: str) -> str:
-    return "-" if x is None or (isinstance(x, float) and math.isnan(x)) else format(x, spec)
-
-
 def _view(daemon, truth: Truth, t0_ns: int, config_path: Path, kept: bool) -> Group:
     status = daemon.status()
     comps = Table(
@@ -146,12 +142,12 @@ def _view(daemon, truth: Truth, t0_ns: int, config_path: Path, kept: bool) -> Gr
         comps.add_row(
             f"{obj}/{comp}",
             f"[{colour}]{m.source}[/]" if m else f"[dim]{waiting}[/]",
-            _fmt(m.bridged_ms if m else None, ".0f"),
+            fmt(m.bridged_ms if m else None, ".0f"),
             " ".join(f"{v:8.3f}" for v in m.pos_m) if m else "-",
-            _fmt(e_pos, ".1f"),
-            _fmt(truth.median_mm((obj, comp)), ".1f"),
-            _fmt(e_rot, ".2f"),
-            _fmt(pred, ".1f"),
+            fmt(e_pos, ".1f"),
+            fmt(truth.median_mm((obj, comp)), ".1f"),
+            fmt(e_rot, ".2f"),
+            fmt(pred, ".1f"),
             ("yes" if m.accuracy_ok else "[red]no[/]") if m else "-",
             f"{cs.timing.rate_hz():.1f}",
             str(cs.seq),

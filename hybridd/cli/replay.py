@@ -42,7 +42,7 @@ from typing import IO
 from hybridd.camera.errors import PosesFileError
 from hybridd.camera.poses import pose_line, read_instants
 from hybridd.config.load import parse_config
-from hybridd.config.specs import accuracy_limits, distortion_zones
+from hybridd.daemon.reload import retune
 from hybridd.fusion.modes import make_estimator
 from hybridd.fusion.observations import PoseEstimate
 from hybridd.fusion.pose_history import UNBOUNDED_NS, OutsideHistoryError, PoseHistory
@@ -239,10 +239,7 @@ def _retune(sink: RecordSink, text: str, where: str, n: int) -> int:
     cfg, problems = parse_config(text)
     if cfg is None:
         raise ValueError(f"the reloaded configuration does not parse: {problems[0].message}")
-    zones = distortion_zones(cfg)
-    for obj in cfg.object:
-        if obj.name in sink.estimators:
-            sink.retune(obj.name, accuracy_limits(obj), zones)
+    retune(sink, cfg)
     return 1
 
 

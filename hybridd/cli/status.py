@@ -64,7 +64,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=run)
 
 
-def _fmt(x: float | None, spec: str, missing: str = "-") -> str:
+def fmt(x: float | None, spec: str, missing: str = "-") -> str:
+    """A figure by `spec`, or `missing` for none (None, NaN); also the demo's."""
     return missing if x is None or (isinstance(x, float) and math.isnan(x)) else format(x, spec)
 
 
@@ -95,7 +96,7 @@ def ports_table(doc: Mapping):
             state, for_s, rates = p["state"], p.get("state_for_s"), _rates(p["sources"])
         else:  # its rates would be the last session's
             state, for_s, rates = f"[red]{p['state']}[/]", p.get("record_age_s"), "-"
-        t.add_row(name, state, _fmt(for_s, ".1f"), str(p["records"]), rates,
+        t.add_row(name, state, fmt(for_s, ".1f"), str(p["records"]), rates,
                   str(sum(p[k] for k in BAD_BYTES)), str(p["reconnects"]))  # fmt: skip
     return t
 
@@ -113,7 +114,7 @@ def objects_table(doc: Mapping):
         placement = o["placement"] if o["placement"] in ("placed", "unknown") else (
             f"[red]{o['placement']}[/]"
         )  # fmt: skip
-        t.add_row(obj, f"[{colour}]{o['los']}[/]", _fmt(outage, ".1f", "never seen"), placement,
+        t.add_row(obj, f"[{colour}]{o['los']}[/]", fmt(outage, ".1f", "never seen"), placement,
                   str(o["poses"]))  # fmt: skip
     return t
 
@@ -136,7 +137,7 @@ def components_table(doc: Mapping, stale_ms: float = math.inf):
             if old:
                 colour, flag = "dim", f"[dim]{flag}[/]"
             rate = "-" if old else f"{c['rate_hz']:.1f}"
-            age = _fmt(c["age_ms"], ".0f")
+            age = fmt(c["age_ms"], ".0f")
             t.add_row(f"{obj}/{comp}", f"[{colour}]{source}[/]", rate,
                       f"[red]{age}[/]" if old else age, flag, str(c["published"]))  # fmt: skip
     return t
@@ -236,17 +237,18 @@ def _watch(session, daemon_key: str, args: argparse.Namespace) -> int:
         heard = time.monotonic()
         deadline = heard + args.seconds if args.seconds > 0 else math.inf
 
-        def view():
+        def silence() -> str | None:
             if silent_s <= args.timeout:
-                return render(last, args.stale_ms)
-            return Group(render(last, args.stale_ms),
-                         f"[red]no status from {last['site']} for {silent_s:.0f} s[/]")  # fmt: skip
+                return None
+            return f"no status from {last['site']} for {silent_s:.0f} s"
+
+        def view():
+            quiet = silence()
+            shown = render(last, args.stale_ms)
+            return shown if quiet is None else Group(shown, f"[red]{quiet}[/]")
 
         def line() -> str:  # not on a terminal (a log): one line a document, or silence
-            if silent_s > args.timeout:
-                what = f"no status from {last['site']} for {silent_s:.0f} s"
-            else:
-                what = "; ".join(problems(last, args.stale_ms)) or "healthy"
+            what = silence() or "; ".join(problems(last, args.stale_ms)) or "healthy"
             return f"{time.strftime('%Y-%m-%dT%H:%M:%S')} {last['site']}: {what}"
 
         live = Live(view(), console=Console(), auto_refresh=False) if sys.stdout.isatty() else None
@@ -275,10 +277,15 @@ def _watch(session, daemon_key: str, args: argparse.Namespace) -> int:
     return UNHEALTHY if problems(last, args.stale_ms) else 0
 
 
+def _say_answers(key: str, errors: list[str]) -> None:
+    """What answered `key` but not with a status document."""
+    for e in errors:
+        print(f"{PROG}: {key} answered {e}", file=sys.stderr)
+
+
 def _nobody(key: str, timeout_s: float, errors: list[str]) -> int:
     if errors:  # something answered, but not a status
-        for e in errors:
-            print(f"{PROG}: {key} answered {e}", file=sys.stderr)
+        _say_answers(key, errors)
         return 1
     print(f"{PROG}: no daemon answered on {key} within {timeout_s:g} s (not running, or not "
           "reachable: give its --config, or --connect its endpoint)", file=sys.stderr)  # fmt: skip
@@ -303,8 +310,7 @@ def run(args: argparse.Namespace) -> int:
         docs, errors = _ask(session, key, args.timeout)
         if not docs:
             return _nobody(key, args.timeout, errors)
-        for e in errors:  # beside the daemons that did answer
-            print(f"{PROG}: {key} answered {e}", file=sys.stderr)
+        _say_answers(key, errors)  # beside the daemons that did answer
         console = Console()
         unhealthy = False
         for doc in docs:

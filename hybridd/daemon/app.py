@@ -37,13 +37,13 @@ import zenoh
 
 from hybridd.config.load import Loaded, load_config
 from hybridd.config.problems import ConfigError
-from hybridd.config.specs import accuracy_limits, distortion_zones, plan
+from hybridd.config.specs import plan
 from hybridd.daemon.cpu import CpuMeter
 from hybridd.daemon.gc_pauses import GcPauses, freeze_startup_heap
 from hybridd.daemon.pipeline import ComponentState, PosePipeline
 from hybridd.daemon.pose_at import PoseAt, Reply, histories_for, targets_for
 from hybridd.daemon.publisher import PosePublisher
-from hybridd.daemon.reload import named, plan_reload
+from hybridd.daemon.reload import named, plan_reload, retune
 from hybridd.daemon.sd_notify import Notifier, watchdog_interval_s
 from hybridd.daemon.status import status_document, summary
 from hybridd.drivers import make_driver
@@ -134,7 +134,6 @@ class Daemon:
         self.cfg = cfg
         self.config_path = loaded.path
         self._reload_from = loaded.given or loaded.path  # a symlink re-pointed: read anew
-        self._base_dir = loaded.base_dir
         self.plan = plan(cfg, loaded.base_dir)
         mode = "hybridd" if cfg.estimator.mode == "hybrid" else cfg.estimator.mode
         self.tracker = Tracker(
@@ -479,8 +478,10 @@ class Daemon:
             log.warning("reload: %s", w.line(str(self._reload_from)))
         change = plan_reload(self.cfg, loaded.config)
         restart = list(change.restart)
-        if loaded.base_dir != self._base_dir:
-            restart.append(f"(the file now lives in {loaded.base_dir}, not {self._base_dir})")
+        if loaded.base_dir != self.config_path.parent:
+            restart.append(
+                f"(the file now lives in {loaded.base_dir}, not {self.config_path.parent})"
+            )
         elif calibration_files(loaded.config, loaded.base_dir) != self.capture_header[2]:
             restart.append("(a calibration file's contents changed)")
         if restart:
@@ -493,9 +494,7 @@ class Daemon:
             return "unchanged"
         if self.pipeline.recorder is not None:  # a replay takes it at the same place
             self.pipeline.recorder.config(time.monotonic_ns(), loaded.text)
-        zones = distortion_zones(loaded.config)
-        for obj in loaded.config.object:
-            self.tracker.retune(obj.name, accuracy_limits(obj), zones)
+        retune(self.tracker, loaded.config)
         self.cfg = loaded.config
         r.applied += 1
         log.warning("reload applied: %s", named(change.live))

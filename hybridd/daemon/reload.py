@@ -22,6 +22,8 @@ import copy
 from dataclasses import dataclass, field
 
 from hybridd.config.model import HybriddConfig
+from hybridd.config.specs import accuracy_limits, distortion_zones
+from hybridd.fusion.tracker import Tracker
 
 LIMIT_KEYS = ("accuracy_limit_mm", "accuracy_limit_deg")
 MAX_NAMED = 12  # keys named in a refusal, at most
@@ -77,3 +79,12 @@ def named(keys: list[str]) -> str:
     """Keys for a log line: the first `MAX_NAMED`, and how many more."""
     more = len(keys) - MAX_NAMED
     return ", ".join(keys[:MAX_NAMED]) + (f" and {more} more" if more > 0 else "")
+
+
+def retune(tracker: Tracker, cfg: HybriddConfig) -> None:
+    """`cfg`'s accuracy limits and distortion zones into the estimators of the objects
+    `tracker` has: the live daemon's reload, and a replay at its `config` event."""
+    zones = distortion_zones(cfg)
+    for obj in cfg.object:
+        if obj.name in tracker.estimators:
+            tracker.retune(obj.name, accuracy_limits(obj), zones)
