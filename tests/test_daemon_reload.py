@@ -5,11 +5,13 @@ event in a capture replays bit for bit in `tests/test_recording.py`."""
 
 from __future__ import annotations
 
+import asyncio
 import copy
 from dataclasses import replace
 from pathlib import Path
 
 import pytest
+import uvloop
 
 from hybridd.config.emulated import emulated_config, emulated_distortion_zone
 from hybridd.config.model import HybriddConfig
@@ -50,13 +52,41 @@ def test_limits_and_zones_are_live_and_the_rest_needs_a_restart():
     # anything else, even beside a live change: all or nothing
     moved = copy.deepcopy(tuned)
     moved["laser"][0]["baud"] = 460800
-    moved["object"][0]["magnetic"]["port"] = "/dev/ttyUSB7"
+    moved["estimator"]["mode"] = "paper"
     plan = plan_reload(base, _cfg(moved))
-    assert plan.restart == ["laser[0].baud", "object[0].magnetic.port"]
-    more = copy.deepcopy(doc)
-    more["object"].append({**copy.deepcopy(doc["object"][0]), "name": "worker2"})
-    more["object"][1]["magnetic"]["port"] = "/dev/ttyUSB8"
-    assert plan_reload(base, _cfg(more)).restart == ["object"]  # an object added
+    assert plan.restart == ["estimator.mode", "laser[0].baud"]
+
+
+def _worker(doc: dict, name: str, port: str, pt_ids: list[int]) -> dict:
+    obj = copy.deepcopy(doc["object"][0])
+    obj["name"], obj["magnetic"]["port"], obj["fixture"]["pt_ids"] = name, port, pt_ids
+    return obj
+
+
+def test_objects_are_added_removed_and_remade_by_name():
+    doc = emulated_config(PORTS)
+    doc["object"].append(_worker(doc, "worker2", "/dev/full", [4, 5, 6]))
+    base = _cfg(doc)
+    # a third worker, the first one gone, the second one's magnetic tracker on another port
+    # and its limit tightened: its track starts again (the limit with it, not as a live key)
+    new = copy.deepcopy(doc)
+    new["object"] = [new["object"][1], _worker(doc, "worker3", "/dev/zero", [7, 8, 9])]
+    new["object"][0]["magnetic"]["port"] = "/dev/random"
+    new["object"][0]["fixture"]["accuracy_limit_mm"] = 3.0
+    plan = plan_reload(base, _cfg(new))
+    assert (plan.added, plan.removed, plan.remade) == (["worker3"], ["worker1"], ["worker2"])
+    assert plan.restart == [] and plan.live == [] and plan.objects_change
+    assert plan.changes == ["worker3 added", "worker1 removed", "worker2 tracked anew"]
+    # the same objects in another order: nothing changed; a limit: live, named where it is now
+    swapped = copy.deepcopy(doc)
+    swapped["object"].reverse()
+    assert plan_reload(base, _cfg(swapped)) == plan_reload(base, base)
+    swapped["object"][0]["fixture"]["accuracy_limit_mm"] = 3.0
+    plan = plan_reload(base, _cfg(swapped))
+    assert plan.live == ["object[0].fixture.accuracy_limit_mm"] and not plan.objects_change
+    # a calibration file rewritten under its name: that object is tracked anew
+    plan = plan_reload(base, base, recalibrated={"worker2"})
+    assert plan.remade == ["worker2"] and plan.live == []
 
 
 def test_differences_name_keys_as_check_config_does():
@@ -146,19 +176,83 @@ def test_a_reload_reads_the_file_a_link_points_to_now(tmp_path):
     assert daemon.reloads.last == "applied" and _head_limit_m(daemon) == pytest.approx(0.003)
 
 
-def test_a_calibration_file_rewritten_under_its_name_needs_a_restart(tmp_path):
+async def _running(daemon, body) -> int:
+    """`body()` while `daemon` runs in this loop (its ports retried: no device answers)."""
+    from e2e_helpers import until
+
+    stop = asyncio.Event()
+    task = asyncio.get_running_loop().create_task(daemon.run(stop))
+    try:
+        await until(lambda: daemon._port_tasks or task.done(), 60.0, "the daemon running")
+        await body()
+    finally:
+        stop.set()
+    return await asyncio.wait_for(task, 10.0)
+
+
+def _config_on_loopback(tmp_path, doc: dict) -> Path:
+    from e2e_helpers import free_tcp_port
+
+    doc["zenoh"]["listen"] = [f"tcp/127.0.0.1:{free_tcp_port()}"]
+    path = tmp_path / "hybridd.toml"
+    path.write_text(dumps(doc))
+    return path
+
+
+def test_objects_added_removed_and_recalibrated_in_a_running_daemon(tmp_path):
     calib = Path(__file__).parents[1] / "config" / "calibration" / "worker1.toml"
     (tmp_path / "cal.toml").write_text(calib.read_text())
     doc = emulated_config(PORTS)
     doc["object"][0].pop("X_fixture_refrx", None)
     doc["object"][0]["calibration"] = "cal.toml"
-    (tmp_path / "hybridd.toml").write_text(dumps(doc))
-    daemon = _daemon(tmp_path / "hybridd.toml")
-    text = calib.read_text()
-    (tmp_path / "cal.toml").write_text(text + "\n# recalibrated\n")  # the same path, new text
-    daemon.reload()
-    assert daemon.reloads.last == "restart needed"
-    assert daemon.reloads.problems == ["needs a restart: (a calibration file's contents changed)"]
+    doc["laser"][0]["baud"] = 230400  # six PTs
+    path = _config_on_loopback(tmp_path, doc)
+    daemon = _daemon(path)
+    seen: dict[str, object] = {}
+
+    async def reload(outcome: str) -> None:
+        from e2e_helpers import until
+
+        n = daemon.reloads.count
+        daemon.reload()
+        assert daemon.reloads.count == n + 1
+        await until(lambda: daemon.reloads.last != "applying", 10.0, "the reload")
+        assert daemon.reloads.last == outcome, daemon.reloads.problems
+
+    async def body() -> None:
+        first = daemon.tracker.estimators["worker1"]
+        # a second worker: its estimator, port, states and keys, worker1's untouched
+        doc["object"].append(_worker(doc, "worker2", "/dev/full", [4, 5, 6]))
+        doc["object"][1]["calibration"] = "cal2.toml"
+        (tmp_path / "cal2.toml").write_text(calib.read_text())
+        path.write_text(dumps(doc))
+        await reload("applied")
+        assert list(daemon.tracker.estimators) == ["worker1", "worker2"]
+        assert daemon.tracker.estimators["worker1"] is first
+        assert sorted(daemon.ports) == ["laser", "worker1/magnetic", "worker2/magnetic"]
+        assert "worker2" in daemon.output._d.object_tokens
+        assert ("worker2", "head") in daemon.components and ("worker2", "head") in daemon.histories
+        assert set(daemon._port_tasks) == set(daemon.ports)
+        seen["status"] = daemon.status()
+        # worker1's calibration file rewritten under its name: worker1 tracked anew
+        (tmp_path / "cal.toml").write_text(calib.read_text() + "\n# recalibrated\n")
+        await reload("applied")
+        assert daemon.tracker.estimators["worker1"] is not first
+        assert list(daemon.tracker.estimators) == ["worker2", "worker1"]
+        # worker2 gone: its port stopped, its keys undeclared
+        doc["object"].pop()
+        path.write_text(dumps(doc))
+        await reload("applied")
+        assert list(daemon.tracker.estimators) == ["worker1"]
+        assert "worker2" not in daemon.output._d.object_tokens
+        assert not any(o == "worker2" for o, _ in daemon.components)
+        assert set(daemon._port_tasks) == set(daemon.ports) and len(daemon.ports) == 2
+        assert daemon.reloads.applied == 3
+
+    assert uvloop.run(_running(daemon, body)) == 0
+    status = seen["status"]
+    assert set(status["objects"]) == {"worker1", "worker2"}  # type: ignore[index]
+    assert {p["object"] for p in status["ports"].values()} == {None, "worker1", "worker2"}  # type: ignore[index]
 
 
 def test_a_reload_that_fails_takes_nothing_and_says_so(tmp_path):
@@ -171,7 +265,7 @@ def test_a_reload_that_fails_takes_nothing_and_says_so(tmp_path):
         def __getattr__(self, name):
             return lambda *args: None
 
-        def config(self, t_ns, text):
+        def config(self, t_ns, text, files):
             raise OSError(28, "No space left on device")
 
     daemon.record_to(FullDisk())  # type: ignore[arg-type]

@@ -75,7 +75,7 @@ def test_a_dump_is_a_capture_and_tee_feeds_both(tmp_path):
         tee.poses([_pose(k)])
     tee.utc(99, 1_780_000_000_000_000_000)
     doc = emulated_config({"laser": "/dev/null", "magnetic": "/dev/null"})
-    tee.config(100, dumps(doc))  # a reload's file
+    tee.config(100, dumps(doc), {})  # a reload's file
     assert seen == ["reset"] + ["record", "wire", "poses"] * 3 + ["utc", "config"]
     path = tmp_path / "dump.jsonl"
     n = write_dump(path, fr.window(), dumps(doc), tmp_path, {}, 1_780_000_000_000_000_000)
@@ -86,7 +86,7 @@ def test_a_dump_is_a_capture_and_tee_feeds_both(tmp_path):
     assert [e["type"] for e in events] == (["reset"] + ["magnetic", "bytes", "pose"] * 3
                                            + ["utc", "config"])  # fmt: skip
     assert events[1]["pos_m"] == [0.0, 0.2, 0.3] and events[-3]["p_m"] == [2.0, 2.0, 2.0]
-    assert events[-1] == {"type": "config", "t_ns": 100, "config": dumps(doc)}
+    assert events[-1] == {"type": "config", "t_ns": 100, "config": dumps(doc), "files": {}}
     # a capture like any: replay reads it (one receiver's records, no laser: no poses)
     out = subprocess.run([sys.executable, "-m", "hybridd", "replay", str(path)],
                          capture_output=True, text=True, timeout=120)  # fmt: skip
@@ -98,7 +98,7 @@ def test_a_window_after_a_reload_is_dumped_with_the_file_in_force_at_its_start()
     clock = Clock()
     fr = FlightRecorder(1_000_000_000, clock=clock)
     assert fr.config_text is None  # the daemon's own, until a reload
-    fr.config(clock.t_ns, "the reloaded file")
+    fr.config(clock.t_ns, "the reloaded file", {})
     for k in range(30):
         clock.t_ns += 100_000_000
         fr.record("worker1/magnetic", _rec(k), False)

@@ -41,8 +41,7 @@ from typing import IO
 
 from hybridd.camera.errors import PosesFileError
 from hybridd.camera.poses import pose_line, read_instants
-from hybridd.config.load import parse_config
-from hybridd.daemon.reload import retune
+from hybridd.daemon.reload import Following
 from hybridd.fusion.modes import make_estimator
 from hybridd.fusion.observations import PoseEstimate
 from hybridd.fusion.pose_history import UNBOUNDED_NS, OutsideHistoryError, PoseHistory
@@ -219,7 +218,9 @@ def run(args: argparse.Namespace) -> int:
         out.write(json.dumps(pose_json(p), separators=(",", ":")) + "\n")
 
     try:
-        status = _feed(events, sink, write if at is None else at.add, args.check, str(args.capture))
+        following = Following(cfg, header.get("files", {}), Path(header.get("config_dir", ".")))
+        emit = write if at is None else at.add
+        status = _feed(events, sink, emit, args.check, str(args.capture), following)
         if at is not None and at.write(out):
             status = max(status, 1)
     except CaptureError as exc:
@@ -230,16 +231,14 @@ def run(args: argparse.Namespace) -> int:
     return status
 
 
-def _retune(sink: RecordSink, text: str, where: str, n: int) -> int:
-    """A `config` event: a reload's accuracy limits and zones, taken by the tracker's
-    estimators as live (1), or left out by the smoother (0: it smooths with the header's)."""
+def _retune(sink: RecordSink, following: Following, ev: dict, where: str, n: int) -> int:
+    """A `config` event: a reload's configuration, taken by the tracker as live (1), or left
+    out by the smoother (0: it smooths with the header's)."""
     if not isinstance(sink, Tracker):
-        log.warning("%s: event %d: a reload's limits and zones are not smoothed with", where, n)
+        log.warning("%s: event %d: a reload is not smoothed with (its limits, zones, "
+                    "objects added or removed)", where, n)  # fmt: skip
         return 0
-    cfg, problems = parse_config(text)
-    if cfg is None:
-        raise ValueError(f"the reloaded configuration does not parse: {problems[0].message}")
-    retune(sink, cfg)
+    following.take(sink, ev["config"], ev.get("files"), f"{where}: event {n}")
     return 1
 
 
@@ -249,10 +248,11 @@ def _feed(
     emit: Callable[[PoseEstimate], None],
     check: bool,
     where: str,
+    following: Following,
 ) -> int:
     """The capture's records through `sink` (a smoother's poses come a segment at a time,
     the last at the end); with `check`, its poses against the live run's; `where` names
-    the capture in errors."""
+    the capture in errors; `following` takes its reloads."""
     pending: deque = deque()
     n_records = n_poses = checked = mismatches = retuned = 0
     for n_events, ev in enumerate(events, 1):
@@ -272,7 +272,7 @@ def _feed(
             elif kind == "reset":
                 sink.reset_port(ev["port"])
             elif kind == "config":
-                retuned += _retune(sink, ev["config"], where, n_events)
+                retuned += _retune(sink, following, ev, where, n_events)
             elif kind == "pose" and check:
                 checked += 1
                 if not pending or not same_pose(pending.popleft(), ev):
@@ -291,7 +291,7 @@ def _feed(
         if sink.late:
             summary += f" ({sink.late} observations came too late to be smoothed, left out)"
     if retuned:
-        summary += f", {retuned} reload(s)' limits and zones taken where the live run took them"
+        summary += f", {retuned} reload(s) taken where the live run took them"
     unknown = getattr(getattr(sink, "stats", None), "unknown_port", 0)
     if unknown:  # a record of a port the capture's configuration does not have
         summary += f", {unknown} records of ports the configuration does not have (left out)"

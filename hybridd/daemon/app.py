@@ -36,19 +36,28 @@ import orjson
 import zenoh
 
 from hybridd.config.load import Loaded, load_config
+from hybridd.config.model import HybriddConfig, Object
 from hybridd.config.problems import ConfigError
-from hybridd.config.specs import plan
+from hybridd.config.specs import Plan, PortPlan, plan
 from hybridd.daemon.cpu import CpuMeter
 from hybridd.daemon.gc_pauses import GcPauses, freeze_startup_heap
 from hybridd.daemon.pipeline import ComponentState, PosePipeline
-from hybridd.daemon.pose_at import PoseAt, Reply, histories_for, targets_for
+from hybridd.daemon.pose_at import PoseAt, Reply, Target, histories_for, targets_for
 from hybridd.daemon.publisher import PosePublisher
-from hybridd.daemon.reload import named, plan_reload, retune
+from hybridd.daemon.reload import (
+    ReloadPlan,
+    named,
+    plan_reload,
+    recalibrated,
+    reconfigure,
+    retune,
+)
 from hybridd.daemon.sd_notify import Notifier, watchdog_interval_s
 from hybridd.daemon.status import status_document, summary
 from hybridd.drivers import make_driver
 from hybridd.fusion.kernels import warm_up
 from hybridd.fusion.modes import make_estimator
+from hybridd.fusion.pose_history import PoseHistory
 from hybridd.fusion.tracker import Tracker
 from hybridd.output.keys import Keys
 from hybridd.output.publisher import ZenohOutput
@@ -108,6 +117,12 @@ def _json(doc: dict) -> bytes:
     return orjson.dumps(doc, option=orjson.OPT_SERIALIZE_NUMPY)
 
 
+def components_of(obj: Object, cameras: bool = True) -> list[str]:
+    """An object's components: its fixture's, its receivers', its cameras'."""
+    own = [obj.fixture.component, *(c.name for c in obj.component)]
+    return own + [c.name for c in obj.camera] if cameras else own
+
+
 class _StopRequestedError(Exception):
     """Raised in the TaskGroup's body to unwind every task."""
 
@@ -141,26 +156,14 @@ class Daemon:
             self.plan.objects,
             estimator_factory=lambda name, c: make_estimator(mode, name, c),
         )
-        out_cfg = cfg.output
-        tracked_of = {  # per object, the fixture's and receivers' components (not cameras)
-            obj.name: [obj.fixture.component, *(c.name for c in obj.component)]
-            for obj in cfg.object
-        }
-        tracked = [(name, comp) for name, comps in tracked_of.items() for comp in comps]
-        self.histories = histories_for(
-            self.plan.cameras, tracked, round(out_cfg.pose_at_history_s * 1e9)
-        )
-        self.pose_at_targets = targets_for(
-            self.plan.cameras,
-            tracked if out_cfg.pose_at_history_s > 0 else [],
-            round(out_cfg.pose_at_max_gap_ms * 1e6),
-        )
+        # (object, component) -> its poses of the last moments, its pose_at target, what it
+        # has published; every object's, added and removed with it (`_track`, `_untrack`)
+        self.histories: dict[tuple[str, str], PoseHistory] = {}
+        self.pose_at_targets: list[Target] = []
+        self.components: dict[tuple[str, str], ComponentState] = {}
+        self._track(cfg, self.plan, [o.name for o in cfg.object])
         self.pipeline = PosePipeline(self.tracker, cfg.output.queue_size, self.histories)
         self.keys = Keys(cfg.zenoh.key_prefix, cfg.site.name)
-        self.components: dict[tuple[str, str], ComponentState] = {}
-        for obj in cfg.object:
-            for comp in [*tracked_of[obj.name], *(c.name for c in obj.camera)]:
-                self.components[(obj.name, comp)] = ComponentState()
         self.output = ZenohOutput(
             self.keys,
             list(self.components),
@@ -172,16 +175,7 @@ class Daemon:
         self.notifier = notifier or Notifier()
         self.ports: dict[str, SerialPort] = {}
         for pp in self.plan.ports:
-            driver = make_driver(pp.driver)
-            name = pp.settings.name
-            self.ports[name] = SerialPort(
-                pp.settings,
-                driver.decoder,
-                driver.startup,
-                self._on_event(name, driver.decoder.counters),
-                shutdown=driver.shutdown,
-                on_state=self._on_state,
-            )
+            self._add_port(pp)
         self.utc = UtcClock()
         self.pose_at = PoseAt(
             self.keys, self.pose_at_targets, self.histories, cfg.output.encoding, self.utc
@@ -209,7 +203,12 @@ class Daemon:
             loaded.base_dir,
             calibration_files(cfg, loaded.base_dir),
         )
+        self.files = self.capture_header[2]  # the calibration files in force (a reload's)
         self.reloads = Reloads()
+        self._tg: asyncio.TaskGroup | None = None  # the running daemon's
+        self._port_tasks: dict[str, asyncio.Task] = {}
+        self._applying: asyncio.Task | None = None  # a reload changing the objects
+        self._serves_pose_at = bool(self.pose_at_targets)  # the queryable, at start
         self._stop: asyncio.Event | None = None
         self._recorders: list[Recorder] = []
         self.flight: FlightRecorder | None = None
@@ -231,6 +230,64 @@ class Daemon:
         for port in self.ports.values():
             port.on_bytes = tee.wire
 
+    # ------------------------------------------------------------ objects (start, reload)
+
+    def _track(self, cfg: HybriddConfig, specs: Plan, names: list[str]) -> None:
+        """The components of objects `names` (of `cfg`, planned as `specs`): their states,
+        the histories and pose_at targets `[output]` asks for."""
+        out_cfg = cfg.output
+        objs = [o for o in cfg.object if o.name in names]
+        # the fixture's and receivers' components (not cameras)
+        tracked = [(o.name, comp) for o in objs for comp in components_of(o, cameras=False)]
+        cameras = [c for c in specs.cameras if c.object in names]
+        self.histories.update(
+            histories_for(cameras, tracked, round(out_cfg.pose_at_history_s * 1e9))
+        )
+        self.pose_at_targets += targets_for(
+            cameras,
+            tracked if out_cfg.pose_at_history_s > 0 else [],
+            round(out_cfg.pose_at_max_gap_ms * 1e6),
+        )
+        for o in objs:
+            for comp in components_of(o):
+                self.components.setdefault((o.name, comp), ComponentState())
+
+    def _untrack(self, names: list[str], keep: set[tuple[str, str]]) -> None:
+        """Objects `names` tracked no more: their histories and targets go, and the states
+        of their components not in `keep` (a remade object's same components publish on)."""
+        for key in [k for k in self.histories if k[0] in names]:
+            del self.histories[key]
+        self.pose_at_targets[:] = [t for t in self.pose_at_targets if t.object not in names]
+        for key in [k for k in self.components if k[0] in names and k not in keep]:
+            del self.components[key]
+
+    def _add_port(self, pp: PortPlan) -> SerialPort:
+        driver = make_driver(pp.driver)
+        name = pp.settings.name
+        port = SerialPort(
+            pp.settings,
+            driver.decoder,
+            driver.startup,
+            self._on_event(name, driver.decoder.counters),
+            shutdown=driver.shutdown,
+            on_state=self._on_state,
+        )
+        if self.pipeline.recorder is not None:
+            port.on_bytes = self.pipeline.recorder.wire
+        self.ports[name] = port
+        return port
+
+    def _start_port(self, name: str) -> None:
+        assert self._tg is not None
+        self._port_tasks[name] = self._tg.create_task(self.ports[name].run(), name=f"port {name}")
+
+    async def _stop_port(self, name: str) -> None:
+        """Stop port `name` (its device's stop commands written as it closes)."""
+        task = self._port_tasks.pop(name, None)
+        if task is not None:
+            task.cancel()
+            await asyncio.wait([task])  # not `await task`: that would swallow our own cancel
+
     def dump_flight_recorder(self) -> None:
         """SIGUSR1: the flight recorder's window into a capture in `dump_dir`, written by a
         thread (the loop only copies the window's references)."""
@@ -245,7 +302,8 @@ class Daemon:
             self._dump_failed(f"cannot create a file in {exc.filename or 'dump_dir'}: {exc}")
             return
         text, base_dir, files = self.capture_header
-        text = flight.config_text or text  # a reload's, if one was in force at its start
+        if flight.config_text is not None:  # a reload's, if one was in force at its start
+            text, files = flight.config_text, flight.config_files or files
         offset = flight.utc_offset_ns  # in force at the window's start: the header's
         task = asyncio.get_running_loop().create_task(
             self._write_dump(path, events, text, base_dir, files, offset)
@@ -444,6 +502,10 @@ class Daemon:
         if self._stop is not None and self._stop.is_set():
             log.warning("reload ignored: the daemon is stopping")
             return
+        if self._applying is not None:
+            log.warning("reload ignored: the previous one is still changing the objects; "
+                        "send it again in a moment")  # fmt: skip
+            return
         self.notifier.notify(RELOADING=1, MONOTONIC_USEC=time.monotonic_ns() // 1000)
         r = self.reloads
         r.count += 1
@@ -454,12 +516,13 @@ class Daemon:
             log.exception("reload failed, running on as before")
             r.last, r.problems = "failed", [repr(exc)]
         finally:
-            if self.ready:
+            if self.ready and self._applying is None:
                 self.notifier.ready()
             self._kick.set()  # the status says so at once
 
     def _reload(self) -> str:
-        """Try the reload; what came of it: applied, unchanged, refused or restart needed.
+        """Try the reload; what came of it: applied, unchanged, refused, restart needed, or
+        applying (objects are being added or removed: `_change_objects` says the rest).
         Nothing is taken unless it all is: the recording's `config` event is written
         before the estimators take it."""
         r = self.reloads
@@ -476,29 +539,116 @@ class Daemon:
             return "refused"
         for w in loaded.warnings:
             log.warning("reload: %s", w.line(str(self._reload_from)))
-        change = plan_reload(self.cfg, loaded.config)
-        restart = list(change.restart)
+        restart: list[str] = []
+        files = self.files
         if loaded.base_dir != self.config_path.parent:
             restart.append(
                 f"(the file now lives in {loaded.base_dir}, not {self.config_path.parent})"
             )
-        elif calibration_files(loaded.config, loaded.base_dir) != self.capture_header[2]:
-            restart.append("(a calibration file's contents changed)")
+        else:
+            files = calibration_files(loaded.config, loaded.base_dir)
+        change = plan_reload(self.cfg, loaded.config, recalibrated(self.cfg, self.files, files))
+        restart += change.restart
+        specs = None
+        if change.objects_change and not restart:
+            specs = plan(loaded.config, loaded.base_dir)
+            new = set(change.added) | set(change.remade)
+            if not self._serves_pose_at and any(
+                t.object in new for t in self._targets_of(loaded.config, specs, new)
+            ):
+                restart.append("(pose_at: no queryable was declared at start)")
         if restart:
             r.problems = [f"needs a restart: {k}" for k in restart]
             log.warning("reload not applied, running on as before: these are read at "
                         "start, restart to take them: %s", named(restart))  # fmt: skip
             return "restart needed"
-        if not change.live:
+        if not change.live and not change.objects_change:
             log.info("reload: nothing changed")
             return "unchanged"
+        if specs is not None:
+            self._applying = asyncio.get_running_loop().create_task(
+                self._change_objects(loaded, change, specs, files), name="reload"
+            )
+            return "applying"
+        self._take(loaded, change, files)
+        r.applied += 1
+        log.warning("reload applied: %s", named(change.changes))
+        return "applied"
+
+    def _targets_of(self, cfg: HybriddConfig, specs: Plan, names: set[str]) -> list[Target]:
+        """The pose_at targets objects `names` of `cfg` would have."""
+        tracked = [(o.name, o.fixture.component) for o in cfg.object if o.name in names]
+        return targets_for(
+            [c for c in specs.cameras if c.object in names],
+            tracked if cfg.output.pose_at_history_s > 0 else [],
+        )
+
+    def _take(self, loaded: Loaded, change: ReloadPlan, files: dict[str, str],
+              specs: Plan | None = None) -> None:  # fmt: skip
+        """The commit: the recording's `config` event, then the tracker takes the new
+        configuration (objects removed, remade and added: `specs`, then limits and zones)."""
         if self.pipeline.recorder is not None:  # a replay takes it at the same place
-            self.pipeline.recorder.config(time.monotonic_ns(), loaded.text)
+            self.pipeline.recorder.config(time.monotonic_ns(), loaded.text, files)
+        if specs is not None:
+            self.publisher.drain()  # the removed objects' queued poses still go out
+            reconfigure(self.tracker, change, specs)
         retune(self.tracker, loaded.config)
         self.cfg = loaded.config
-        r.applied += 1
-        log.warning("reload applied: %s", named(change.live))
-        return "applied"
+        self.files = files
+
+    async def _change_objects(
+        self, loaded: Loaded, change: ReloadPlan, specs: Plan, files: dict[str, str]
+    ) -> None:
+        """A reload that adds, removes or remakes objects: the new components' keys
+        declared, the old objects' ports stopped, the tracker takes it (`_take`), then the
+        gone components' keys undeclared and the new ports started; the other objects'
+        tracks and ports run on throughout."""
+        r = self.reloads
+        cfg = loaded.config
+        gone = set(change.removed) | set(change.remade)
+        new = [*change.remade, *change.added]
+        old_ports = {pp.settings.name: pp for pp in self.plan.ports}
+        new_ports = {pp.settings.name: pp for pp in specs.ports}
+        # a remade object keeps its port running if nothing of the port changed
+        restart_ports = [
+            n for n, pp in old_ports.items() if pp.object in gone and new_ports.get(n) != pp
+        ]
+        start_ports = [n for n in new_ports if n in restart_ports or n not in old_ports]
+        before = set(self.components)
+        wanted = {(o.name, comp) for o in cfg.object for comp in components_of(o)}
+        declare = sorted(wanted - before)
+        undeclare = sorted(before - wanted)
+        try:
+            try:
+                await self.output.declare(declare)
+                for name in restart_ports:
+                    await self._stop_port(name)
+            except Exception:
+                await self.output.undeclare(declare)
+                raise
+            self._take(loaded, change, files, specs)
+            self._untrack(sorted(gone), keep=wanted)
+            self._track(cfg, specs, new)
+            self.pose_at.set_targets(self.pose_at_targets)
+            self.plan = specs
+            for name in restart_ports:
+                del self.ports[name]
+            for name in start_ports:
+                self._add_port(new_ports[name])
+            await self.output.undeclare(undeclare)
+            for name in start_ports:
+                self._start_port(name)
+            r.applied += 1
+            r.last = "applied"
+            log.warning("reload applied: %s", named(change.changes))
+        except Exception as exc:  # Zenoh would not declare, or a bug: said
+            log.exception("reload failed")
+            r.last, r.problems = "failed", [repr(exc)]
+        finally:
+            self._applying = None
+            if self.ready:
+                self.notifier.ready()
+            self._kick.set()
 
     async def _run(self, stop: asyncio.Event) -> int:
         # compiled (or loaded from numba's cache) before any port opens: a cold start would
@@ -519,7 +669,7 @@ class Daemon:
             await self.output.serve(
                 self._state_bytes,
                 self._latest_poses,
-                self._pose_at if self.pose_at_targets else None,
+                self._pose_at if self._serves_pose_at else None,
             )
             # the start-up heap out of the collector's way: a full collection of it would
             # stall the loop for tens of ms (hybridd.daemon.gc_pauses)
@@ -527,8 +677,9 @@ class Daemon:
             self.gc_pauses.start()
             self.notifier.status("starting the devices")
             async with asyncio.TaskGroup() as tg:
-                for name, port in self.ports.items():
-                    tg.create_task(port.run(), name=f"port {name}")
+                self._tg = tg
+                for name in self.ports:
+                    self._start_port(name)
                 tg.create_task(self.publisher.run(), name="publisher")
                 tg.create_task(self._status(), name="status")
                 tg.create_task(self._ready(), name="ready")

@@ -133,6 +133,13 @@ class PoseAt:
         self.utc = utc
         self.stats = {(t.object, t.name): CameraQueries() for t in self.targets}
 
+    def set_targets(self, targets: Sequence[Target]) -> None:
+        """Answer for `targets` from now on (a reload added or removed objects); the counts
+        of those kept carry on."""
+        self.targets = list(targets)
+        self.stats = {(t.object, t.name): self.stats.get((t.object, t.name), CameraQueries())
+                      for t in self.targets}  # fmt: skip
+
     def _error(self, key: str, message: str, t_ns: int | None, h: PoseHistory | None) -> Reply:
         span = [h.first_ns, h.last_ns] if h is not None and len(h) else None
         doc = {"error": message, "key": key, "t_ns": t_ns, "history_ns": span}

@@ -107,24 +107,46 @@ class Tracker:
         objects: Sequence[ObjectSpec],
         estimator_factory: EstimatorFactory = ObjectEstimator,
     ) -> None:
-        self.estimators = {o.name: estimator_factory(o.name, o.estimator) for o in objects}
+        self.estimator_factory = estimator_factory
+        self.estimators: dict[str, Estimator] = {}
         self.laser_feeds: dict[str, LaserFeed] = {}
         for spec in lasers:
-            served = {o.name: o.pt_ids for o in objects if not o.lasers or spec.port in o.lasers}
-            self.laser_feeds[spec.port] = LaserFeed(
-                spec.T_world_beacon, LaserClock(spec.latency_ns, spec.byte_ns), served, spec.port
-            )
+            clock = LaserClock(spec.latency_ns, spec.byte_ns)
+            self.laser_feeds[spec.port] = LaserFeed(spec.T_world_beacon, clock, {}, spec.port)
         # port -> (object, its feed, its estimator): one look-up per reading
         self.magnetic_feeds: dict[str, tuple[str, MagneticFeed, Estimator]] = {}
-        for o in objects:
-            clock = SlotClock(o.addresses, o.slot_ns, o.latency_ns, o.byte_ns, o.record_bytes)
-            feed = MagneticFeed(clock, o.addresses)
-            self.magnetic_feeds[o.magnetic_port] = (o.name, feed, self.estimators[o.name])
-        self.stats = TrackerStats(per_object={o.name: 0 for o in objects})
+        self.stats = TrackerStats()
         self.mounts: dict[tuple[str, str], tuple[RigidMount, ...]] = {}
         for o in objects:
-            for m in o.mounts:
-                self.mounts[(o.name, m.parent)] = (*self.mounts.get((o.name, m.parent), ()), m)
+            self.add_object(o)
+
+    def add_object(self, o: ObjectSpec) -> None:
+        """Track `o` from the next record on, with a new estimator (at start, and when a
+        reloaded configuration adds it): its lasers' cycles and its magnetic port's
+        readings reach it; the other objects' tracks carry on."""
+        if o.name in self.estimators:
+            raise ValueError(f"object {o.name!r} is already tracked")
+        self.estimators[o.name] = estimator = self.estimator_factory(o.name, o.estimator)
+        for port, feed in self.laser_feeds.items():
+            if not o.lasers or port in o.lasers:
+                feed.objects[o.name] = frozenset(o.pt_ids)
+        clock = SlotClock(o.addresses, o.slot_ns, o.latency_ns, o.byte_ns, o.record_bytes)
+        self.magnetic_feeds[o.magnetic_port] = (o.name, MagneticFeed(clock, o.addresses), estimator)
+        self.stats.per_object[o.name] = 0
+        for m in o.mounts:
+            self.mounts[(o.name, m.parent)] = (*self.mounts.get((o.name, m.parent), ()), m)
+
+    def remove_object(self, name: str) -> None:
+        """Track object `name` no more (a reloaded configuration removed it): its records
+        are records of a port the tracker does not have from now on."""
+        del self.estimators[name]
+        for feed in self.laser_feeds.values():
+            feed.objects.pop(name, None)
+        for port in [p for p, (obj, _, _) in self.magnetic_feeds.items() if obj == name]:
+            del self.magnetic_feeds[port]
+        self.stats.per_object.pop(name, None)
+        for key in [k for k in self.mounts if k[0] == name]:
+            del self.mounts[key]
 
     def on_record(self, port: str, record: object, maybe_lost: bool = False) -> list[PoseEstimate]:
         """One decoded record from `port`; the poses it produced."""

@@ -49,7 +49,7 @@ import zenoh.ext as zext
 from hybridd.config.model import Ros2
 from hybridd.output.keys import Keys
 from hybridd.output.payload import Encoding
-from hybridd.output.ros2 import Ros2Keys, attachment, gid_of, graph_tokens
+from hybridd.output.ros2 import Ros2Keys, attachment, gid_of, graph_tokens, publisher_token
 from hybridd.output.threads import in_thread
 
 log = logging.getLogger("hybridd.output")
@@ -83,13 +83,19 @@ class OutputStats:
 @dataclass(slots=True)
 class _Declared:
     session: zenoh.Session
-    poses: dict[tuple[str, str], zext.AdvancedPublisher]
     status: zext.AdvancedPublisher
-    tokens: list[zenoh.LivelinessToken]
+    tokens: list[zenoh.LivelinessToken]  # the daemon's (and the ROS 2 node's and /tf's)
+    poses: dict[tuple[str, str], zext.AdvancedPublisher] = field(default_factory=dict)
+    # each object's liveliness token, and each (object, component)'s
+    object_tokens: dict[str, zenoh.LivelinessToken] = field(default_factory=dict)
+    component_tokens: dict[tuple[str, str], zenoh.LivelinessToken] = field(default_factory=dict)
     queryables: list[zenoh.Queryable] = field(default_factory=list)
-    # (object, component) -> the PoseStamped publisher and its GID (rmw_zenoh style)
+    # (object, component) -> the PoseStamped publisher and its GID (rmw_zenoh style), and
+    # its rmw_zenoh graph token
     ros2: dict[tuple[str, str], tuple[zenoh.Publisher, bytes]] = field(default_factory=dict)
+    ros2_tokens: dict[tuple[str, str], zenoh.LivelinessToken] = field(default_factory=dict)
     tf: tuple[zenoh.Publisher, bytes] | None = None  # /tf's publisher and GID
+    next_entity: int = 1  # the next rmw_zenoh publisher entity number
 
 
 # the loop-side answers the query threads ask for
@@ -97,6 +103,10 @@ StateAnswer = Callable[[], bytes]
 PoseAnswer = Callable[[str], list[tuple[str, bytes]]]  # query key -> [(key, payload)]
 # (query key, parameters) -> [(key, payload, ok)]; not ok: an error reply (JSON)
 PoseAtAnswer = Callable[[str, dict[str, str]], list[tuple[str, bytes, bool]]]
+
+
+def zid_of(session: zenoh.Session) -> str:
+    return str(session.info.zid())
 
 
 class ZenohOutput:
@@ -130,61 +140,114 @@ class ZenohOutput:
 
     # ------------------------------------------------------------ life cycle
 
+    def _advanced(self, session: zenoh.Session, key: str, encoding: zenoh.Encoding):
+        return zext.declare_advanced_publisher(
+            session,
+            key,
+            encoding=encoding,
+            congestion_control=zenoh.CongestionControl.DROP,
+            express=self.express,
+            cache=zext.CacheConfig(1),
+            # sequence numbers: without them an AdvancedSubscriber orders and drops
+            # samples per session by time stamp, and one on a wildcard (`hybridd
+            # echo`) lost poses our sibling publishers put back to back, history
+            # and live (tests/test_output_wildcard_subscriber.py)
+            sample_miss_detection=zext.MissDetectionConfig(),
+            publisher_detection=True,
+        )
+
+    def _ros2_publisher(self, session: zenoh.Session, key: str) -> tuple[zenoh.Publisher, bytes]:
+        pub = session.declare_publisher(
+            key, congestion_control=zenoh.CongestionControl.DROP, express=self.express
+        )
+        return pub, gid_of(zid_of(session), key)
+
     def _open_sync(self) -> _Declared:
         session = zenoh.open(self.conf)
         try:
-            drop = zenoh.CongestionControl.DROP
-            enc = JSON if self.encoding == "json" else POSE_BINARY
-
-            def advanced(key: str, encoding: zenoh.Encoding) -> zext.AdvancedPublisher:
-                return zext.declare_advanced_publisher(
-                    session,
-                    key,
-                    encoding=encoding,
-                    congestion_control=drop,
-                    express=self.express,
-                    cache=zext.CacheConfig(1),
-                    # sequence numbers: without them an AdvancedSubscriber orders and drops
-                    # samples per session by time stamp, and one on a wildcard (`hybridd
-                    # echo`) lost poses our sibling publishers put back to back, history
-                    # and live (tests/test_output_wildcard_subscriber.py)
-                    sample_miss_detection=zext.MissDetectionConfig(),
-                    publisher_detection=True,
-                )
-
-            poses = {(o, c): advanced(self.keys.pose(o, c), enc) for o, c in self.components}
-            status = advanced(self.keys.status, JSON)
+            status = self._advanced(session, self.keys.status, JSON)
             liveliness = session.liveliness()
-            tokens = [liveliness.declare_token(self.keys.alive("daemon"))]
-            for obj in dict.fromkeys(o for o, _ in self.components):
-                tokens.append(liveliness.declare_token(self.keys.alive(obj)))
-            for o, c in self.components:
-                tokens.append(liveliness.declare_token(self.keys.alive(o, c)))
-            d = _Declared(session, poses, status, tokens)
+            d = _Declared(session, status, [liveliness.declare_token(self.keys.alive("daemon"))])
             if self.ros2_keys is not None:
-                zid = str(session.info.zid())
-                for o, c in self.components:
-                    key = self.ros2_keys.key(o, c)
-                    pub = session.declare_publisher(
-                        key, congestion_control=drop, express=self.express
-                    )
-                    d.ros2[(o, c)] = (pub, gid_of(zid, key))
                 assert self.ros2 is not None
+                for o, c in self.components:
+                    d.ros2[(o, c)] = self._ros2_publisher(session, self.ros2_keys.key(o, c))
                 if self.ros2.tf:
-                    key = self.ros2_keys.tf_key
-                    pub = session.declare_publisher(
-                        key, congestion_control=drop, express=self.express
-                    )
-                    d.tf = (pub, gid_of(zid, key))
+                    d.tf = self._ros2_publisher(session, self.ros2_keys.tf_key)
                 if self.ros2_keys.with_attachment:  # rmw_zenoh's graph: node and publishers
                     topics = [self.ros2_keys.topic(o, c) for o, c in self.components]
                     r = self.ros2
-                    for k in graph_tokens(r.domain_id, zid, r.node_name, topics, tf=r.tf):
-                        tokens.append(liveliness.declare_token(k))
+                    node, *pubs = graph_tokens(r.domain_id, zid_of(session), r.node_name,
+                                               topics, tf=r.tf)  # fmt: skip
+                    d.tokens.append(liveliness.declare_token(node))
+                    for oc, k in zip(self.components, pubs, strict=False):
+                        d.ros2_tokens[oc] = liveliness.declare_token(k)
+                    d.tokens += [liveliness.declare_token(k) for k in pubs[len(topics) :]]  # /tf
+                    d.next_entity = len(pubs) + 1
+            self._declare_sync(d, self.components, with_ros2=False)
             return d
         except BaseException:
             session.close()
             raise
+
+    def _declare_sync(
+        self, d: _Declared, components: Sequence[tuple[str, str]], with_ros2: bool = True
+    ) -> None:
+        """Publishers and liveliness tokens for `components` (and their objects' tokens)."""
+        enc = JSON if self.encoding == "json" else POSE_BINARY
+        liveliness = d.session.liveliness()
+        for o, c in components:
+            d.poses[(o, c)] = self._advanced(d.session, self.keys.pose(o, c), enc)
+        for o in dict.fromkeys(o for o, _ in components):
+            if o not in d.object_tokens:
+                d.object_tokens[o] = liveliness.declare_token(self.keys.alive(o))
+        for o, c in components:
+            d.component_tokens[(o, c)] = liveliness.declare_token(self.keys.alive(o, c))
+        if not with_ros2 or self.ros2_keys is None:
+            return
+        r = self.ros2
+        assert r is not None
+        for o, c in components:
+            d.ros2[(o, c)] = self._ros2_publisher(d.session, self.ros2_keys.key(o, c))
+            if self.ros2_keys.with_attachment:
+                k = publisher_token(r.domain_id, zid_of(d.session), r.node_name,
+                                    d.next_entity, self.ros2_keys.topic(o, c))  # fmt: skip
+                d.ros2_tokens[(o, c)] = liveliness.declare_token(k)
+                d.next_entity += 1
+
+    def _undeclare_sync(self, d: _Declared, components: Sequence[tuple[str, str]]) -> None:
+        """Undeclare `components`' publishers and tokens, and the tokens of the objects left
+        with no component."""
+        for oc in components:
+            ros2 = d.ros2.pop(oc, None)
+            declared = (d.poses.pop(oc, None), d.component_tokens.pop(oc, None),
+                        d.ros2_tokens.pop(oc, None), ros2[0] if ros2 else None)  # fmt: skip
+            for entity in declared:
+                if entity is not None:
+                    entity.undeclare()
+        left = {o for o, _ in d.poses}
+        for o in [o for o in d.object_tokens if o not in left]:
+            d.object_tokens.pop(o).undeclare()
+
+    async def declare(self, components: Sequence[tuple[str, str]], timeout_s: float = 5.0) -> None:
+        """Publish `components` from now on (a reload added objects): their publishers and
+        liveliness tokens, declared in a thread."""
+        d = self._d
+        assert d is not None
+        await in_thread(lambda: self._declare_sync(d, components), timeout_s, "hybridd-declare")
+        self.components += [oc for oc in components if oc not in self.components]
+
+    async def undeclare(
+        self, components: Sequence[tuple[str, str]], timeout_s: float = 5.0
+    ) -> None:
+        """Publish `components` no more (a reload removed objects): their tokens go, so their
+        consumers see them leave."""
+        d = self._d
+        assert d is not None
+        gone = set(components)
+        self.components = [oc for oc in self.components if oc not in gone]
+        await in_thread(lambda: self._undeclare_sync(d, components), timeout_s,
+                        "hybridd-undeclare")  # fmt: skip
 
     async def open(self, timeout_s: float = 10.0) -> None:
         self._d = await in_thread(self._open_sync, timeout_s, "hybridd-zenoh-open")

@@ -224,15 +224,30 @@ def graph_tokens(
     The node is entity 0 of the session; its publishers are entities 1, 2, ...
     """
     node = f"{GRAPH_ADMIN_SPACE}/{domain_id}/{zid}/0/0/NN/%/%/{node_name}"
-    typed = [(topic, DDS_TYPE_NAME, TYPE_HASH) for topic in topics]
+    pubs = [publisher_token(domain_id, zid, node_name, i, topic)
+            for i, topic in enumerate(topics, start=1)]  # fmt: skip
     if tf:
-        typed.append((TF_TOPIC, TF_DDS_TYPE_NAME, TF_TYPE_HASH))
-    pubs = [
-        f"{GRAPH_ADMIN_SPACE}/{domain_id}/{zid}/0/{i}/MP/%/%/{node_name}/{mangle(topic)}/"
-        f"{dds_type}/{type_hash}/{DEFAULT_QOS}"
-        for i, (topic, dds_type, type_hash) in enumerate(typed, start=1)
-    ]
+        pubs.append(publisher_token(domain_id, zid, node_name, len(pubs) + 1, TF_TOPIC,
+                                    TF_DDS_TYPE_NAME, TF_TYPE_HASH))  # fmt: skip
     return [node, *pubs]
+
+
+def publisher_token(
+    domain_id: int,
+    zid: str,
+    node_name: str,
+    entity: int,
+    topic: str,
+    dds_type: str = DDS_TYPE_NAME,
+    type_hash: str = TYPE_HASH,
+) -> str:
+    """The rmw_zenoh liveliness key of the node's publisher number `entity` (from 1, unique
+    in the session) on `topic`: one per topic at start, one more per component a reload
+    adds."""
+    return (
+        f"{GRAPH_ADMIN_SPACE}/{domain_id}/{zid}/0/{entity}/MP/%/%/{node_name}/{mangle(topic)}/"
+        f"{dds_type}/{type_hash}/{DEFAULT_QOS}"
+    )
 
 
 @dataclass(frozen=True, slots=True)

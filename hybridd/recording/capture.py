@@ -10,8 +10,9 @@ restarted (its clock mapping starts again), `pose` for every pose the
 live tracker produced, `utc` where the wall clock was stepped (`t_ns`, and
 the new `offset_ns` from host monotonic to UTC; the header's
 `utc_offset_ns` is the one at the start), `config` where a reload took a
-new configuration's accuracy limits and distortion zones (`t_ns`, and the
-file's text in `config`; `hybridd.daemon.reload`), and `bytes`: what went
+new configuration (`t_ns`, the file's text in `config` and its calibration
+files in `files`: its accuracy limits and zones, objects added, removed or
+tracked anew; `hybridd.daemon.reload`), and `bytes`: what went
 over each port's wire, as it was read (`dir` "rx", with its arrival time)
 or written ("tx", start-up
 and stop commands), and "flush" where a start-up discarded the input and
@@ -37,7 +38,7 @@ from typing import IO
 import numpy as np
 
 from hybridd.config.load import parse_config
-from hybridd.config.model import HybriddConfig
+from hybridd.config.model import HybriddConfig, Object
 from hybridd.config.specs import Plan, plan
 from hybridd.fusion.observations import PoseEstimate
 from hybridd.records import LaserCycle, MagneticRecord, TransponderFix
@@ -134,11 +135,15 @@ def referenced_files(config_paths: list[str], base_dir: Path) -> dict[str, str]:
     return out
 
 
+def calibration_paths(obj: Object) -> list[str]:
+    """The calibration files an object names, as written: its own, its cameras'."""
+    own = [obj.calibration] if obj.calibration is not None else []
+    return [*own, *(c.calibration for c in obj.camera)]
+
+
 def calibration_files(cfg: HybriddConfig, base_dir: Path) -> dict[str, str]:
     """The text of every calibration file a configuration names (objects', cameras')."""
-    names = [o.calibration for o in cfg.object if o.calibration is not None]
-    names += [c.calibration for o in cfg.object for c in o.camera]
-    return referenced_files(names, base_dir)
+    return referenced_files([p for o in cfg.object for p in calibration_paths(o)], base_dir)
 
 
 def materialise_files(files: dict[str, str], config_dir: Path, into: Path) -> Path:
@@ -171,13 +176,20 @@ def plan_of(header: dict, where: str) -> tuple[HybriddConfig, Plan]:
     cfg, problems = parse_config(text)
     if cfg is None:
         raise CaptureConfigError([p.line(f"{where} (configuration)") for p in problems])
+    # older captures hold no files: those on disk, where the configuration was
+    config_dir = Path(header.get("config_dir", "."))
+    return cfg, plan_with_files(cfg, header.get("files", {}), config_dir, where)
+
+
+def plan_with_files(
+    cfg: HybriddConfig, files: dict[str, str], config_dir: Path, where: str
+) -> Plan:
+    """`cfg`'s plan with the calibration files recorded (`files`), or those on disk in
+    `config_dir` when there are none (older captures)."""
     with tempfile.TemporaryDirectory(prefix="hybridd-capture-") as tmp:
-        # older captures hold no files: those on disk, where the configuration was
-        base = materialise_files(
-            header.get("files", {}), Path(header.get("config_dir", ".")), Path(tmp)
-        )
+        base = materialise_files(files, config_dir, Path(tmp))
         try:
-            return cfg, plan(cfg, base)
+            return plan(cfg, base)
         except (OSError, ValueError) as exc:
             raise CaptureConfigError([f"{where}: {exc}"]) from None  # names the missing file
 
@@ -236,10 +248,10 @@ class CaptureWriter:
         """The wall clock was stepped: UTC is host monotonic + `offset_ns` from `t_ns` on."""
         self._write({"type": "utc", "t_ns": t_ns, "offset_ns": offset_ns})
 
-    def config(self, t_ns: int, text: str) -> None:
-        """A reload took a new configuration (its accuracy limits and distortion zones) at
-        host time `t_ns`: a replay takes it at the same place among the records."""
-        self._write({"type": "config", "t_ns": t_ns, "config": text})
+    def config(self, t_ns: int, text: str, files: dict[str, str]) -> None:
+        """A reload took a new configuration at host time `t_ns` (`files`: its calibration
+        files, as the header's): a replay takes it at the same place among the records."""
+        self._write({"type": "config", "t_ns": t_ns, "config": text, "files": files})
 
     def poses(self, poses: list[PoseEstimate]) -> None:
         for p in poses:

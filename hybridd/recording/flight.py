@@ -52,7 +52,7 @@ class Recorder(Protocol):
     def reset(self, port: str) -> None: ...
     def poses(self, poses: list[PoseEstimate]) -> None: ...
     def utc(self, t_ns: int, offset_ns: int) -> None: ...
-    def config(self, t_ns: int, text: str) -> None: ...
+    def config(self, t_ns: int, text: str, files: dict[str, str]) -> None: ...
 
 
 class FlightRecorder:
@@ -69,8 +69,10 @@ class FlightRecorder:
         self.events: deque[Event] = deque()
         # the UTC offset in force at the window's first event (a capture header's)
         self.utc_offset_ns = utc_offset_ns
-        # the configuration in force then, if a reload changed it (None: the daemon's own)
+        # the configuration in force then, and its calibration files, if a reload changed
+        # it (None: the daemon's own)
         self.config_text: str | None = None
+        self.config_files: dict[str, str] | None = None
         # per port, its last start-up: from its `reset` to its first record
         self._startup: dict[str, list[Event]] = {}
         self._starting: set[str] = set()
@@ -90,7 +92,7 @@ class FlightRecorder:
             if old_kind == "utc":
                 self.utc_offset_ns = old[1]
             elif old_kind == "config":
-                self.config_text = old[1]
+                self.config_text, self.config_files = old[1], old[2]
         return event
 
     def record(self, port: str, rec: LaserCycle | MagneticRecord, lost: bool) -> None:
@@ -124,8 +126,8 @@ class FlightRecorder:
     def utc(self, t_ns: int, offset_ns: int) -> None:
         self._add("utc", (t_ns, offset_ns))
 
-    def config(self, t_ns: int, text: str) -> None:
-        self._add("config", (t_ns, text))
+    def config(self, t_ns: int, text: str, files: dict[str, str]) -> None:
+        self._add("config", (t_ns, text, files))
 
     def window(self) -> list[Event]:
         """What a dump holds: each port's start-up from before the window, then the window
@@ -203,9 +205,9 @@ class Tee:
         for r in self.recorders:
             r.utc(t_ns, offset_ns)
 
-    def config(self, t_ns: int, text: str) -> None:
+    def config(self, t_ns: int, text: str, files: dict[str, str]) -> None:
         for r in self.recorders:
-            r.config(t_ns, text)
+            r.config(t_ns, text, files)
 
     def close(self) -> None:
         for r in self.recorders:
