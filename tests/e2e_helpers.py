@@ -13,15 +13,19 @@ import signal
 import socket
 import subprocess
 import sys
+import threading
 import time
 from collections.abc import AsyncIterator, Awaitable, Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import zenoh
+
 from hybridd.config.emulated import emulated_config
 from hybridd.config.toml_out import dumps
 from hybridd.drivers import DriverOptions, make_driver
 from hybridd.emulator.truth import read_truth
+from hybridd.output.payload import decode
 from hybridd.transport.serial_port import PortSettings, SerialPort
 
 
@@ -32,10 +36,11 @@ def free_tcp_port() -> int:
         return s.getsockname()[1]
 
 
+BASE = "hybridd/shopfloor"  # the emulated configuration's key prefix and site
+
+
 def loopback_session(endpoint: str):
     """A Zenoh peer session connected to `endpoint` only (scouting off), as tests use them."""
-    import zenoh
-
     from hybridd.output.zenoh_config import loopback_peer
 
     return zenoh.open(loopback_peer(endpoint))
@@ -235,3 +240,53 @@ async def record_emulated_session(
     finally:
         await sim.stop()
     return rc, sim.truth_path
+
+
+class Probe:
+    """The test's Zenoh subscriber (another process than the daemon)."""
+
+    def __init__(self, endpoint: str) -> None:
+        self.session = loopback_session(endpoint)
+        self.lock = threading.Lock()
+        self.poses: list[tuple[int, object]] = []  # (arrival monotonic ns, PoseMessage)
+        self.status: list[tuple[float, dict]] = []  # (arrival monotonic s, document)
+        self.alive: list[tuple[str, str]] = []  # (PUT|DELETE, key)
+        s = self.session
+        self._subs = [
+            s.declare_subscriber(f"{BASE}/*/*/pose", self._on_pose),
+            s.declare_subscriber(f"{BASE}/status", self._on_status),
+            s.liveliness().declare_subscriber(f"{BASE}/@alive/**", self._on_alive, history=True),
+        ]
+
+    def _on_pose(self, sample: zenoh.Sample) -> None:
+        m = decode(sample.payload.to_bytes(), str(sample.key_expr))
+        with self.lock:
+            self.poses.append((time.monotonic_ns(), m))
+
+    def _on_status(self, sample: zenoh.Sample) -> None:
+        with self.lock:
+            self.status.append((time.monotonic(), json.loads(sample.payload.to_bytes())))
+
+    def _on_alive(self, sample: zenoh.Sample) -> None:
+        kind = "PUT" if sample.kind == zenoh.SampleKind.PUT else "DELETE"
+        with self.lock:
+            self.alive.append((kind, str(sample.key_expr)))
+
+    def alive_now(self) -> set[str]:
+        live: set[str] = set()
+        with self.lock:
+            for kind, key in self.alive:
+                (live.add if kind == "PUT" else live.discard)(key)
+        return live
+
+    def poses_of(self, component: str, since_ns: int = 0, obj: str | None = None) -> list:
+        with self.lock:
+            return [m for t, m in self.poses if m.component == component and t >= since_ns
+                    and (obj is None or m.object == obj)]  # fmt: skip
+
+    def status_since(self, t_s: float) -> list[dict]:
+        with self.lock:
+            return [d for t, d in self.status if t >= t_s]
+
+    def close(self) -> None:
+        self.session.close()

@@ -22,19 +22,18 @@ import json
 import os
 import signal
 import sys
-import threading
 import time
 from pathlib import Path
 
 import numpy as np
 import pytest
 import uvloop
-import zenoh
 from e2e_helpers import (
+    BASE,
+    Probe,
     drain,
     free_tcp_port,
     hybridd_run,
-    loopback_session,
     notify_listener,
     start_simulator,
     until,
@@ -51,62 +50,12 @@ pytestmark = pytest.mark.e2e
 
 SEED = 3
 SIM_SECONDS = 60.0
-BASE = "hybridd/shopfloor"
 COMPONENTS = ("head", "left_hand", "right_hand")
 TOKENS = {
     f"{BASE}/@alive/daemon",
     f"{BASE}/@alive/worker1",
     *(f"{BASE}/@alive/worker1/{c}" for c in COMPONENTS),
 }
-
-
-class Probe:
-    """The test's Zenoh subscriber (another process than the daemon)."""
-
-    def __init__(self, endpoint: str) -> None:
-        self.session = loopback_session(endpoint)
-        self.lock = threading.Lock()
-        self.poses: list[tuple[int, object]] = []  # (arrival monotonic ns, PoseMessage)
-        self.status: list[tuple[float, dict]] = []  # (arrival monotonic s, document)
-        self.alive: list[tuple[str, str]] = []  # (PUT|DELETE, key)
-        s = self.session
-        self._subs = [
-            s.declare_subscriber(f"{BASE}/*/*/pose", self._on_pose),
-            s.declare_subscriber(f"{BASE}/status", self._on_status),
-            s.liveliness().declare_subscriber(f"{BASE}/@alive/**", self._on_alive, history=True),
-        ]
-
-    def _on_pose(self, sample: zenoh.Sample) -> None:
-        m = decode(sample.payload.to_bytes(), str(sample.key_expr))
-        with self.lock:
-            self.poses.append((time.monotonic_ns(), m))
-
-    def _on_status(self, sample: zenoh.Sample) -> None:
-        with self.lock:
-            self.status.append((time.monotonic(), json.loads(sample.payload.to_bytes())))
-
-    def _on_alive(self, sample: zenoh.Sample) -> None:
-        kind = "PUT" if sample.kind == zenoh.SampleKind.PUT else "DELETE"
-        with self.lock:
-            self.alive.append((kind, str(sample.key_expr)))
-
-    def alive_now(self) -> set[str]:
-        live: set[str] = set()
-        with self.lock:
-            for kind, key in self.alive:
-                (live.add if kind == "PUT" else live.discard)(key)
-        return live
-
-    def poses_of(self, component: str, since_ns: int = 0) -> list:
-        with self.lock:
-            return [m for t, m in self.poses if m.component == component and t >= since_ns]
-
-    def status_since(self, t_s: float) -> list[dict]:
-        with self.lock:
-            return [d for t, d in self.status if t >= t_s]
-
-    def close(self) -> None:
-        self.session.close()
 
 
 async def run_command(*args: str) -> tuple[int, str]:
