@@ -10,6 +10,8 @@ from __future__ import annotations
 import asyncio
 import copy
 import signal
+import subprocess
+import sys
 import time
 
 import numpy as np
@@ -140,3 +142,10 @@ def test_objects_join_and_leave_a_running_daemon(tmp_path):
     assert replayed.returncode == 0, replayed.stderr
     assert " 0 different" in replayed.stderr and "2 reload(s) taken" in replayed.stderr
     assert len(poses) == sum(e["type"] == "pose" for e in events)
+    # the bytes of the port that joined later decode with its own settings
+    dec = subprocess.run(
+        [sys.executable, "-m", "hybridd", "decode", str(capture), "--port", "worker2/magnetic"],
+        capture_output=True, text=True, timeout=120,
+    )  # fmt: skip
+    assert dec.returncode == 0, dec.stderr
+    assert sum('"fed": true' in line for line in dec.stdout.splitlines()) > 100

@@ -27,7 +27,13 @@ from typing import BinaryIO
 
 from hybridd.drivers import DATA_FORMATS, DriverOptions, make_decoder
 from hybridd.protocols.serial_line import byte_ns
-from hybridd.recording.capture import CaptureConfigError, CaptureError, plan_of, read_capture
+from hybridd.recording.capture import (
+    CaptureConfigError,
+    CaptureError,
+    plan_of,
+    read_capture,
+    reloaded_plans,
+)
 from hybridd.recording.wire import WireDecoder
 from hybridd.transport.serial_port import Decoder
 
@@ -159,6 +165,16 @@ def _from_capture(args: argparse.Namespace) -> int:
         print(f"hybridd decode: {exc}", file=sys.stderr)
         return 2
     ports = {pp.settings.name: pp.driver for pp in specs.ports}
+    if args.port not in ports:  # an object a reload added?
+        try:
+            for later in reloaded_plans(header, read_capture(args.file)[1], args.file):
+                ports = {pp.settings.name: pp.driver for pp in later.ports} | ports
+        except CaptureConfigError as exc:
+            print("\n".join(exc.lines), file=sys.stderr)
+            return 2
+        except (OSError, ValueError) as exc:
+            print(f"hybridd decode: {exc}", file=sys.stderr)
+            return 2
     if args.port not in ports:
         print(f"hybridd decode: {args.file} has no port {args.port!r}; its ports: "
               f"{', '.join(ports)}", file=sys.stderr)  # fmt: skip

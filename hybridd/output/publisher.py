@@ -12,8 +12,10 @@
   configured or components' histories kept, one on
   `<prefix>/<site>/*/*/pose_at` answers a camera's or a component's pose at
   the instant in the query's parameters (or an error reply).
-- Liveliness tokens for the daemon, each object and each component, for as
-  long as the session lives.
+- Liveliness tokens for the daemon, for as long as the session lives, and
+  for each object and component as long as it is published: a reload that
+  adds or removes objects declares and undeclares theirs with their
+  publishers (`declare`, `undeclare`).
 - With `[output.ros2] enabled`, one more declared publisher per component
   for its `geometry_msgs/msg/PoseStamped` copy (hybridd.output.ros2): a
   plain publisher (no cache: rmw_zenoh's own publishers cache only for

@@ -194,6 +194,23 @@ def plan_with_files(
             raise CaptureConfigError([f"{where}: {exc}"]) from None  # names the missing file
 
 
+def reloaded_plans(header: dict, events: Iterator[dict], where: str) -> Iterator[Plan]:
+    """The plan of each configuration a reload brought into the capture (its `config`
+    events, with their calibration files): the ports and objects that joined later."""
+    config_dir = Path(header.get("config_dir", "."))
+    files = header.get("files", {})
+    for n, ev in enumerate(events, 1):
+        if ev.get("type") != "config":
+            continue
+        cfg, problems = parse_config(ev["config"])
+        if cfg is None:
+            raise CaptureConfigError(
+                [p.line(f"{where}: event {n} (configuration)") for p in problems]
+            )
+        files = ev.get("files", files)
+        yield plan_with_files(cfg, files, config_dir, f"{where}: event {n}")
+
+
 class CaptureWriter:
     """Appends a session to a capture file."""
 
