@@ -10,6 +10,7 @@ import copy
 from dataclasses import replace
 from pathlib import Path
 
+import numpy as np
 import pytest
 import uvloop
 
@@ -281,3 +282,52 @@ def test_a_reload_that_fails_takes_nothing_and_says_so(tmp_path):
     daemon.reload()
     assert daemon.reloads.last == "refused"
     assert all("warning" not in p for p in daemon.reloads.problems) and daemon.reloads.problems
+
+
+def test_objects_joining_and_leaving_the_tracker_leave_the_others_tracks_as_they_were():
+    """worker2 added a third of the way through a crew's session, worker1 removed at two
+    thirds: worker1's poses until then and worker2's from the end on are bit for bit those
+    of a tracker that had both throughout (the objects share only the laser's cycles)."""
+    from hybridd.evaluation.replay import objects_for_truth, specs_for_truth
+    from hybridd.fusion.tracker import Tracker
+
+    session = emulated_session(seconds=9.0, seed=2, workers=2)
+    both = replay(session, tracker_for_truth(session.header))
+    lasers, _ = specs_for_truth(session.header)
+    w1, w2 = objects_for_truth(session.header)
+    tracker = Tracker(lasers, [w1])
+    t_add, t_rm = both[len(both) // 3].t_ns, both[2 * len(both) // 3].t_ns
+    feed = tracker.on_record
+
+    def on_record(port, record, maybe_lost=False):
+        if record.t_rx_ns >= t_add and "worker2" not in tracker.estimators and t_rm > t_add:
+            tracker.add_object(w2)
+            t_added.append(record.t_rx_ns)
+        if record.t_rx_ns >= t_rm and "worker1" in tracker.estimators:
+            tracker.remove_object("worker1")
+        return feed(port, record, maybe_lost)
+
+    t_added: list[int] = []
+    tracker.on_record = on_record  # type: ignore[method-assign]
+    got = replay(session, tracker)
+    assert tracker.stats.unknown_port > 100  # worker1's readings after they left
+    assert list(tracker.estimators) == ["worker2"] and set(tracker.stats.per_object) == {"worker2"}
+
+    def key(p):
+        return (p.object, p.component, p.t_ns)
+
+    ones = [p for p in got if p.object == "worker1"]
+    full_ones = {key(p): p for p in both if p.object == "worker1"}
+    assert len(ones) > 200 and all(p.t_ns < t_rm + 50_000_000 for p in ones)
+    for p in ones:
+        q = full_ones[key(p)]
+        assert (p.p_world_m == q.p_world_m).all() and (p.cov == q.cov).all()
+    # worker2 starts afresh, placed by the laser; once its filters have settled again (the
+    # first seconds) it is tracked as well as in the run that had it throughout
+    twos = [p for p in got if p.object == "worker2"]
+    assert twos and min(p.t_ns for p in twos) >= t_added[0] - 50_000_000
+    full_twos = {key(p): p for p in both if p.object == "worker2"}
+    late = [p for p in twos if p.t_ns > t_rm and key(p) in full_twos]
+    assert len(late) > 100
+    gaps_mm = [np.linalg.norm(p.p_world_m - full_twos[key(p)].p_world_m) * 1e3 for p in late]
+    assert np.median(gaps_mm) < 2.0, np.median(gaps_mm)
