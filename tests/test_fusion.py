@@ -185,6 +185,40 @@ def test_replay_is_deterministic_bit_for_bit(long_session):
         assert np.array_equal(x.p_world_m, y.p_world_m) and np.array_equal(x.cov, y.cov)
 
 
+@pytest.mark.parametrize("n_pts", [1, 2])
+def test_one_or_two_pts_reacquire_a_worker_who_walked_on_in_an_outage(n_pts):
+    """The worker walks into a 2.2 s outage and stops in it, 1.6 m from where the estimate
+    walked them; the laser comes back seeing one or two PTs only. The drift the outage kept
+    out of P is in it as they come (`ObjectFilter.absorb_drift`): the gate takes them, and
+    the head is back within millimetres at once (before, 67 of 68 single PTs were refused
+    and the head stayed 1.6-1.9 m off for the 1.5 s)."""
+    sc = Scenario(seconds=30.0, seed=2)
+    t_out0, t_out1, part_s = 7.8, 10.0, 1.5
+    T0, arrival = _synthetic(sc, 1.0, t_out1 + 2.0, drop_laser=lambda t: t_out0 <= t < t_out1)
+    est = ObjectEstimator("w", _config(sc))
+    err_mm: dict[str, list[float]] = {"before": [], "after": []}
+    sd_mm = []
+    for o in arrival:
+        t_s = (o.t_ns - T0) / 1e9
+        if isinstance(o, LaserObservation) and t_out1 <= t_s < t_out1 + part_s:
+            o = LaserObservation(o.t_ns, o.pt_ids[:n_pts], o.pts_world_m[:n_pts], n_pts)
+        for p in est.observe(o):
+            t_s = (p.t_ns - T0) / 1e9
+            if p.component != "head" or not t_out1 - 0.1 < t_s < t_out1 + part_s:
+                continue
+            e = 1e3 * float(
+                np.linalg.norm(p.p_world_m - sc.body(np.array([t_s]))["fixture"][0, :3, 3])
+            )
+            err_mm["before" if t_s < t_out1 else "after"].append(e)
+            if t_s > t_out1 + 0.1:
+                sd_mm.append(1e3 * math.sqrt(np.trace(p.cov[3:, 3:])))
+    assert max(err_mm["before"]) > 1000.0  # the estimate had walked them on
+    assert est.stats.laser_pts_rejected == 0
+    late = err_mm["after"][len(err_mm["after"]) // 10 :]
+    assert max(late) < 15.0 and np.median(late) < 6.0, (max(late), np.median(late))
+    assert np.median(sd_mm) < 10.0  # and says so
+
+
 def test_laser_is_reacquired_after_the_10_s_outage(long_session):
     sc = Scenario(seconds=92.0, seed=1)
     outage = max(sc.outages, key=lambda o: o.seconds)

@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+import pytest
 from scipy.spatial.transform import Rotation
 
 from hybridd.fusion import kernels
@@ -244,3 +245,16 @@ def test_an_innovation_covariance_that_is_not_one_skips_the_update_instead_of_na
     np.testing.assert_array_equal(dx, 0.0)
     np.testing.assert_array_equal(P, before)
     assert kernels._quad3(P, 3, np.ones(3), 0, 1e-6) == math.inf  # outside every gate
+
+
+def test_a_component_reading_outside_the_gate_is_weighted_onto_its_edge():
+    P = np.array([1e-4, 0.0, 1e-2])  # var x, cov xv, var v
+    var = 1e-4
+    y2 = 312.0 * (P[0] + var)  # far outside: squared distance 312
+    ok, k0, _ = kernels._scalar_update(P.copy(), 0, y2, var)
+    assert not ok
+    var_edge = y2 / kernels.CHI2_3_999 - P[0]  # the noise that puts it on the gate's edge
+    assert y2 / (P[0] + var_edge) == pytest.approx(kernels.CHI2_3_999)
+    assert k0 == pytest.approx(P[0] / (P[0] + var_edge))
+    ok, k0_in, _ = kernels._scalar_update(P.copy(), 0, 4.0 * (P[0] + var), var)
+    assert ok and k0_in == pytest.approx(0.5)  # inside: the plain gain

@@ -17,7 +17,7 @@ Version 1, JSON:
                                              "pose_at_answered", "pose_at_refused"}},
                        "cameras": {CAM: {"on", "history_ns": [first, last] | null,
                                          "pose_at_answered", "pose_at_refused"}}}},
-     "tracker": {"records", "unknown_port", "poses", "errors"},
+     "tracker": {"records", "unknown_port", "bad_readings", "poses", "errors"},
      "queue": {"capacity", "depth", "max_depth", "enqueued", "dropped"},
      "output": {"published", "put_errors", "status_published", "queries", "query_errors",
                 "ros2_published"},
@@ -127,6 +127,7 @@ def status_document(d: Daemon, now_ns: int, cpu: Mapping[str, float]) -> dict[st
         "tracker": {
             "records": ts.records,
             "unknown_port": ts.unknown_port,
+            "bad_readings": ts.bad_readings,
             "poses": ts.poses,
             "errors": d.pipeline.tracker_errors,
         },

@@ -354,6 +354,10 @@ class ObjectEstimator:
             self.head_at_laser_m = tuple(f.fixture.p.tolist())
             return [self._head_estimate(obs.t_ns)] if publish else []
         f.predict(obs.t_ns)
+        # back from an outage: the drift the laser now measures into P (`absorb_drift`),
+        # undone if the gate turns every PT away
+        before_absorbed = f.P.copy() if f.in_outage else None
+        f.absorb_drift()
         if rigid:
             # three or more PTs that fit the fixture rigidly: always accepted, never gated,
             # so an overconfident filter cannot lock the laser out after an outage
@@ -381,6 +385,8 @@ class ObjectEstimator:
         else:
             n_accepted = int(f.laser_points(s, pts, cfg.laser_sigma_m, gate=True).sum())
             self.stats.laser_pts_rejected += (len(idx) - n_accepted) * count
+            if not n_accepted and before_absorbed is not None:
+                f.P[:] = before_absorbed  # still in the outage: its drift stays apart
         if n_accepted:
             self.last_laser_ns = obs.t_ns
             self.head_at_laser_m = tuple(f.fixture.p.tolist())

@@ -21,6 +21,8 @@ from hybridd.fusion.observations import LaserObservation, MagneticObservation
 from hybridd.records import LaserCycle, MagneticRecord
 from hybridd.timebase import LaserClock, SlotClock
 
+QUAT_NORM_TOLERANCE = 0.05  # a reading's quaternion norm this far from 1 is no rotation's
+
 
 class LaserFeed:
     """One controller's cycles, split per object, in the world frame."""
@@ -68,10 +70,16 @@ class MagneticFeed:
         self.clock = clock
         self.addresses = frozenset(addresses)
 
-    def observation(self, record: MagneticRecord, maybe_lost: bool = False) -> MagneticObservation:
+    def observation(
+        self, record: MagneticRecord, maybe_lost: bool = False
+    ) -> MagneticObservation | None:
+        """The reading, or None for one whose quaternion is not a rotation's (its norm more
+        than `QUAT_NORM_TOLERANCE` off 1: bits flipped on the line in a record whose framing
+        held; the device's are unit within their 14 bits). It still takes its slot."""
+        t_ns = self.clock.measured_ns(record, maybe_lost)
+        w, x, y, z = record.quat_wxyz
+        if abs(w * w + x * x + y * y + z * z - 1.0) > 2 * QUAT_NORM_TOLERANCE:
+            return None
         return MagneticObservation(
-            self.clock.measured_ns(record, maybe_lost),
-            record.address,
-            quat3(*record.quat_wxyz),
-            np.array(record.pos_m, float),
+            t_ns, record.address, quat3(w, x, y, z), np.array(record.pos_m, float)
         )

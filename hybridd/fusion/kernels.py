@@ -602,12 +602,14 @@ def _cv_var(P: np.ndarray, o: int, dt: float, q: float) -> float:
 
 @_jit
 def _scalar_update(P: np.ndarray, o: int, y2: float, var: float):
-    """One axis's update shared by three axes, in place: (in gate, k0, k1)."""
+    """One axis's update shared by three axes, in place: (in gate, k0, k1). A reading
+    outside the gate is down-weighted onto its edge (its noise grown until its innovation's
+    squared distance is the gate's), so an outlier pulls no harder than a reading there."""
     pxx, pxv, pvv = P[o], P[o + 1], P[o + 2]
     ok = True
     if y2 / (pxx + var) > CHI2_3_999:
         ok = False
-        var *= y2 / (pxx + var) / CHI2_3_999
+        var = y2 / CHI2_3_999 - pxx
     s = pxx + var
     k0, k1 = pxx / s, pxv / s
     P[o], P[o + 1], P[o + 2] = pxx - k0 * pxx, pxv - k0 * pxv, pvv - k1 * pxv

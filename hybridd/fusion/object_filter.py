@@ -347,28 +347,6 @@ class ObjectFilter:
         if self.walk > 0.0:
             self.walk_cov_xy = self._walk_cov()
 
-    def _walk_cov(self) -> np.ndarray:
-        """The position covariance (world xy) of walking on, `outage_s` into the outage.
-
-        The transmitter's mean walks `D_mean` (its velocity decaying at `walk_rate_per_s`);
-        had the worker stopped at once it would have gone
-        `D_rest`, had they walked on at their speed `v t`. Along the heading the variance is
-        the mean square error over the two (`tx_walk_on_probability` of walking on, the
-        rest of stopping), across it the walk's heading uncertainty over `v t`.
-        """
-        n, t, v, walk = self.noise, self.outage_s, self.walk_speed_m_s, self.walk
-
-        def walked(tau: float) -> float:
-            return v * tau * -math.expm1(-t / tau) if tau > 0 else 0.0
-
-        tau_rest = n.tx_v_tau_outage_s * self.tx_moving
-        d_mean, d_rest, d_on = walked(1.0 / self.walk_rate_per_s), walked(tau_rest), v * t
-        p = walk * n.tx_walk_on_probability
-        along = (1.0 - p) * (d_mean - d_rest) ** 2 + p * (d_on - d_mean) ** 2
-        across = p * (n.tx_walk_heading_sigma_rad * d_on) ** 2
-        u = np.array(self.walk_heading_xy)
-        return along * np.outer(u, u) + across * (np.eye(2) - np.outer(u, u))
-
     def end_outage(self) -> None:
         """The laser sees the fixture again: the drift is measured, not guessed, from now on.
 
@@ -378,15 +356,84 @@ class ObjectFilter:
         it at rest, and the worker may walk off.
         """
         if self.drift_rot_var > 0.0 and self._has_tx:  # the end of an outage
+            var_v = np.maximum(np.diag(self.P[T_V, T_V]), self.noise.tx_v_reacquire_m_s**2)
             self.P[T_V, :] = 0.0
             self.P[:, T_V] = 0.0
-            self.P[T_V, T_V] = np.eye(3) * self.noise.tx_v_reacquire_m_s**2
+            self.P[T_V, T_V] = np.diag(var_v)  # at least reopened; a walk's, if more
             self.version += 1
         self.drift_rot_var = 0.0
         self.drift_pos_var = 0.0
         self.in_outage = False
         self.walk = self.walk_rate_per_s = self.walk_speed_m_s = self.outage_s = 0.0
         self.walk_cov_xy = np.zeros((2, 2))
+
+    def absorb_drift(self) -> None:
+        """The laser is back: the transmitter's drift, kept out of P through the outage
+        (`_bounded_drift`), into P, for the transmitter and the fixture riding on it
+        together, so that the first fix explains its jump by where the transmitter went;
+        with a walk on, the walk's velocity too (the worker walked on, or stopped), so that
+        it corrects the velocity the outage walked them on at. Without it the gate of one
+        or two PTs refused those of a worker who had walked on or stopped (P knew nothing
+        of it), and the update of a full fix explained the jump by the fixture's velocity
+        (metres a second off, the first laser poses overconfident). `end_outage` then ends
+        the drift's bookkeeping."""
+        if self.tx is None or not self.in_outage:
+            return
+        # the error of [theta_f, p_f, v_f, ..., theta_t, p_t, v_t] per drift (phi, rho, nu)
+        J = np.zeros((DIM, 9))
+        J[F_TH, 0:3] = np.eye(3)
+        J[F_P, 0:3] = -skew(self.fixture.p - self.tx.p)  # the fixture's lever on the rotation
+        J[F_P, 3:6] = J[F_V, 6:9] = np.eye(3)
+        J[T_TH, 0:3] = J[T_P, 3:6] = J[T_V, 6:9] = np.eye(3)
+        C = np.zeros((9, 9))
+        C[0:3, 0:3] = np.eye(3) * self.drift_rot_var
+        C[3:6, 3:6] = np.eye(3) * self.drift_pos_var
+        if self.walk > 0.0:
+            pos, cross, vel = self._walk_joint()
+            C[3:5, 3:5] += pos
+            C[3:5, 6:8] = C[6:8, 3:5] = cross
+            C[6:8, 6:8] = vel
+        self.P += J @ C @ J.T
+        self.version += 1
+
+    def _walk_cov(self) -> np.ndarray:
+        """The position covariance (world xy) of walking on, `outage_s` into the outage."""
+        return self._walk_joint()[0]
+
+    def _walk_joint(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The walk on's error now, world xy: its position, position-velocity and velocity
+        covariances.
+
+        The transmitter's mean walks `D_mean` at a speed decaying at `walk_rate_per_s`; had
+        the worker stopped at once it would have gone `D_rest` (its speed decaying as coming
+        to rest's), had they walked on, `v t` at their speed `v`. Along the heading the
+        covariances are those of the errors over the two cases (`tx_walk_on_probability`
+        of walking on, the rest of stopping); across it, the walk's heading uncertainty
+        over `v t` and `v`.
+        """
+        n, t, v, walk = self.noise, self.outage_s, self.walk_speed_m_s, self.walk
+
+        def walked(tau: float) -> tuple[float, float]:  # the distance gone, the speed now
+            if tau <= 0:
+                return 0.0, 0.0
+            return v * tau * -math.expm1(-t / tau), v * math.exp(-t / tau)
+
+        tau_rest = n.tx_v_tau_outage_s * self.tx_moving
+        (d_mean, v_mean), (d_rest, v_rest) = walked(1.0 / self.walk_rate_per_s), walked(tau_rest)
+        p = walk * n.tx_walk_on_probability
+        # (probability, position error, velocity error) of stopping, and of walking on
+        cases = ((1.0 - p, d_rest - d_mean, v_rest - v_mean), (p, v * t - d_mean, v - v_mean))
+        var_p = sum(w * dp * dp for w, dp, _ in cases)
+        cov_pv = sum(w * dp * dv for w, dp, dv in cases)
+        var_v = sum(w * dv * dv for w, _, dv in cases)
+        h2 = p * n.tx_walk_heading_sigma_rad**2  # across: the heading's spread
+        u = np.array(self.walk_heading_xy)
+        along, across = np.outer(u, u), np.eye(2) - np.outer(u, u)
+        return (
+            var_p * along + h2 * (v * t) ** 2 * across,
+            cov_pv * along + h2 * v * t * v * across,
+            var_v * along + h2 * v * v * across,
+        )
 
     def drift_cov(self, p_world: np.ndarray) -> np.ndarray | None:
         """The drift's covariance at a point riding on the transmitter (6x6), or None."""

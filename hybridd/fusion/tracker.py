@@ -94,6 +94,7 @@ class RecordSink(Protocol):
 class TrackerStats:
     records: int = 0
     unknown_port: int = 0
+    bad_readings: int = 0  # magnetic readings whose quaternion is no rotation's (skipped)
     poses: int = 0
     per_object: dict[str, int] = field(default_factory=dict)
 
@@ -159,7 +160,11 @@ class Tracker:
                 stats.unknown_port += 1
                 return []
             name, mfeed, estimator = entry
-            out = estimator.observe(mfeed.observation(record, maybe_lost))  # a new list
+            obs = mfeed.observation(record, maybe_lost)
+            if obs is None:
+                stats.bad_readings += 1
+                return []
+            out = estimator.observe(obs)  # a new list
             if not out:
                 return out
             if self.mounts:
