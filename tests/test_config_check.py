@@ -269,3 +269,17 @@ def test_tf_without_the_ros2_output_is_a_warning(tmp_path, capsys):
     doc["output"]["ros2"].update(enabled=True, frame_id="/world")
     rc, lines = check(tmp_path, doc, capsys)
     assert rc == 2 and any("output.ros2.frame_id: tf2 frame ids" in line for line in lines), lines
+
+
+def test_a_magnetic_line_too_slow_for_its_slots_is_a_warning(tmp_path, capsys):
+    doc = example_doc(tmp_path)
+    doc["object"][0]["magnetic"]["baud"] = 19200  # 7.8 ms a record, in 5 ms slots
+    rc, lines = check(tmp_path, doc, capsys)
+    assert rc == 0 and any(
+        "object[0].magnetic.baud: warning: a record takes 7.8 ms on the wire at 19200 baud"
+        in line
+        for line in lines
+    ), lines
+    doc["object"][0]["magnetic"]["baud"] = 38400  # 3.9 ms: fits
+    _, lines = check(tmp_path, doc, capsys)
+    assert not any("magnetic.baud" in line for line in lines), lines

@@ -76,3 +76,30 @@ def test_magnetic_feed_gives_float_positions_and_the_rotation_matrix():
     assert obs.address == 2
     assert obs.p_tx_rx_m.dtype == np.float64 and obs.p_tx_rx_m.tolist() == [0.0, 1.0, 0.0]
     assert np.array_equal(obs.R_tx_rx, quat3(0.9, 0.1, -0.2, 0.3))
+
+
+def test_a_reading_whose_quaternion_is_no_rotation_is_skipped_and_counted():
+    """Bits flipped inside a record whose framing held: all-zero or far from unit words are
+    no rotation's (the device's are unit within 14 bits); skipped, not a tracker error."""
+    from hybridd.evaluation.replay import emulated_session, objects_for_truth, specs_for_truth
+    from hybridd.fusion.tracker import Tracker
+
+    clock = SlotClock([1, 2], slot_ns=5_000_000, latency_ns=0, byte_ns=0, record_bytes=15)
+    feed = MagneticFeed(clock, [1, 2])
+    assert feed.observation(MagneticRecord(1, (0, 1, 0), (0.0, 0.0, 0.0, 0.0), 10**12)) is None
+    assert (
+        feed.observation(MagneticRecord(2, (0, 1, 0), (1.0, 0.5, 0.0, 0.0), 10**12 + 5_000_000))
+        is None
+    )
+    # the slots were taken all the same: the next reading is stamped one cycle on
+    ok = feed.observation(MagneticRecord(1, (0, 1, 0), (1.0, 0.0, 0.0, 0.0), 10**12 + 10_000_000))
+    after = clock.measured_ns(MagneticRecord(2, (0, 1, 0), (1.0, 0, 0, 0), 10**12 + 15_000_000))
+    assert ok is not None and after - ok.t_ns == 5_000_000
+    session = emulated_session(seconds=2.0, seed=1)
+    lasers, _ = specs_for_truth(session.header)
+    (obj,) = objects_for_truth(session.header)
+    tracker = Tracker(lasers, [obj])
+    assert (
+        tracker.on_record(obj.magnetic_port, MagneticRecord(1, (0, 1, 0), (0.0,) * 4, 10**12)) == []
+    )
+    assert tracker.stats.bad_readings == 1

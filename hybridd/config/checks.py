@@ -28,11 +28,16 @@ from hybridd.config.camera import CameraFileError, load_camera_mount
 from hybridd.config.model import HybriddConfig, Transform
 from hybridd.config.problems import Problem
 from hybridd.output.ros2 import name_token_problem
+from hybridd.protocols.ascension.wire import DataFormat, record_size
 from hybridd.protocols.lbt1 import budget
 
 # the link protocols of Zenoh 1.x (`PROTO/ADDRESS`); another fails only when the session opens
 ZENOH_PROTOCOLS = ("tcp", "udp", "tls", "quic", "ws", "serial", "unixsock-stream", "unixpipe",
                    "vsock")  # fmt: skip
+# a magnetic record's bytes in the format the daemon sets up
+MAGNETIC_RECORD_BYTES = record_size(
+    DataFormat.POSITION_QUATERNION, button_mode=False, group_mode=True
+)
 
 
 def resolve(base_dir: Path, path: str) -> Path:
@@ -259,6 +264,17 @@ def _object(
             Problem(
                 f"{key}.magnetic.reference_address",
                 f"address {mag.reference_address} is not in magnetic.addresses {mag.addresses}",
+            )
+        )
+    record_ms = MAGNETIC_RECORD_BYTES * 10 / mag.baud * 1e3  # 8N1: 10 bits a byte
+    if record_ms > mag.slot_ms:
+        out.append(
+            Problem(
+                f"{key}.magnetic.baud",
+                f"a record takes {record_ms:.1f} ms on the wire at {mag.baud} baud, longer "
+                f"than the {mag.slot_ms:g} ms slot: the tracker skips records, their readings "
+                "are lost (set the tracker's and this baud higher, 115200 carries them)",
+                "warning",
             )
         )
     for name in _duplicates([c.name for c in obj.component] + [fx.component]):
