@@ -116,26 +116,20 @@ def test_live_time_offset_of_the_emulated_streams(tmp_path):
 
     The 1 ms accuracy claim is shown offline, on exact time stamps
     (test_calibration_time_offset); live, the emulator's own timing jitter and
-    the walk's pelvis-versus-head motion add a millisecond or so.
+    the walk's pelvis-versus-head motion add a millisecond or so. Configured: the laser
+    at 460800 baud and the tracker at 115200, each port opened at its own (the laser was
+    once opened at the tracker's baud and read nothing but bad bytes).
     """
+    cfg = tmp_path / "hybridd.toml"
 
     async def main():
-        sim = await start_simulator(tmp_path / "sim", "--seconds", "30", "--seed", "2")
+        sim_args = ["--seconds", "30", "--seed", "2", "--laser-baud", "460800"]
+        sim = await start_simulator(tmp_path / "sim", *sim_args, "--write-config", str(cfg))
         proc = await asyncio.create_subprocess_exec(
-            sys.executable,
-            "-m",
-            "hybridd",
-            "calibrate",
-            "--time-offset",
-            "--laser",
-            sim.ports["laser"],
-            "--magnetic",
-            sim.ports["magnetic"],
-            "--max-seconds",
-            "14",
-            stdout=asyncio.subprocess.PIPE,
-            stderr=asyncio.subprocess.PIPE,
-        )
+            sys.executable, "-m", "hybridd", "calibrate", "--time-offset", "--config", str(cfg),
+            "--max-seconds", "14",
+            stdout=asyncio.subprocess.PIPE, stderr=asyncio.subprocess.PIPE,
+        )  # fmt: skip
         out, err = await asyncio.wait_for(proc.communicate(), 60)
         await sim.stop()
         return proc.returncode, out.decode(), err.decode()
@@ -145,6 +139,9 @@ def test_live_time_offset_of_the_emulated_streams(tmp_path):
     result = json.loads(out.splitlines()[0])
     assert abs(result["offset_ms"]) < 3.0
     assert result["correlation"] > 0.5
+    # its uncertainty from the stretches' own offsets, and what to do with the latency
+    assert len(result["pieces_ms"]) >= 2 and result["stderr_ms"] > 0
+    assert "magnetic latency_ms" in out or "too uncertain" in out, out
 
 
 def test_options_that_do_not_go_together_exit_2_saying_why(tmp_path):

@@ -230,3 +230,25 @@ def test_the_live_collector_solves_again_only_when_its_stations_changed(calibrat
     # and what it says is what a fresh solve says
     fresh = StationCollector(collector.fixture).progress(live, int(now))
     assert hints[-1] == (fresh.stations, fresh.hint, fresh.result is None)
+
+
+def test_a_live_streams_settling_second_and_backward_stamps_are_left_out():
+    from hybridd.calibration.time_offset import settled
+
+    t = np.array([0, 400, 900, 1000, 1100, 1050, 1200], np.int64) * 1_000_000
+    T = np.arange(len(t))
+    kept_t, kept_T = settled(t, T, skip_s=1.0)
+    assert kept_t.tolist() == [1_000_000_000, 1_100_000_000, 1_200_000_000]
+    assert kept_T.tolist() == [3, 4, 6]  # 1050 ms came after 1100 ms: out
+
+
+def test_the_offsets_uncertainty_from_its_stretches(walk_streams):
+    from hybridd.calibration.time_offset import offset_uncertainty_ms
+
+    t_l, T_bf, t_m, T_tr = walk_streams
+    late = t_m + 7_300_000
+    stderr_ms, pieces = offset_uncertainty_ms(t_l, T_bf, late, T_tr)
+    assert len(pieces) == 4 and all(abs(x - 7.3) < 2.0 for x in pieces), pieces
+    assert 0 < stderr_ms < 1.0  # calibrate goes by an offset this sure (MAX_STDERR_MS)
+    est = estimate_time_offset(t_l, T_bf, late, T_tr)
+    assert abs(est.offset_ms - 7.3) < 2 * stderr_ms + 0.3  # the truth within its spread

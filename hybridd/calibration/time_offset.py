@@ -24,6 +24,8 @@ irrelevant for the still poses.
 
 from __future__ import annotations
 
+import itertools
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -133,6 +135,19 @@ def _masked_pearson_lags(a: np.ndarray, b: np.ndarray, max_lag: int) -> np.ndarr
     return np.where(cnt >= 10, r, -1.0)
 
 
+def settled(t_ns: np.ndarray, T: np.ndarray, skip_s: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
+    """A live stream's samples without its first `skip_s` (the clock mapping settles over
+    them: a magnetic stamp there came 5.6 ms after the next one, and one such pair's speed
+    swamped the correlation, which read anything from -1.6 to +9.7 ms where the truth was
+    0) and without any stamp not after the one before it."""
+    t_ns = np.asarray(t_ns, np.int64)
+    if not len(t_ns):
+        return t_ns, np.asarray(T)
+    keep = t_ns >= t_ns[0] + round(skip_s * 1e9)
+    keep &= t_ns > np.maximum.accumulate(np.r_[np.iinfo(np.int64).min, t_ns[:-1]])
+    return t_ns[keep], np.asarray(T)[keep]
+
+
 def estimate_time_offset(
     t_laser_ns: np.ndarray,
     T_beacon_fixture: np.ndarray,
@@ -181,3 +196,35 @@ def estimate_time_offset(
     return TimeOffset(
         offset_ms=lag, correlation=corr_at(lag), overlap_s=(hi - lo) / 1e9, coarse_ms=coarse
     )
+
+
+def offset_uncertainty_ms(
+    t_laser_ns: np.ndarray,
+    T_beacon_fixture: np.ndarray,
+    t_magnetic_ns: np.ndarray,
+    T_transmitter_refrx: np.ndarray,
+    pieces: int = 4,
+    min_correlation: float = 0.5,
+) -> tuple[float, list[float]]:
+    """The offset's standard error (ms) from `pieces` disjoint stretches of the streams,
+    and their own offsets: the spread of the estimates where the motion differs. Stop-and-
+    go moves correlate as well as 0.996 and still land 2-4 ms apart, so the correlation
+    alone does not say how far to trust one. NaN with fewer than two stretches that give
+    one (each needs 2 s of both and `min_correlation`)."""
+    t_l, t_m = np.asarray(t_laser_ns, np.int64), np.asarray(t_magnetic_ns, np.int64)
+    lo, hi = max(t_l[0], t_m[0]), min(t_l[-1], t_m[-1])
+    edges = np.linspace(lo, hi, pieces + 1)
+    found: list[float] = []
+    for a, b in itertools.pairwise(edges):
+        ml, mm = (t_l >= a) & (t_l < b), (t_m >= a) & (t_m < b)
+        try:
+            est = estimate_time_offset(
+                t_l[ml], T_beacon_fixture[ml], t_m[mm], T_transmitter_refrx[mm]
+            )
+        except (ValueError, IndexError):
+            continue
+        if est.correlation >= min_correlation:
+            found.append(est.offset_ms)
+    if len(found) < 2:
+        return math.nan, found
+    return float(np.std(found, ddof=1) / math.sqrt(len(found))), found

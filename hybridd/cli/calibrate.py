@@ -22,6 +22,7 @@ import argparse
 import asyncio
 import contextlib
 import json
+import math
 import signal
 import sys
 import time
@@ -34,17 +35,25 @@ from hybridd.calibration.errors import CalibrationError
 from hybridd.calibration.handeye import HandEyeResult, calibrate
 from hybridd.calibration.live import LASER_STATION_NOISE, StationCollector
 from hybridd.calibration.noise import SensorNoise
-from hybridd.calibration.time_offset import estimate_time_offset
+from hybridd.calibration.time_offset import (
+    estimate_time_offset,
+    offset_uncertainty_ms,
+    settled,
+)
 from hybridd.cli._loop import run as run_loop
 from hybridd.cli.decode import parse_addresses
 from hybridd.drivers import DriverOptions, make_driver
 from hybridd.emulator.scenario import fixture_points_m
 from hybridd.fusion.so3 import quat_to_matrix
 from hybridd.geometry.fixture import FixtureGeometry
+from hybridd.protocols.ascension.wire import DataFormat, record_size
 from hybridd.protocols.serial_line import byte_ns
 from hybridd.records import LaserCycle, MagneticRecord
 from hybridd.timebase import LaserClock, SlotClock
 from hybridd.transport.serial_port import PortSettings, SerialPort
+
+MIN_CORRELATION = 0.5  # --time-offset: the turns must correlate this well
+MAX_STDERR_MS = 1.0  # ... and the offset's standard error be this small to go by
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
@@ -68,7 +77,19 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--object", default=None, help="live, with --config: which object")
     p.add_argument("--laser", help="live: the laser controller's port")
     p.add_argument("--magnetic", help="live: the magnetic tracker's port")
-    p.add_argument("--baud", type=int, default=115200)
+    p.add_argument("--baud", type=int, default=115200, help="live: both ports' baud")
+    p.add_argument("--laser-baud", type=int, default=None, help="live: the laser's (--baud)")
+    p.add_argument("--magnetic-baud", type=int, default=None, help="live: the tracker's (--baud)")
+    p.add_argument(
+        "--laser-latency-ms", type=float, default=2.0, help="live: as the laser's latency_ms"
+    )
+    p.add_argument(
+        "--magnetic-latency-ms",
+        type=float,
+        default=2.5,
+        help="live: as the magnetic tracker's latency_ms (--time-offset says how to change it)",
+    )
+    p.add_argument("--slot-ms", type=float, default=5.0, help="live: the tracker's slot_ms")
     p.add_argument("--addresses", default="1,2,3", help="live: the tracker's receivers")
     p.add_argument("--reference", type=int, default=1, help="live: the fixture's receiver")
     p.add_argument(
@@ -210,9 +231,16 @@ async def _live(args: argparse.Namespace) -> int:
         target_rot_deg=args.target_deg,
         target_trans_mm=args.target_mm,
     )
-    b = byte_ns(args.baud)
-    laser_clock = LaserClock(2_000_000, b)
-    slot_clock = SlotClock(addresses, 5_000_000, 2_500_000, b, 15)
+    laser_baud = args.laser_baud or args.baud
+    magnetic_baud = args.magnetic_baud or args.baud
+    laser_clock = LaserClock(round(args.laser_latency_ms * 1e6), byte_ns(laser_baud))
+    slot_clock = SlotClock(
+        addresses,
+        round(args.slot_ms * 1e6),
+        round(args.magnetic_latency_ms * 1e6),
+        byte_ns(magnetic_baud),
+        record_size(DataFormat.POSITION_QUATERNION, button_mode=False, group_mode=True),
+    )
 
     def on_laser(ev: object) -> None:
         if isinstance(ev, LaserCycle):
@@ -228,18 +256,18 @@ async def _live(args: argparse.Namespace) -> int:
 
     ports = []
     for name, url, opts, handler in (
-        ("laser", args.laser, DriverOptions("lbt1", baudrate=args.baud), on_laser),
+        ("laser", args.laser, DriverOptions("lbt1", baudrate=laser_baud), on_laser),
         (
             "magnetic",
             args.magnetic,
-            DriverOptions("ascension", baudrate=args.baud, addresses=addresses),
+            DriverOptions("ascension", baudrate=magnetic_baud, addresses=addresses),
             on_magnetic,
         ),
     ):
         d = make_driver(opts)
         ports.append(
             SerialPort(
-                PortSettings(name, url, args.baud),
+                PortSettings(name, url, opts.baudrate),
                 d.decoder,
                 d.startup,
                 handler,
@@ -276,7 +304,7 @@ async def _live(args: argparse.Namespace) -> int:
             with contextlib.suppress(asyncio.CancelledError):
                 await t
     if args.time_offset:
-        return _report_offset(collector)
+        return _report_offset(collector, args.magnetic_latency_ms)
     windows = collector.stations()
     try:
         r = collector.solve(windows)
@@ -292,30 +320,51 @@ async def _live(args: argparse.Namespace) -> int:
     return rc
 
 
-def _report_offset(collector: StationCollector) -> int:
+def _report_offset(collector: StationCollector, latency_ms: float) -> int:
+    streams = (
+        *settled(collector.t_laser_ns, collector.T_beacon_fixture),
+        *settled(collector.t_magnetic_ns, collector.T_transmitter_refrx),
+    )
     try:
-        est = estimate_time_offset(
-            np.array(collector.t_laser_ns),
-            np.array(collector.T_beacon_fixture),
-            np.array(collector.t_magnetic_ns),
-            np.array(collector.T_transmitter_refrx),
-        )
+        est = estimate_time_offset(*streams)
     except (ValueError, IndexError) as exc:
         print(f"hybridd calibrate: no time offset: {exc}", file=sys.stderr)
         return 1
+    stderr_ms, pieces = offset_uncertainty_ms(*streams)
     print(
         json.dumps(
             {
                 "offset_ms": round(est.offset_ms, 3),
+                "stderr_ms": None if math.isnan(stderr_ms) else round(stderr_ms, 3),
+                "pieces_ms": [round(x, 3) for x in pieces],
                 "correlation": round(est.correlation, 3),
                 "overlap_s": round(est.overlap_s, 1),
             }
         )
     )
-    print(
-        f"magnetic stamps are late by {est.offset_ms:+.2f} ms against the laser's "
-        f"(correlation {est.correlation:.2f}): add it to the magnetic latency_ms"
-    )
+    if est.correlation < MIN_CORRELATION:
+        print(f"hybridd calibrate: no time offset: the streams' turns correlate at "
+              f"{est.correlation:.2f} only: turn the fixture about briskly while it is "
+              "measured", file=sys.stderr)  # fmt: skip
+        return 1
+    said = f"magnetic stamps late by {est.offset_ms:+.2f} ms against the laser's"
+    if math.isnan(stderr_ms) or stderr_ms > MAX_STDERR_MS:
+        spread = "" if math.isnan(stderr_ms) else f" (+-{stderr_ms:.1f} ms over its stretches)"
+        advice = (
+            "too uncertain to go by; measure for longer (--max-seconds), turning the "
+            "fixture about briskly, and leave latency_ms as it is until then"
+        )
+        print(f"{said}{spread}: {advice}")
+    elif abs(est.offset_ms) <= 2 * stderr_ms:
+        advice = (
+            f"no offset beyond its uncertainty; leave the magnetic latency_ms at {latency_ms:g}"
+        )
+        print(f"{said} +-{stderr_ms:.2f} ms: {advice}")
+    else:
+        new_ms = latency_ms + est.offset_ms
+        advice = f"set the magnetic latency_ms to {new_ms:.2f} (it was {latency_ms:g})"
+        print(f"{said} +-{stderr_ms:.2f} ms, with the laser's latency_ms as given: {advice}")
+    print("(measured with the transmitter on a stand: worn, its sway reads as about 1 ms)")
     return 0
 
 
@@ -336,7 +385,10 @@ def _from_config(args: argparse.Namespace) -> str | None:
     obj = objects[name]
     lasers = {la.name: la for la in cfg.laser}
     laser = lasers[(obj.lasers or list(lasers))[0]]
-    args.laser, args.magnetic, args.baud = laser.port, obj.magnetic.port, obj.magnetic.baud
+    args.laser, args.magnetic = laser.port, obj.magnetic.port
+    args.laser_baud, args.magnetic_baud = laser.baud, obj.magnetic.baud
+    args.laser_latency_ms, args.magnetic_latency_ms = laser.latency_ms, obj.magnetic.latency_ms
+    args.slot_ms = obj.magnetic.slot_ms
     args.addresses = ",".join(str(a) for a in obj.magnetic.addresses)
     args.reference = obj.magnetic.reference_address
     args.fixture_geometry = FixtureGeometry(
