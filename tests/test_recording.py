@@ -85,7 +85,7 @@ def test_replay_of_a_recorded_session_gives_the_live_poses(tmp_path):
     assert len(hands) > 100 and not any(e["accuracy_ok"] for e in hands)
     out, poses = replay_checked(capture, tmp_path / "poses.jsonl")
     assert out.returncode == 0, out.stderr
-    assert " 0 different" in out.stderr and "1 reload(s)' limits and zones taken" in out.stderr
+    assert " 0 different" in out.stderr and "1 reload(s) taken" in out.stderr
     assert len(poses) == kinds.count("pose")
     assert {p["component"] for p in poses} == {"head", "left_hand", "right_hand"}
     # the bytes on the wire: decoded again, they give every record the tracker was fed
@@ -323,3 +323,54 @@ def test_at_refuses_an_image_twice_and_its_options_alone(tmp_path):
     assert twice.returncode == 2 and f"{images}:2: image 'a.png' appears twice" in twice.stderr
     alone = _hybridd("replay", capture, "--object", "worker1")
     assert alone.returncode == 2 and "go with --at" in alone.stderr
+
+
+def _offline_capture(tmp_path) -> Path:
+    """A 3 s emulated session through the configuration's tracker, recorded as the daemon
+    records it (records, then the poses they gave)."""
+    from hybridd.config.model import HybriddConfig
+    from hybridd.config.specs import plan
+    from hybridd.evaluation.replay import emulated_session, replay
+    from hybridd.fusion.tracker import Tracker
+
+    doc = emulated_config({"laser": "/dev/null", "magnetic": "/dev/null"})
+    specs = plan(HybriddConfig.model_validate(doc), tmp_path)
+    tracker = Tracker(specs.lasers, specs.objects)
+    capture = tmp_path / "session.jsonl"
+    writer = CaptureWriter(capture, dumps(doc), tmp_path)
+    port_of = {"laser": "laser", "magnetic": "worker1/magnetic"}
+    feed = tracker.on_record
+
+    def on_record(port, record, maybe_lost=False):
+        writer.record(port_of[port], record, maybe_lost)
+        poses = feed(port_of[port], record, maybe_lost)
+        writer.poses(poses)
+        return poses
+
+    tracker.on_record = on_record  # type: ignore[method-assign]
+    assert replay(emulated_session(seconds=3.0, seed=2), tracker)
+    writer.close()
+    return capture
+
+
+def test_replay_check_says_why_poses_differ(tmp_path):
+    capture = _offline_capture(tmp_path)
+    out = _hybridd("replay", capture, "--check")
+    assert out.returncode == 0 and " 0 different" in out.stderr, out.stderr
+    lines = capture.read_text().splitlines()
+    header = json.loads(lines[0])
+    assert header["recorded_by"].startswith("hybridd ") and len(header["estimator_code"]) == 12
+    k = next(i for i, line in enumerate(lines) if '"type":"pose"' in line)
+    pose = json.loads(lines[k])
+    pose["p_m"][0] += 0.001  # one live pose that this code would not give
+    lines[k] = json.dumps(pose)
+    capture.write_text("\n".join(lines) + "\n")
+    out = _hybridd("replay", capture, "--check")
+    assert out.returncode == 1 and " 1 different" in out.stderr
+    assert "by the same estimator code as live: a bug" in out.stderr, out.stderr
+    lines[0] = json.dumps({**header, "estimator_code": "0123456789ab"})
+    capture.write_text("\n".join(lines) + "\n")
+    out = _hybridd("replay", capture, "--check")
+    assert out.returncode == 1
+    assert "estimator code 0123456789ab; this is" in out.stderr, out.stderr
+    assert "a changed estimator gives other poses" in out.stderr

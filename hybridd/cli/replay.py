@@ -50,6 +50,7 @@ from hybridd.fusion.tracker import RecordSink, Tracker
 from hybridd.recording.capture import (
     CaptureConfigError,
     CaptureError,
+    estimator_code,
     plan_of,
     pose_json,
     read_capture,
@@ -220,7 +221,7 @@ def run(args: argparse.Namespace) -> int:
     try:
         following = Following(cfg, header.get("files", {}), Path(header.get("config_dir", ".")))
         emit = write if at is None else at.add
-        status = _feed(events, sink, emit, args.check, str(args.capture), following)
+        status = _feed(events, sink, emit, args.check, str(args.capture), following, header)
         if at is not None and at.write(out):
             status = max(status, 1)
     except CaptureError as exc:
@@ -229,6 +230,19 @@ def run(args: argparse.Namespace) -> int:
         if out is not sys.stdout:
             out.close()
     return status
+
+
+def _why_different(header: dict) -> str:
+    """What poses that differ from the live run's say, from the capture's fingerprint of the
+    estimator's code (`estimator_code`)."""
+    recorded = header.get("estimator_code")
+    by = header.get("recorded_by", "an older hybridd")
+    if recorded is None:
+        return f" (recorded by {by}, which named no estimator code: it may have changed since)"
+    if recorded != estimator_code():
+        return (f" (recorded by {by}, estimator code {recorded}; this is {estimator_code()}: "
+                "a changed estimator gives other poses)")  # fmt: skip
+    return " (by the same estimator code as live: a bug, please report it with the capture)"
 
 
 def _retune(sink: RecordSink, following: Following, ev: dict, where: str, n: int) -> int:
@@ -249,10 +263,11 @@ def _feed(
     check: bool,
     where: str,
     following: Following,
+    header: dict,
 ) -> int:
     """The capture's records through `sink` (a smoother's poses come a segment at a time,
     the last at the end); with `check`, its poses against the live run's; `where` names
-    the capture in errors; `following` takes its reloads."""
+    the capture in errors; `following` takes its reloads; `header` is the capture's."""
     pending: deque = deque()
     n_records = n_poses = checked = mismatches = retuned = 0
     for n_events, ev in enumerate(events, 1):
@@ -298,5 +313,7 @@ def _feed(
     if check:
         mismatches += len(pending)
         summary += f", {checked} live poses compared, {mismatches} different"
+        if mismatches:
+            summary += _why_different(header)
     print(summary, file=sys.stderr)
     return 1 if check and mismatches else 0

@@ -27,6 +27,8 @@ bit (the estimator reads no clock).
 from __future__ import annotations
 
 import base64
+import functools
+import hashlib
 import json
 import logging
 import math
@@ -37,6 +39,7 @@ from typing import IO
 
 import numpy as np
 
+from hybridd import __version__
 from hybridd.config.load import parse_config
 from hybridd.config.model import HybriddConfig, Object
 from hybridd.config.specs import Plan, plan
@@ -44,6 +47,23 @@ from hybridd.fusion.observations import PoseEstimate
 from hybridd.records import LaserCycle, MagneticRecord, TransponderFix
 
 FORMAT = "hybridd-capture/1"
+# the code a replay's poses depend on: the estimator, the clock mappings, the configuration's
+# plan; a capture's header names its fingerprint (`estimator_code`)
+_ESTIMATOR_CODE = ("fusion", "timebase", "config")
+
+
+@functools.cache
+def estimator_code() -> str:
+    """A fingerprint (12 hex digits) of the code that turns records into poses: two runs
+    whose fingerprints differ may give other poses from the same records."""
+    root = Path(__file__).resolve().parents[1]
+    h = hashlib.sha256()
+    for sub in _ESTIMATOR_CODE:
+        for f in sorted((root / sub).glob("*.py")):
+            h.update(f"{sub}/{f.name}\0".encode())
+            h.update(f.read_bytes())
+    return h.hexdigest()[:12]
+
 
 log = logging.getLogger("hybridd.recording")
 
@@ -234,6 +254,8 @@ class CaptureWriter:
                 "config_dir": str(Path(config_dir).resolve()),
                 "files": dict(files or {}),
                 "utc_offset_ns": utc_offset_ns,
+                "recorded_by": f"hybridd {__version__}",
+                "estimator_code": estimator_code(),
             }
         )
         self.records = 0
