@@ -356,3 +356,27 @@ def test_gait_prior_changes_nothing_while_the_fixture_is_fully_seen():
         b.observe(o)
     assert a._gait_M is not None  # it did learn the offset
     assert np.array_equal(a.filter.x, b.filter.x) and np.array_equal(a.filter.P, b.filter.P)
+
+
+def test_bytes_corrupted_on_the_line_move_no_pose_far_from_its_covariance():
+    """One byte in a thousand inserted, dropped or flipped on both lines (`simulate
+    --line-noise 0.001`): a record whose framing held but whose words were hit is either
+    skipped (a quaternion that is no rotation's) or weighted onto its gate's edge. Before,
+    three hand poses were 0.87-0.92 m off with covariances of 13-26 mm."""
+    from hybridd.emulator.line import LineNoise
+
+    session = emulated_session(seconds=20.0, seed=1, line_noise=LineNoise(1e-3, 1e-3, 1e-3))
+    tracker = make_tracker(session.header)
+    poses = replay(session, tracker)
+    sc = Scenario(seconds=20.0, seed=1)
+    body = {"head": "fixture", "left_hand": "rx2", "right_hand": "rx3"}
+    t0 = int(session.header["t0_ns"])  # type: ignore[call-overload]
+    far = []
+    for p in poses:
+        T = sc.body(np.array([(p.t_ns - t0) / 1e9]))[body[p.component]][0]
+        err_m = float(np.linalg.norm(p.p_world_m - T[:3, 3]))
+        sd_m = math.sqrt(float(np.trace(p.cov[3:, 3:])))
+        if err_m > 0.1:
+            far.append((err_m, sd_m))
+    assert tracker.stats.bad_readings > 0  # the line did hit some quaternions
+    assert len(poses) > 3000 and all(err < 5 * sd for err, sd in far), far

@@ -24,6 +24,7 @@ from hybridd.config.specs import distortion_zone
 from hybridd.drivers import DriverOptions, make_driver
 from hybridd.emulator.beacons import OVERLAP_M
 from hybridd.emulator.crew import default_laser_baud, magnetic_device
+from hybridd.emulator.line import LineNoise
 from hybridd.emulator.offline import Capture, capture
 from hybridd.emulator.shopfloor import ShopFloorOptions
 from hybridd.fusion.estimator import EstimatorConfig
@@ -63,12 +64,14 @@ def emulated_session(
     beacon_pairs: int = 1,
     beacon_overlap_m: float = OVERLAP_M,
     workers: int = 1,
+    line_noise: LineNoise | None = None,
 ) -> Session:
     """`beacon_pairs` 2: the floor split between two laser controllers (ports `laser` and
     `laser2`, `hybridd.emulator.beacons`), their stretches `beacon_overlap_m` apart.
     `workers` > 1: a crew (`hybridd.emulator.crew`), magnetic ports `magnetic`,
     `magnetic2`, ...; `laser_baud` defaults to the emulator's for the crew (115200 for
-    one worker)."""
+    one worker). `line_noise`: bytes corrupted on the devices' lines, as `simulate
+    --line-noise`."""
     laser_baud = laser_baud or default_laser_baud(workers)
     opts = ShopFloorOptions(
         scenario=scenario,
@@ -80,6 +83,7 @@ def emulated_session(
         laser_baud=laser_baud,
         magnetic_baud=magnetic_baud,
         workers=workers,
+        line_noise=line_noise or LineNoise(),
     )
     addresses = tuple(range(1, receivers + 1))
     lasers = ["laser", "laser2"][:beacon_pairs]
