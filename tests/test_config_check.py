@@ -276,8 +276,7 @@ def test_a_magnetic_line_too_slow_for_its_slots_is_a_warning(tmp_path, capsys):
     doc["object"][0]["magnetic"]["baud"] = 19200  # 7.8 ms a record, in 5 ms slots
     rc, lines = check(tmp_path, doc, capsys)
     assert rc == 0 and any(
-        "object[0].magnetic.baud: warning: a record takes 7.8 ms on the wire at 19200 baud"
-        in line
+        "object[0].magnetic.baud: warning: a record takes 7.8 ms on the wire at 19200 baud" in line
         for line in lines
     ), lines
     doc["object"][0]["magnetic"]["baud"] = 38400  # 3.9 ms: fits
