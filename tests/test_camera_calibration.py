@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -174,3 +175,9 @@ def test_pnp_covariance_matches_the_scatter_of_solve_pnp():
     cov = pnp_covariance(camera, board, T_target_camera, sigma_px)
     ratio = np.diag(np.cov(xi.T)) / np.diag(cov)
     assert np.all((ratio > 0.75) & (ratio < 1.3)), ratio
+
+
+def test_a_receiver_calibration_given_for_a_camera_says_so():
+    receiver = Path(__file__).parents[1] / "config" / "calibration" / "worker1.toml"
+    with pytest.raises(ValueError, match=r"not a camera calibration .*receiver calibration"):
+        calfile.loads(receiver.read_text())

@@ -98,6 +98,9 @@ def test_probe_identifies_both_emulated_devices(tmp_path):
     assert rc == 0, err
     info = json.loads(out)
     assert "MOTIONSTAR" in json.dumps(info)
+    bits = info["bird_status_bits"]  # plain JSON, not a Python repr
+    assert isinstance(bits, dict) and isinstance(bits["streaming"], bool), bits
+    assert isinstance(bits["data_format"], str | int)
 
 
 def test_probe_of_a_missing_port_exits_1_with_the_reason(tmp_path):

@@ -447,6 +447,8 @@ def test_evaluate_refuses_what_it_cannot_use(tmp_path, scenario, capsys):
     assert rc == 2 and "nothing not in" in err
     rc, err = evaluate(tmp_path / "poses.jsonl", "--truth", truth, "--body", "tool")
     assert rc == 2 and "COMPONENT=BODY" in err
+    rc, err = evaluate(tmp_path / "poses.jsonl", "--truth", truth, "--body", "bogus=rx2")
+    assert rc == 2 and "no component bogus in" in err  # a typo is not silently left out
     rc, err = evaluate(tmp_path / "poses.jsonl", "--truth", tmp_path / "missing.jsonl")
     assert rc == 2 and "missing.jsonl" in err
     rc, err = evaluate(tmp_path / "poses.jsonl", "--truth", truth, "--max-truth-gap-ms", "0")

@@ -329,6 +329,8 @@ def test_the_command_refuses_what_it_cannot_survey(tmp_path, session):
     assert out.returncode == 1 and "no stand" in out.stderr
     out = _survey(capture, "--object", "nobody")
     assert out.returncode == 2 and "--object, one of worker1" in out.stderr
+    out = _survey(capture, "--max-zones", "0")  # not "no zone found above the thresholds"
+    assert out.returncode == 2 and "--max-zones must be 1 or more" in out.stderr
     bad = tmp_path / "bad.jsonl"
     bad.write_text("not a capture\n")
     out = _survey(bad)

@@ -190,3 +190,59 @@ def test_low_percentile_is_numpys():
             values = rng.normal(0.0, 1e6, n).round(rng.integers(0, 3))  # ties too
             for q in (0.5, 1.0, 37.0, 99.9):
                 assert _low_percentile(values, q) == float(np.percentile(values, q))
+
+
+def _slot_stream(n: int, lost: set[int], delay_ns) -> list[tuple[MagneticRecord, int]]:
+    """Records of a three-receiver tracker (5 ms slots), those in `lost` never sent, each
+    arriving `delay_ns(j, t)` after its slot; (record, its true slot time)."""
+    t0 = 10**12
+    out = []
+    for j in range(n):
+        if j in lost:
+            continue
+        t = t0 + j * 5_000_000
+        rec = MagneticRecord(1 + j % 3, (0, 0, 0), (1, 0, 0, 0), t + int(delay_ns(j, t)))
+        out.append((rec, t))
+    return out
+
+
+def _ftdi(j: int, t: int) -> int:  # bytes wait for the adapter's next 16 ms tick
+    return -t % 16_000_000
+
+
+@pytest.mark.parametrize("lost", [range(600, 603), range(600, 660)], ids=["a cycle", "300 ms"])
+def test_whole_cycles_lost_unflagged_are_caught_up_with(lost):
+    """A tracker that skips whole records (a line too slow for it) leaves the framing
+    intact, so nothing flags the loss: once every record of `LATE_WINDOW_NS` lags the
+    fitted cycle, the numbering catches up. Before, the readings after such a loss were
+    stamped early (a cycle, or 300 ms) for the fit's whole window, seconds."""
+    from hybridd.timebase.slot_clock import LATE_WINDOW_NS
+
+    clock = SlotClock([1, 2, 3], slot_ns=5_000_000, latency_ns=0, byte_ns=0, record_bytes=15)
+    stream = _slot_stream(1400, set(lost), _ftdi)
+    errors_ms = [(clock.measured_ns(rec) - t) / 1e6 for rec, t in stream]
+    after = [e for (rec, t), e in zip(stream, errors_ms, strict=True)
+             if t > 10**12 + lost[-1] * 5_000_000 + LATE_WINDOW_NS + 50_000_000]  # fmt: skip
+    assert clock.silent_losses == 1
+    assert len(after) > 500 and max(abs(e) for e in after) < 17.0  # the adapter's own tick
+    assert abs(np.median(after)) < 1.0
+
+
+@pytest.mark.parametrize("kind", ["ftdi", "pty", "a stall"])
+def test_late_arrivals_alone_are_no_loss(kind):
+    """The adapter's 16 ms tick, a pty's jitter, a host that stalls for 150 ms and then
+    delivers everything at once: no cycle is taken for lost."""
+    rng = np.random.default_rng(4)
+
+    def delay(j: int, t: int) -> int:
+        if kind == "ftdi":
+            return _ftdi(j, t)
+        if kind == "pty":
+            return int(rng.exponential(300e3))
+        stalled = 1000 <= j < 1030  # 150 ms of records, delivered when the stall ends
+        return (1030 - j) * 5_000_000 if stalled else int(rng.exponential(300e3))
+
+    clock = SlotClock([1, 2, 3], slot_ns=5_000_000, latency_ns=0, byte_ns=0, record_bytes=15)
+    for rec, _ in _slot_stream(2000, set(), delay):
+        clock.measured_ns(rec)
+    assert clock.silent_losses == 0

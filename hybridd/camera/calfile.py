@@ -197,6 +197,15 @@ def write(path: str | Path, c: CameraFile) -> None:
 def loads(text: str) -> CameraFile:
     """Parse the file's text; raises ValueError naming a missing or wrong key."""
     doc = tomllib.loads(text)
+    if "camera" not in doc:
+        hint = (
+            " (this is a receiver calibration, X: hybridd calibrate's)"
+            if "calibration" in doc
+            else ""
+        )
+        raise ValueError(
+            f"not a camera calibration (hybridd calibrate-camera's): no [camera] table{hint}"
+        )
     try:
         cam = doc["camera"]
         intr = cam["intrinsics"]

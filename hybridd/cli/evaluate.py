@@ -144,6 +144,11 @@ def run(args: argparse.Namespace) -> int:
     if poses.not_finite:
         print(f"{PROG}: {poses.not_finite} poses of {args.poses} have a null (a NaN or an "
               "infinity) among their numbers: left out", file=sys.stderr)  # fmt: skip
+    named = {c for _, c in poses.tracks} | {f"{o}/{c}" for o, c in poses.tracks}
+    strangers = sorted(set(overrides) - named)
+    if strangers:
+        return _refuse(f"--body: no component {', '.join(strangers)} in {args.poses} (its "
+                       f"components: {', '.join('/'.join(k) for k in poses.tracks)})")  # fmt: skip
     bodies = bodies_for(poses, truth, overrides, fixtures, receivers)
     unknown = sorted(set(overrides.values()) - set(truth.tracks))
     if unknown:

@@ -9,6 +9,8 @@ the device answered, 1 if not (with the reason on stderr).
 from __future__ import annotations
 
 import argparse
+import dataclasses
+import enum
 import json
 import sys
 
@@ -51,8 +53,20 @@ async def _probe(args: argparse.Namespace) -> int:
     if not result.ok:
         print(f"hybridd probe: {args.port}: {result.error}", file=sys.stderr)
         return 1
-    print(json.dumps({"port": args.port, "protocol": args.protocol, **result.info}, default=str))
+    print(json.dumps({"port": args.port, "protocol": args.protocol, **result.info},
+                     default=_plain))  # fmt: skip
     return 0
+
+
+def _plain(value: object) -> object:
+    """A device's answer as plain JSON: a dataclass (the bird status's bits) as an object,
+    an enum (a data format) by its name."""
+    if dataclasses.is_dataclass(value) and not isinstance(value, type):
+        fields = dataclasses.asdict(value)
+        return {k: v.name if isinstance(v, enum.Enum) else v for k, v in fields.items()}
+    if isinstance(value, enum.Enum):
+        return value.name
+    return str(value)
 
 
 def run(args: argparse.Namespace) -> int:

@@ -102,7 +102,9 @@ def run(args: argparse.Namespace) -> int:
     )
     if len(cloud.points_m) == 0:
         return _fail(
-            "no point seen in enough views: add overlapping images from other directions", 1
+            f"no point seen in enough views (--min-views {args.min_views}): add overlapping "
+            "images from other directions, or ask for fewer views",
+            1,
         )
     write_ply(args.out, cloud)
     if args.picture is not None:

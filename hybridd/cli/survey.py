@@ -77,8 +77,8 @@ def _refuse(message: str) -> int:
 
 
 def run(args: argparse.Namespace) -> int:
-    if args.max_zones < 0:
-        return _refuse(f"--max-zones must be 0 or more, not {args.max_zones}")
+    if args.max_zones < 1:
+        return _refuse(f"--max-zones must be 1 or more, not {args.max_zones}")
     parts: list[SurveyReadings] = []
     for path in args.captures:
         try:

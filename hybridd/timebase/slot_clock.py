@@ -7,7 +7,15 @@ follow the receivers' order (group mode names each record's bird). Arrival
 gaps alone cannot tell a lost cycle from a late burst (an FTDI adapter holds
 bytes up to 16 ms, longer than a three-receiver cycle), so cycles are only
 counted as lost when the decoder says bytes were lost (`maybe_lost`), and
-then from how far the record lags the fitted cycle. The envelope fit of
+then from how far the record lags the fitted cycle, or when every record
+over `LATE_WINDOW_NS` (a dozen FTDI latency timers: some of them come
+promptly, the last of each USB batch; long enough that a host or an
+emulator falling behind for a moment is not taken for it) lags it by more
+than `LATE_MIN_NS`
+and half a cycle: whole records lost with the framing intact (a tracker
+that skips records on a line too slow for it), which the numbering would
+otherwise run on past, stamping every reading early until the lost records
+left the fit's window (seconds). The envelope fit of
 first-byte arrivals against slot numbers follows the tracker's crystal; less
 the configured latency (measurement instant to first byte: half a slot and
 processing), it gives each reading's instant. A silence longer than
@@ -16,10 +24,15 @@ processing), it gives each reading's instant. A silence longer than
 
 from __future__ import annotations
 
+import itertools
+from collections import deque
 from collections.abc import Sequence
 
 from hybridd.records import MagneticRecord
 from hybridd.timebase.envelope import EnvelopeFit
+
+LATE_WINDOW_NS = 200_000_000  # every record this long late: whole cycles lost unflagged
+LATE_MIN_NS = 4_000_000  # ... late by more than this (and half a cycle)
 
 
 class SlotClock:
@@ -40,6 +53,11 @@ class SlotClock:
         self.record_wire_ns = record_bytes * int(byte_ns)
         self._fit = EnvelopeFit(nominal_ns_per_unit=float(slot_ns), window=1024)
         self.restart_gap_ns = 500_000_000
+        self.cycle_ns = self.k * self.slot_ns
+        # lags of the last records (ns), to see whole cycles lost without a flag
+        self._lags: deque[int] = deque(maxlen=max(2, -(-LATE_WINDOW_NS // self.slot_ns)))
+        self._late_ns = max(self.cycle_ns // 2, LATE_MIN_NS)
+        self.silent_losses = 0  # times whole cycles were found lost that way
         self._slot: int | None = None
         self._last_index = 0
         self._last_first_byte_ns = 0
@@ -48,6 +66,7 @@ class SlotClock:
         """The stream restarted: slot numbers start again."""
         self._fit.reset()
         self._slot = None
+        self._lags.clear()
 
     def measured_ns(self, record: MagneticRecord, maybe_lost: bool = False) -> int:
         """Feed one record (in arrival order); return its measurement instant in host ns.
@@ -69,6 +88,16 @@ class SlotClock:
             if maybe_lost:
                 lag = first_byte_ns - self._fit.host_ns(self._slot)
                 self._slot += max(0, round(lag / (self.k * self.slot_ns))) * self.k
+                self._lags.clear()
+            elif self._fit.ready:
+                lags = self._lags
+                lags.append(first_byte_ns - self._fit.host_ns(self._slot))
+                if len(lags) == lags.maxlen and min(lags) > self._late_ns:
+                    # by the newest half: the oldest may be a straggler from before the loss
+                    recent = min(itertools.islice(lags, len(lags) // 2, None))
+                    self._slot += max(1, round(recent / self.cycle_ns)) * self.k
+                    self.silent_losses += 1
+                    lags.clear()
         self._last_index = index
         self._last_first_byte_ns = first_byte_ns
         self._fit.add(self._slot, first_byte_ns)
