@@ -9,6 +9,7 @@ import sys
 import time
 import tomllib
 from collections import Counter
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import numpy as np
@@ -18,7 +19,6 @@ from e2e_helpers import (
     occluded,
     occluded_spans_s,
     record_emulated_session,
-    replay_checked,
     until,
 )
 from rosbags.highlevel import AnyReader
@@ -49,8 +49,14 @@ def _empty_capture(tmp_path) -> Path:
 def _hybridd(*args: object) -> subprocess.CompletedProcess:
     return subprocess.run(
         [sys.executable, "-m", "hybridd", *map(str, args)], capture_output=True, text=True,
-        timeout=60,
+        timeout=120,
     )  # fmt: skip
+
+
+def _hybridd_all(*argvs: tuple) -> list[subprocess.CompletedProcess]:
+    """Several `hybridd` commands, each a child process, three at a time; in order."""
+    with ThreadPoolExecutor(max_workers=3) as pool:
+        return list(pool.map(lambda argv: _hybridd(*argv), argvs))
 
 
 @pytest.mark.e2e
@@ -83,19 +89,27 @@ def test_replay_of_a_recorded_session_gives_the_live_poses(tmp_path):
     (at,) = [i for i, k in enumerate(kinds) if k == "config"]  # the reload, among the records
     hands = [e for e in events[at:] if e["type"] == "pose" and e["component"] != "head"]
     assert len(hands) > 100 and not any(e["accuracy_ok"] for e in hands)
-    out, poses = replay_checked(capture, tmp_path / "poses.jsonl")
+    # what the capture is for, run side by side (both cores are free now): the replays, the
+    # decodes, the export, the live poses' evaluation
+    recorded = [e for e in events if e["type"] in ("laser", "magnetic")]
+    ports = sorted({e["port"] for e in recorded})
+    errors_of = {name: tmp_path / f"{name}_errors.jsonl" for name in ("live", "smoothed")}
+    out, *decodes, verdict, paper, smooth, ex, ev_live = _hybridd_all(
+        ("replay", capture, "--check", "--out", tmp_path / "poses.jsonl"),
+        *(("decode", capture, "--port", port) for port in ports),
+        ("replay", capture, "--check"),
+        ("replay", capture, "--mode", "paper", "--out", tmp_path / "paper.jsonl"),
+        ("replay", capture, "--smooth", "--out", tmp_path / "smooth.jsonl"),
+        ("export", capture, "--bag", tmp_path / "bag", "--truth", truth),
+        ("evaluate", capture, "--truth", truth, "--errors", errors_of["live"], "--json", "-"),
+    )
     assert out.returncode == 0, out.stderr
+    poses = [json.loads(x) for x in (tmp_path / "poses.jsonl").read_text().splitlines()]
     assert " 0 different" in out.stderr and "1 reload(s) taken" in out.stderr
     assert len(poses) == kinds.count("pose")
     assert {p["component"] for p in poses} == {"head", "left_hand", "right_hand"}
     # the bytes on the wire: decoded again, they give every record the tracker was fed
-    _, events = read_capture(capture)
-    recorded = [e for e in events if e["type"] in ("laser", "magnetic")]
-    for port in sorted({e["port"] for e in recorded}):
-        dec = subprocess.run(
-            [sys.executable, "-m", "hybridd", "decode", str(capture), "--port", port],
-            capture_output=True, text=True, timeout=120,
-        )  # fmt: skip
+    for port, dec in zip(ports, decodes, strict=True):
         assert dec.returncode == 0, dec.stderr
         assert "discarded" not in dec.stderr and "errors" not in dec.stderr, dec.stderr
         lines = [json.loads(x) for x in dec.stdout.splitlines()]
@@ -106,23 +120,12 @@ def test_replay_of_a_recorded_session_gives_the_live_poses(tmp_path):
                for e in recorded if e["port"] == port]  # fmt: skip
         assert len(fed) > 100 and again == fed, port  # exactly what the tracker was fed
     # --check alone is the verdict: no poses on stdout
-    verdict = _hybridd("replay", capture, "--check")
     assert verdict.returncode == 0 and " 0 different" in verdict.stderr, verdict.stderr
     assert verdict.stdout == ""
     # another estimator on the same records, for comparison
-    paper = subprocess.run(
-        [sys.executable, "-m", "hybridd", "replay", str(capture), "--mode", "paper",
-         "--out", str(tmp_path / "paper.jsonl")],
-        capture_output=True, text=True, timeout=120,
-    )  # fmt: skip
     assert paper.returncode == 0, paper.stderr
     assert (tmp_path / "paper.jsonl").stat().st_size > 0
     # the offline smoother on the same capture: a pose wherever the live run gave one
-    smooth = subprocess.run(
-        [sys.executable, "-m", "hybridd", "replay", str(capture), "--smooth",
-         "--out", str(tmp_path / "smooth.jsonl")],
-        capture_output=True, text=True, timeout=120,
-    )  # fmt: skip
     assert smooth.returncode == 0, smooth.stderr
     smoothed = [json.loads(line) for line in (tmp_path / "smooth.jsonl").open()]
     assert " smoothed poses" in smooth.stderr
@@ -142,18 +145,16 @@ def test_replay_of_a_recorded_session_gives_the_live_poses(tmp_path):
     images = tmp_path / "images.jsonl"
     lines = [json.dumps({"image": k, "t_ns": v}) for k, v in instants.items()]
     images.write_text("\n".join(lines) + "\n")
-    at = subprocess.run(
-        [sys.executable, "-m", "hybridd", "replay", str(capture), "--smooth", "--at", str(images),
-         "--out", str(tmp_path / "image_poses.jsonl")],
-        capture_output=True, text=True, timeout=120,
+    at, gap, ev_smoothed = _hybridd_all(
+        ("replay", capture, "--smooth", "--at", images, "--out", tmp_path / "image_poses.jsonl"),
+        # an instant between two poses further apart than --max-gap-ms
+        ("replay", capture, "--at", images, "--max-gap-ms", "0.001",
+         "--out", tmp_path / "gap_poses.jsonl"),
+        ("evaluate", tmp_path / "smooth.jsonl", "--truth", truth, "--errors",
+         errors_of["smoothed"], "--json", "-"),
     )  # fmt: skip
     assert at.returncode == 1 and "'before': no pose" in at.stderr, at.stderr
     assert "outside the session's poses of worker1/head" in at.stderr  # the whole session's
-    gap = subprocess.run(  # an instant between two poses further apart than --max-gap-ms
-        [sys.executable, "-m", "hybridd", "replay", str(capture), "--at", str(images),
-         "--max-gap-ms", "0.001", "--out", str(tmp_path / "gap_poses.jsonl")],
-        capture_output=True, text=True, timeout=120,
-    )  # fmt: skip
     assert gap.returncode == 1 and "'between': no pose (t_ns" in gap.stderr, gap.stderr
     assert "tracking gap" in gap.stderr.split("'between'")[1].splitlines()[0], gap.stderr
     got = read_poses(tmp_path / "image_poses.jsonl")
@@ -178,9 +179,8 @@ def test_replay_of_a_recorded_session_gives_the_live_poses(tmp_path):
         scenario = json.loads(fh.readline())
     hidden = occluded_spans_s(scenario)
     figures, in_sight_mm = {}, {}
-    for name, poses_file in (("live", capture), ("smoothed", tmp_path / "smooth.jsonl")):
-        errors = tmp_path / f"{name}_errors.jsonl"
-        ev = _hybridd("evaluate", poses_file, "--truth", truth, "--errors", errors, "--json", "-")
+    for name, ev in (("live", ev_live), ("smoothed", ev_smoothed)):
+        errors = errors_of[name]
         assert ev.returncode == 0, ev.stderr
         doc = json.loads(ev.stdout)
         if name == "live":  # the capture's configuration says which receiver is which
@@ -205,7 +205,6 @@ def test_replay_of_a_recorded_session_gives_the_live_poses(tmp_path):
 
     # the live session as a ROS 2 bag with its truth (what Foxglove opens), stamped in UTC
     assert isinstance(header["utc_offset_ns"], int)
-    ex = _hybridd("export", capture, "--bag", tmp_path / "bag", "--truth", truth)
     assert ex.returncode == 0, ex.stderr
     assert "stamps UTC" in ex.stdout
     with AnyReader([tmp_path / "bag"]) as reader:
@@ -353,10 +352,16 @@ def _offline_capture(tmp_path) -> Path:
     return capture
 
 
-def test_replay_check_says_why_poses_differ(tmp_path):
+def test_replay_check_says_why_poses_differ(tmp_path, capsys):
+    from hybridd.cli import main
+
+    def check() -> tuple[int, str]:  # in this process: the exit status, stderr
+        rc = main(["replay", str(capture), "--check"])
+        return rc, capsys.readouterr().err
+
     capture = _offline_capture(tmp_path)
-    out = _hybridd("replay", capture, "--check")
-    assert out.returncode == 0 and " 0 different" in out.stderr, out.stderr
+    rc, err = check()
+    assert rc == 0 and " 0 different" in err, err
     lines = capture.read_text().splitlines()
     header = json.loads(lines[0])
     assert header["recorded_by"].startswith("hybridd ") and len(header["estimator_code"]) == 12
@@ -365,12 +370,12 @@ def test_replay_check_says_why_poses_differ(tmp_path):
     pose["p_m"][0] += 0.001  # one live pose that this code would not give
     lines[k] = json.dumps(pose)
     capture.write_text("\n".join(lines) + "\n")
-    out = _hybridd("replay", capture, "--check")
-    assert out.returncode == 1 and " 1 different" in out.stderr
-    assert "by the same estimator code as live: a bug" in out.stderr, out.stderr
+    rc, err = check()
+    assert rc == 1 and " 1 different" in err
+    assert "by the same estimator code as live: a bug" in err, err
     lines[0] = json.dumps({**header, "estimator_code": "0123456789ab"})
     capture.write_text("\n".join(lines) + "\n")
-    out = _hybridd("replay", capture, "--check")
-    assert out.returncode == 1
-    assert "estimator code 0123456789ab; this is" in out.stderr, out.stderr
-    assert "a changed estimator gives other poses" in out.stderr
+    rc, err = check()
+    assert rc == 1
+    assert "estimator code 0123456789ab; this is" in err, err
+    assert "a changed estimator gives other poses" in err
