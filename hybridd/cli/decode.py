@@ -25,6 +25,7 @@ import sys
 from collections.abc import Iterator
 from typing import BinaryIO
 
+from hybridd.config.specs import Plan
 from hybridd.drivers import DATA_FORMATS, DriverOptions, make_decoder
 from hybridd.protocols.serial_line import byte_ns
 from hybridd.recording.capture import (
@@ -150,6 +151,10 @@ def _counters(decoder: Decoder) -> None:
     print("hybridd decode: " + ", ".join(f"{k}={v}" for k, v in counters.items()), file=sys.stderr)
 
 
+def _drivers(specs: Plan) -> dict[str, DriverOptions]:
+    return {pp.settings.name: pp.driver for pp in specs.ports}
+
+
 def _from_capture(args: argparse.Namespace) -> int:
     if args.file == "-" or args.protocol is not None:
         print("hybridd decode: --port reads a capture file (not standard input) and takes the "
@@ -157,24 +162,16 @@ def _from_capture(args: argparse.Namespace) -> int:
         return 2
     try:
         header, events = read_capture(args.file)
-        _, specs = plan_of(header, args.file)
+        ports = _drivers(plan_of(header, args.file)[1])
+        if args.port not in ports:  # a port a reload added?
+            for later in reloaded_plans(header, read_capture(args.file)[1], args.file):
+                ports = _drivers(later) | ports
     except CaptureConfigError as exc:
         print("\n".join(exc.lines), file=sys.stderr)
         return 2
     except (OSError, ValueError) as exc:
         print(f"hybridd decode: {exc}", file=sys.stderr)
         return 2
-    ports = {pp.settings.name: pp.driver for pp in specs.ports}
-    if args.port not in ports:  # an object a reload added?
-        try:
-            for later in reloaded_plans(header, read_capture(args.file)[1], args.file):
-                ports = {pp.settings.name: pp.driver for pp in later.ports} | ports
-        except CaptureConfigError as exc:
-            print("\n".join(exc.lines), file=sys.stderr)
-            return 2
-        except (OSError, ValueError) as exc:
-            print(f"hybridd decode: {exc}", file=sys.stderr)
-            return 2
     if args.port not in ports:
         print(f"hybridd decode: {args.file} has no port {args.port!r}; its ports: "
               f"{', '.join(ports)}", file=sys.stderr)  # fmt: skip
