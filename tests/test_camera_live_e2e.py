@@ -19,10 +19,12 @@ import asyncio
 import contextlib
 import itertools
 import json
+import os
 import signal
 import subprocess
 import sys
 import threading
+from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 import pytest
@@ -246,13 +248,29 @@ def test_a_camera_on_the_fixture_is_published_and_answers_pose_at(tmp_path):
     assert {p["component"] for p in lines} == {"head", "left_hand", "right_hand", "camera"}
 
 
-def test_the_demo_with_a_camera_compares_it_with_its_truth():
+def test_the_demo_with_a_camera_compares_it_with_its_truth(tmp_path):
+    """... and records its session (`--record`), ground truth kept, for the tools after it."""
+    capture = tmp_path / "demo.jsonl"
     out = subprocess.run(
         [sys.executable, "-m", "hybridd", "demo", "--seconds", "3", "--plain", "--no-scouting",
-         "--camera"],
-        capture_output=True, text=True, timeout=60,
+         "--camera", "--record", str(capture)],
+        capture_output=True, text=True, timeout=60, env={**os.environ, "TMPDIR": str(tmp_path)},
     )  # fmt: skip
     assert out.returncode == 0, out.stderr
+    (truth,) = [line.split(": ", 1)[1] for line in out.stdout.splitlines()
+                if line.startswith("ground truth: ")]  # fmt: skip
+
+    def hybridd(*args: str) -> subprocess.CompletedProcess:
+        return subprocess.run([sys.executable, "-m", "hybridd", *args], capture_output=True,
+                              text=True, timeout=120)  # fmt: skip
+
+    with ThreadPoolExecutor(2) as pool:  # side by side: both cores are free now
+        replay = pool.submit(hybridd, "replay", str(capture), "--check")
+        evaluate = pool.submit(hybridd, "evaluate", str(capture), "--truth", truth, "--json", "-")
+    replay, evaluate = replay.result(), evaluate.result()
+    assert replay.returncode == 0 and " 0 different" in replay.stderr, replay.stderr
+    assert evaluate.returncode == 0, evaluate.stderr
+    assert json.loads(evaluate.stdout)["bodies"]["worker1/head"] == "fixture"
     last = [json.loads(x) for x in out.stdout.splitlines() if x.startswith("{")][-1]
     comps = last["components"]
     head, cam = comps["worker1/head"], comps["worker1/camera"]

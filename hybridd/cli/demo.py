@@ -79,6 +79,14 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         action="store_true",
         help="keep the session's folder (configuration, ground truth) and print where",
     )
+    p.add_argument(
+        "--record",
+        type=Path,
+        default=None,
+        metavar="FILE",
+        help="also write the session to a capture file (hybridd replay, evaluate, export), "
+        "as hybridd run --record does; the ground truth is kept beside it (--keep)",
+    )
     p.add_argument("--encoding", choices=["json", "binary"], default="json")
     p.add_argument(
         "--camera",
@@ -198,7 +206,9 @@ def _predicted_mm(m) -> float:
 async def _main(args: argparse.Namespace) -> int:
     from hybridd.daemon.app import Daemon
     from hybridd.daemon.sd_notify import Notifier
+    from hybridd.recording.capture import CaptureWriter
 
+    keep = args.keep or args.record is not None  # a capture is evaluated against its truth
     seconds = args.seconds
     args.seconds = seconds if seconds is not None else DEFAULT_SCENARIO_S
     check_scenario_arguments(args)
@@ -224,6 +234,15 @@ async def _main(args: argparse.Namespace) -> int:
         config_path = directory / "hybridd.toml"
         config_path.write_text(dumps(doc))
         daemon = Daemon(load_config(config_path), Notifier(env={}))
+        if args.record is not None:
+            try:
+                writer = CaptureWriter(args.record, *daemon.capture_header, daemon.utc.offset_ns)
+            except OSError as exc:
+                print(f"hybridd demo: --record {args.record}: {exc.strerror or exc}",
+                      file=sys.stderr)  # fmt: skip
+                shutil.rmtree(directory, ignore_errors=True)
+                return 2
+            daemon.record_to(writer)
         parts = {}
         motion = {w.name: w.scenario for w in floor.workers}  # the configuration's objects
         for obj in daemon.cfg.object:
@@ -261,7 +280,7 @@ async def _main(args: argparse.Namespace) -> int:
                         print(_plain(daemon, truth, floor.t0_ns, port_names), flush=True)
             else:
                 with Live(
-                    _view(daemon, truth, floor.t0_ns, config_path, args.keep),
+                    _view(daemon, truth, floor.t0_ns, config_path, keep),
                     console=console,
                     refresh_per_second=4,
                 ) as live:
@@ -269,12 +288,17 @@ async def _main(args: argparse.Namespace) -> int:
                         with contextlib.suppress(TimeoutError):
                             await asyncio.wait_for(stop.wait(), 0.25)
                         truth.update(latest())
-                        live.update(_view(daemon, truth, floor.t0_ns, config_path, args.keep))
+                        live.update(_view(daemon, truth, floor.t0_ns, config_path, keep))
         finally:
             stop.set()
             rc = await task
-    if args.keep:
-        console.print(f"configuration: {config_path}\nground truth: {floor.truth_path}")
+            if daemon.pipeline.recorder is not None:
+                daemon.pipeline.recorder.close()
+    # plain prints: a path wrapped at the terminal's width cannot be copied
+    if args.record is not None:
+        print(f"capture: {args.record}")
+    if keep:
+        print(f"configuration: {config_path}\nground truth: {floor.truth_path}")
     else:  # an hour's ground truth is about 430 MB
         shutil.rmtree(directory, ignore_errors=True)
     return rc
