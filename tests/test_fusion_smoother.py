@@ -134,6 +134,27 @@ def test_the_smoothed_head_covariance_is_consistent(session):
     assert in_band(nees(smooth["head"])) > 0.88  # 0.906
 
 
+def test_the_smoothed_hands_covariance_is_as_consistent_as_the_live_ones():
+    """Both passes compose a hand with the same transmitter, whose error comes from the
+    same readings: fused by covariance intersection, not as independent, the smoothed
+    hands' NEES is in its band about as often as the live hands' (as independent: the
+    right hand 45 % of the time, 53 % above, where live it is 78 %)."""
+    session = emulated_session(seconds=30.0, seed=3)
+    header = session.header
+    config = estimator_config_for_truth(header)
+    truth = scenario_for(header)
+    live = errors_against_truth(replay(session, tracker_for_truth(header, config)), truth,
+                                header, config)  # fmt: skip
+    smooth = errors_against_truth(smoothed(session, config), truth, header, config)
+    for hand in ("left_hand", "right_hand"):
+        assert in_band(nees(smooth[hand])) > in_band(nees(live[hand])) - 0.05, hand
+    assert in_band(nees(smooth["right_hand"])) > 0.7  # 0.80 (live 0.78)
+    # the means are the information-weighted ones, as before: the smoothed hands no worse
+    rms = {name: float(np.sqrt(np.mean(np.sum(e["left_hand"].err_pos_m ** 2, axis=1))))
+           for name, e in (("live", live), ("smooth", smooth))}  # fmt: skip
+    assert rms["smooth"] < rms["live"], rms
+
+
 def test_predicting_the_head_changes_nothing(session):
     header = session.header
     config = estimator_config_for_truth(header)

@@ -43,7 +43,9 @@ a hand's range) is small beside the transmitter's error, which dominates
 either pass's covariance, while the backward prediction of a hand over a
 reading interval, 15 ms of free hand motion, would throw away what the
 reading says of the hand relative to the transmitter (the hands' error
-doubles). Velocities are the plain mean of the two passes' (published
+doubles). The two passes' hand errors are correlated (the same transmitter,
+from the same readings): the mean is the information-weighted one, its
+covariance their covariance intersection (`_intersection`). Velocities are the plain mean of the two passes' (published
 poses carry no velocity covariance). Where only one pass has a pose (the
 first and last instants), that pose is kept as it is. A surveyed
 distortion zone's bias (`fusion.distortion`) is the same bias on both
@@ -340,7 +342,8 @@ def fused_segment(
         else:
             pairs.append((f, b))
     both = [(f, b) for f, b in pairs if b is not None]
-    it = iter(fuse([f for f, _ in both], [b for _, b in both], config.limits))  # type: ignore[misc]
+    shared = [f.component != head for f, _ in both]  # the passes' errors are correlated
+    it = iter(fuse([f for f, _ in both], [b for _, b in both], config.limits, shared))  # type: ignore[misc]
     poses = [f if b is None else next(it) for f, b in pairs]
     return with_zones(poses, config) if config.distortion_zones else poses
 
@@ -384,25 +387,31 @@ def fuse(
     forward: Sequence[PoseEstimate],
     backward: Sequence[PoseEstimate],
     limits: Mapping[str, AccuracyLimit],
+    shared: Sequence[bool] | None = None,
 ) -> list[PoseEstimate]:
     """Each forward pose fused with the backward pose of the same component and instant
     (`backward` as the backward pass gave it: mirrored time stamp aside, velocities
-    negated); `limits`: each component's accuracy limit (the default one if absent)."""
+    negated); `limits`: each component's accuracy limit (the default one if absent);
+    `shared`: per pair, whether the passes' errors are correlated (a component's: fused
+    by covariance intersection, `_intersection`), else they are taken as independent."""
     n = len(forward)
     if n == 0:
         return []
     R_f = np.array([p.R_world for p in forward])
     R_b = np.array([p.R_world for p in backward])
     P_f = np.array([p.cov for p in forward])
-    S = P_f + np.array([p.cov for p in backward])
+    P_b = np.array([p.cov for p in backward])
     e = np.empty((n, 6))
     e[:, :3] = Rotation.from_matrix(R_b @ np.transpose(R_f, (0, 2, 1))).as_rotvec()
     e[:, 3:] = np.array([b.p_world_m - f.p_world_m for f, b in zip(forward, backward, strict=True)])
     # K = P_f S^-1; with both symmetric, K^T = S^-1 P_f
-    K = np.transpose(np.linalg.solve(S, P_f), (0, 2, 1))
+    K = np.transpose(np.linalg.solve(P_f + P_b, P_f), (0, 2, 1))
     d = np.einsum("nij,nj->ni", K, e)
-    R = Rotation.from_rotvec(d[:, :3]).as_matrix() @ R_f
     P = P_f - K @ P_f
+    if shared is not None and any(shared):
+        m = np.asarray(shared, bool)
+        P[m] = _intersection(P_f[m], P_b[m])
+    R = Rotation.from_rotvec(d[:, :3]).as_matrix() @ R_f
     P = 0.5 * (P + np.transpose(P, (0, 2, 1)))
     out = []
     default = AccuracyLimit()
@@ -424,3 +433,29 @@ def fuse(
             )
         )
     return out
+
+
+CI_WEIGHTS = np.linspace(0.05, 0.95, 19)  # covariance intersection's weights tried
+
+
+def _intersection(P_f: np.ndarray, P_b: np.ndarray) -> np.ndarray:
+    """The covariance of two estimates' fusion whose errors are correlated by an unknown
+    amount, by covariance intersection: P^-1 = w P_f^-1 + (1 - w) P_b^-1, `w` the one of
+    `CI_WEIGHTS` with the smallest position variance.
+
+    Both passes compose a component with the same transmitter, whose error comes from the
+    same reference readings (their static bend above all) and the same hand readings:
+    fused as independent, their covariance halved what neither knew better, and a hand's
+    NEES was in its band 43 % of the time (55 % above; seed 3, 40 s; live 77 %). The
+    intersection bounds the error whatever the correlation; the mean stays the
+    information-weighted one (with two like covariances the plain mean, the best whatever
+    the correlation: taking the intersection's own mean put the visible hands 11 % further
+    off), whose error that bound also covers at both ends (like covariances: the mean's
+    worst case is one pass's covariance, the intersection's; one far better: that one).
+    It claims less than it could where the passes were in fact independent (mid-outage,
+    each bridged from its own fix). Written by hand: no library here does it."""
+    I_f, I_b = np.linalg.inv(P_f), np.linalg.inv(P_b)
+    w = CI_WEIGHTS[:, None, None, None]
+    P_all = np.linalg.inv(w * I_f + (1.0 - w) * I_b)  # (weights, n, 6, 6)
+    best = np.argmin(np.trace(P_all[..., 3:, 3:], axis1=-2, axis2=-1), axis=0)
+    return P_all[best, np.arange(len(P_f))]
