@@ -45,8 +45,9 @@ reading interval, 15 ms of free hand motion, would throw away what the
 reading says of the hand relative to the transmitter (the hands' error
 doubles). The two passes' hand errors are correlated (the same transmitter,
 from the same readings): the mean is the information-weighted one, its
-covariance their covariance intersection (`_intersection`). Velocities are the plain mean of the two passes' (published
-poses carry no velocity covariance). Where only one pass has a pose (the
+covariance their covariance intersection (`_intersection`). Velocities
+are the plain mean of the two passes' (published poses carry no velocity
+covariance). Where only one pass has a pose (the
 first and last instants), that pose is kept as it is. A surveyed
 distortion zone's bias (`fusion.distortion`) is the same bias on both
 passes, not two independent errors: the passes run without the zones and
