@@ -331,3 +331,77 @@ def test_objects_joining_and_leaving_the_tracker_leave_the_others_tracks_as_they
     assert len(late) > 100
     gaps_mm = [np.linalg.norm(p.p_world_m - full_twos[key(p)].p_world_m) * 1e3 for p in late]
     assert np.median(gaps_mm) < 2.0, np.median(gaps_mm)
+
+
+def test_a_change_of_objects_that_fails_half_way_takes_nothing(tmp_path):
+    """worker1's tracker moved to another port and worker2 added, with the recording's disk
+    full at the commit: worker1's stopped port runs again as it was, worker2's keys are
+    undeclared, the flight recorder holds no `config` event (the file writer is asked
+    first); a SIGHUP during a change is taken once it is done; a declare that outlasts its
+    time-out leaves nothing declared when its thread ends."""
+    import threading
+    import time
+
+    from e2e_helpers import until
+
+    doc = emulated_config(PORTS)
+    doc["laser"][0]["baud"] = 230400  # six PTs
+    path = _config_on_loopback(tmp_path, doc)
+    daemon = _daemon(path)
+
+    class FullDisk:
+        def __getattr__(self, name):
+            return lambda *args: None
+
+        def config(self, t_ns, text, files):
+            raise OSError(28, "No space left on device")
+
+    daemon.record_to(FullDisk())  # type: ignore[arg-type]
+
+    async def body() -> None:
+        first = daemon.tracker.estimators["worker1"]
+        moved = copy.deepcopy(doc)
+        moved["object"][0]["magnetic"]["port"] = "/dev/random"
+        moved["object"].append(_worker(doc, "worker2", "/dev/full", [4, 5, 6]))
+        path.write_text(dumps(moved))
+        daemon.reload()
+        await until(lambda: daemon.reloads.last != "applying", 10.0, "the reload")
+        assert daemon.reloads.last == "failed" and "No space left" in daemon.reloads.problems[0]
+        assert list(daemon.tracker.estimators) == ["worker1"]
+        assert daemon.tracker.estimators["worker1"] is first
+        assert set(daemon._port_tasks) == set(daemon.ports) == {"laser", "worker1/magnetic"}
+        assert not daemon._port_tasks["worker1/magnetic"].done()  # running again
+        assert "worker2" not in daemon.output._d.object_tokens
+        assert daemon.flight is not None
+        assert not any(kind == "config" for _, kind, _ in daemon.flight.window())
+        # two SIGHUPs back to back: the second is read once the first is done
+        daemon.pipeline.recorder = None  # the disk has room again
+        path.write_text(dumps(doc))
+        n = daemon.reloads.count
+        doc2 = copy.deepcopy(doc)
+        doc2["object"].append(_worker(doc, "worker2", "/dev/full", [4, 5, 6]))
+        path.write_text(dumps(doc2))
+        daemon.reload()
+        daemon.reload()  # while the first still changes the objects
+        await until(lambda: daemon.reloads.count == n + 2 and daemon.reloads.last != "applying",
+                    10.0, "both reloads")  # fmt: skip
+        assert daemon.reloads.last == "unchanged" and "worker2" in daemon.tracker.estimators
+        # a declare that takes longer than its time-out: undeclared as its thread ends
+        slow = daemon.output._declare_sync
+
+        def slowly(d, components, with_ros2=True):
+            time.sleep(0.3)  # a stand-in for a Zenoh that takes its time
+            slow(d, components, with_ros2)
+
+        daemon.output._declare_sync = slowly  # type: ignore[method-assign]
+        with pytest.raises(TimeoutError):
+            await daemon.output.declare([("worker9", "head")], timeout_s=0.05)
+
+        def declaring() -> bool:
+            return any(t.name == "hybridd-declare" for t in threading.enumerate())
+
+        await until(lambda: not declaring(), 10.0, "the declare thread's end")
+        assert "worker9" not in daemon.output._d.object_tokens
+        assert ("worker9", "head") not in daemon.output._d.poses
+
+    assert uvloop.run(_running(daemon, body)) == 0

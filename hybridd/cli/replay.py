@@ -55,6 +55,7 @@ from hybridd.recording.capture import (
     pose_json,
     read_capture,
     record_from_json,
+    reloaded_plans,
     same_pose,
 )
 
@@ -193,7 +194,16 @@ def run(args: argparse.Namespace) -> int:
         return 2
     at = None
     if args.at is not None:
-        names = [o.name for o in specs.objects]
+        objects = {o.name: o for o in specs.objects}
+        if args.object is not None and args.object not in objects:  # one a reload added?
+            try:
+                events_again = read_capture(args.capture)[1]
+                for later in reloaded_plans(header, events_again, str(args.capture)):
+                    objects = {o.name: o for o in later.objects} | objects
+            except CaptureConfigError as exc:
+                print("\n".join(exc.lines), file=sys.stderr)
+                return 2
+        names = list(objects)
         obj = args.object or (names[0] if len(names) == 1 else None)
         if obj not in names:
             return _refuse(f"--at: name the object with --object, one of {', '.join(names)}")
@@ -201,7 +211,7 @@ def run(args: argparse.Namespace) -> int:
             instants = read_instants(args.at)
         except PosesFileError as exc:
             return _refuse(str(exc))
-        (spec,) = [o for o in specs.objects if o.name == obj]
+        spec = objects[obj]
         at = _AtInstants(instants, obj, spec.estimator.head_name, int(args.max_gap_ms * 1e6))
     if args.smooth:
         sink: RecordSink = SessionSmoother(specs.lasers, specs.objects)

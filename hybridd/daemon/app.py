@@ -208,6 +208,7 @@ class Daemon:
         self._tg: asyncio.TaskGroup | None = None  # the running daemon's
         self._port_tasks: dict[str, asyncio.Task] = {}
         self._applying: asyncio.Task | None = None  # a reload changing the objects
+        self._reload_again = False  # a SIGHUP came meanwhile
         self._serves_pose_at = bool(self.pose_at_targets)  # the queryable, at start
         self._stop: asyncio.Event | None = None
         self._recorders: list[Recorder] = []
@@ -221,10 +222,12 @@ class Daemon:
 
     def record_to(self, writer: CaptureWriter) -> None:
         """`hybridd run --record`: every record, pose and byte on the wire into `writer`."""
-        self._add_recorder(writer)
+        # first: a file can fail (a full disk); a reload it failed to record is then taken
+        # by none, the flight recorder in memory included
+        self._add_recorder(writer, first=True)
 
-    def _add_recorder(self, recorder: Recorder) -> None:
-        self._recorders.append(recorder)
+    def _add_recorder(self, recorder: Recorder, first: bool = False) -> None:
+        self._recorders.insert(0 if first else len(self._recorders), recorder)
         tee = Tee(self._recorders)
         self.pipeline.recorder = tee
         for port in self.ports.values():
@@ -367,8 +370,11 @@ class Daemon:
     async def _status(self) -> None:
         period_s = 1.0 / self.cfg.output.status_hz
         while True:
+            # not wait_for: on 3.11 a cancel that meets the kick's wake-up is lost, and a
+            # stop right after a reload (which kicks) never ended this loop
             with contextlib.suppress(TimeoutError):
-                await asyncio.wait_for(self._kick.wait(), period_s)
+                async with asyncio.timeout(period_s):
+                    await self._kick.wait()
             self._kick.clear()
             self._follow_wall_clock()
             doc = self.status(sample_cpu=True)
@@ -503,8 +509,9 @@ class Daemon:
             log.warning("reload ignored: the daemon is stopping")
             return
         if self._applying is not None:
-            log.warning("reload ignored: the previous one is still changing the objects; "
-                        "send it again in a moment")  # fmt: skip
+            log.warning("reload: the previous one is still changing the objects; the file "
+                        "is read again once it is done")  # fmt: skip
+            self._reload_again = True
             return
         self.notifier.notify(RELOADING=1, MONOTONIC_USEC=time.monotonic_ns() // 1000)
         r = self.reloads
@@ -619,14 +626,18 @@ class Daemon:
         declare = sorted(wanted - before)
         undeclare = sorted(before - wanted)
         try:
+            await self.output.declare(declare)  # on failure it leaves nothing declared
+            for name in restart_ports:
+                await self._stop_port(name)
             try:
-                await self.output.declare(declare)
+                self._take(loaded, change, files, specs)
+            except Exception:  # the recording's disk full, or a bug: nothing was taken
                 for name in restart_ports:
-                    await self._stop_port(name)
-            except Exception:
-                await self.output.undeclare(declare)
+                    self._start_port(name)  # the old objects' ports again
+                with contextlib.suppress(Exception):
+                    await self.output.undeclare(declare)
                 raise
-            self._take(loaded, change, files, specs)
+            # taken: the objects' states, the plan, the ports follow
             self._untrack(sorted(gone), keep=wanted)
             self._track(cfg, specs, new)
             self.pose_at.set_targets(self.pose_at_targets)
@@ -635,20 +646,26 @@ class Daemon:
                 del self.ports[name]
             for name in start_ports:
                 self._add_port(new_ports[name])
-            await self.output.undeclare(undeclare)
-            for name in start_ports:
                 self._start_port(name)
             r.applied += 1
             r.last = "applied"
+            try:
+                await self.output.undeclare(undeclare)
+            except Exception as exc:  # the change stands; its leftovers are said
+                r.problems = [f"the removed components' keys may still be declared: {exc!r}"]
+                log.warning("reload: %s", r.problems[0])
             log.warning("reload applied: %s", named(change.changes))
         except Exception as exc:  # Zenoh would not declare, or a bug: said
-            log.exception("reload failed")
+            log.exception("reload failed, running on as before")
             r.last, r.problems = "failed", [repr(exc)]
         finally:
             self._applying = None
             if self.ready:
                 self.notifier.ready()
             self._kick.set()
+            if self._reload_again and not (self._stop is not None and self._stop.is_set()):
+                self._reload_again = False
+                asyncio.get_running_loop().call_soon(self.reload)
 
     async def _run(self, stop: asyncio.Event) -> int:
         # compiled (or loaded from numba's cache) before any port opens: a cold start would
@@ -689,6 +706,9 @@ class Daemon:
         except* _StopRequestedError:
             pass
         finally:
+            if self._applying is not None:  # a reload changing the objects: given up
+                self._applying.cancel()
+                await asyncio.wait([self._applying])
             if self._dumping:  # a dump being written: let it finish, within systemd's patience
                 _, pending = await asyncio.wait(self._dumping, timeout=DUMP_WAIT_S)
                 if pending:

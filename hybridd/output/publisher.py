@@ -236,7 +236,28 @@ class ZenohOutput:
         liveliness tokens, declared in a thread."""
         d = self._d
         assert d is not None
-        await in_thread(lambda: self._declare_sync(d, components), timeout_s, "hybridd-declare")
+        lock, given_up, done = threading.Lock(), [False], [False]
+
+        def declare() -> None:
+            try:
+                self._declare_sync(d, components)
+            finally:
+                with lock:
+                    done[0] = True
+                    late = given_up[0]
+                if late:  # the caller gave up waiting: nothing may stay declared
+                    self._undeclare_sync(d, components)
+
+        try:
+            await in_thread(declare, timeout_s, "hybridd-declare")
+        except BaseException:  # timed out (the thread runs on), cancelled, or failed
+            with lock:
+                given_up[0] = True
+                finished = done[0]
+            if finished:  # it ended as the wait did: undeclared here
+                await in_thread(lambda: self._undeclare_sync(d, components), timeout_s,
+                                "hybridd-undeclare")  # fmt: skip
+            raise
         self.components += [oc for oc in components if oc not in self.components]
 
     async def undeclare(

@@ -138,20 +138,24 @@ class SerialPort:
         """Open, start, stream; on any loss, report and try again with back-off."""
         backoff = self.settings.backoff_min_s
         first = True
-        while True:
-            t_start = time.monotonic_ns()
-            try:
-                await self._session(first)
-            except asyncio.CancelledError:
-                raise
-            except Exception as exc:  # a device or OS error must never end the daemon
-                self._report("disconnected", f"{type(exc).__name__}: {exc}")
-            first = False
-            if time.monotonic_ns() - t_start > 5e9:
-                backoff = self.settings.backoff_min_s
-            self._set_state("backoff", time.monotonic_ns())
-            await asyncio.sleep(backoff)
-            backoff = min(backoff * 2, self.settings.backoff_max_s)
+        try:
+            while True:
+                t_start = time.monotonic_ns()
+                try:
+                    await self._session(first)
+                except asyncio.CancelledError:
+                    raise
+                except Exception as exc:  # a device or OS error must never end the daemon
+                    self._report("disconnected", f"{type(exc).__name__}: {exc}")
+                first = False
+                if time.monotonic_ns() - t_start > 5e9:
+                    backoff = self.settings.backoff_min_s
+                self._set_state("backoff", time.monotonic_ns())
+                await asyncio.sleep(backoff)
+                backoff = min(backoff * 2, self.settings.backoff_max_s)
+        except asyncio.CancelledError:  # stopped (the daemon stops, or a reload removed it)
+            self._set_state("stopped", time.monotonic_ns())
+            raise
 
     def _set_state(self, state: str, t_ns: int) -> None:
         changed = state != self.stats.state

@@ -45,7 +45,8 @@ class SourceTiming:
 class PortStats:
     """Everything a port has counted since the daemon started."""
 
-    state: str = "idle"  # idle, opening, starting, streaming, silent, disconnected, backoff
+    # idle, opening, starting, streaming, silent, disconnected, backoff, stopped
+    state: str = "idle"
     state_since_ns: int = 0
     opens: int = 0
     reconnects: int = 0
