@@ -341,13 +341,15 @@ def test_hung_device_is_reported_silent_and_restarted_when_it_answers_again(tmp_
             "streaming again",
         )
         stats = reader.port.stats
+        state = stats.state
         await reader.stop()
         await sim.stop()
-        return took, stats
+        return took, stats, state
 
-    took, stats = uvloop.run(main())
+    took, stats, state = uvloop.run(main())
     assert took <= 1.3  # the 1 s silence timeout plus one watchdog poll
-    assert stats.silences >= 1 and stats.state == "streaming"
+    assert stats.silences >= 1 and state == "streaming"
+    assert stats.state == "stopped"  # and said so once its task was cancelled
     assert "silent for 1 s" in stats.last_error or stats.last_error.startswith("start-up failed")
 
 
