@@ -235,10 +235,15 @@ def test_objects_added_removed_and_recalibrated_in_a_running_daemon(tmp_path):
         assert ("worker2", "head") in daemon.components and ("worker2", "head") in daemon.histories
         assert set(daemon._port_tasks) == set(daemon.ports)
         seen["status"] = daemon.status()
-        # worker1's calibration file rewritten under its name: worker1 tracked anew
+        # worker1's calibration file rewritten under its name: worker1 tracked anew, its
+        # sequence numbers on, its last pose (of the old track) no longer the latest
+        head = daemon.components[("worker1", "head")]
+        head.seq, head.last_payload = 7, b"a pose of the old track"
         (tmp_path / "cal.toml").write_text(calib.read_text() + "\n# recalibrated\n")
         await reload("applied")
         assert daemon.tracker.estimators["worker1"] is not first
+        assert daemon.components[("worker1", "head")] is head and head.seq == 7
+        assert head.last_payload == b"" and head.last is None
         assert list(daemon.tracker.estimators) == ["worker2", "worker1"]
         # worker2 gone: its port stopped, its keys undeclared
         doc["object"].pop()

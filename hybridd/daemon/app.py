@@ -431,7 +431,7 @@ class Daemon:
         """What keeps the site from running whole: ports not streaming, objects without a
         pose out ("" when nothing)."""
         idle = [n for n, p in self.ports.items() if p.stats.state != "streaming"]
-        with_pose = {o for (o, _), cs in self.components.items() if cs.seq > 0}
+        with_pose = {o for (o, _), cs in self.components.items() if cs.last_payload}
         dark = [o.name for o in self.cfg.object if o.name not in with_pose]
         parts = [f"ports not streaming: {', '.join(idle)}"] if idle else []
         parts += [f"objects without a pose: {', '.join(dark)}"] if dark else []
@@ -639,6 +639,8 @@ class Daemon:
                 raise
             # taken: the objects' states, the plan, the ports follow
             self._untrack(sorted(gone), keep=wanted)
+            for key in [k for k in self.components if k[0] in change.remade]:
+                self.components[key].track_restarted()
             self._track(cfg, specs, new)
             self.pose_at.set_targets(self.pose_at_targets)
             self.plan = specs

@@ -72,6 +72,12 @@ class ComponentState:
         self.last_payload = payload
         self.seq += 1
 
+    def track_restarted(self) -> None:
+        """Its object is tracked anew (a reload remade it): its last pose, from the old
+        track, is no longer given as the latest; the sequence numbers carry on."""
+        self._last_pose = self._last_message = None
+        self.last_payload = b""
+
     @property
     def last(self) -> PoseMessage | None:
         """The latest published pose as a message (None before the first)."""
