@@ -150,5 +150,52 @@ def test_options_that_do_not_go_together_exit_2_saying_why(tmp_path):
     out = hybridd("calibrate", "--stations", str(path))
     assert out.returncode == 2 and "give --out FILE" in out.stderr
     out = hybridd("calibrate", "--stations", str(path), "--time-offset")
-    assert out.returncode == 2 and "--time-offset is measured live" in out.stderr
+    assert out.returncode == 2 and "--time-offset is measured from the streams" in out.stderr
+    out = hybridd("calibrate", "--stations", str(path), "--capture", str(path), "--out", "x")
+    assert out.returncode == 2 and "--stations and --capture do not go together" in out.stderr
     assert "Traceback" not in out.stderr
+
+
+def _capture_of(session, path) -> None:
+    """An emulated session's records as `hybridd run --record` writes them (no poses)."""
+    import heapq
+
+    from hybridd.drivers import make_driver
+    from hybridd.recording.capture import CaptureWriter
+
+    doc = emulated_config({"laser": "/dev/null", "magnetic": "/dev/null"})
+    writer = CaptureWriter(path, dumps(doc), path.parent)
+    port_of = {"laser": "laser", "magnetic": "worker1/magnetic"}
+    decoders = {n: make_driver(o).decoder for n, o in session.driver_options.items()}
+    streams = [[(t, n, d) for t, d in chunks] for n, chunks in session.capture.chunks.items()]
+    for t, name, data in heapq.merge(*streams):
+        decoders[name].receive_data(data, t)
+        for rec in decoders[name].drain():
+            if hasattr(rec, "t_rx_ns"):
+                writer.record(port_of[name], rec, False)
+    writer.close()
+
+
+def test_calibration_from_a_recorded_session(tmp_path):
+    """A calibration session recorded once (`hybridd run --record`), solved afterwards with
+    any method: the same stations and X as live, and its time offset."""
+    from hybridd.evaluation.replay import emulated_session
+
+    session = emulated_session(seconds=34.0, seed=3, scenario="calibration")
+    capture = tmp_path / "calibration.jsonl"
+    _capture_of(session, capture)
+    out = hybridd("calibrate", "--capture", str(capture), "--out", str(tmp_path / "cal.toml"))
+    assert out.returncode == 0, out.stderr
+    assert re.search(r"^(\d+) station\(s\) captured", out.stdout, re.M)
+    cal = calfile.read(tmp_path / "cal.toml")
+    rot, trans = _X_error(cal.X_fixture_refrx, np.array(session.header["X_fixture_refrx"]))
+    assert rot <= 3 * cal.rot_deg_1sigma and trans <= 3 * cal.trans_mm_1sigma
+    assert rot < 0.3 and trans < 2.0
+    offset = hybridd("calibrate", "--capture", str(capture), "--time-offset")
+    assert offset.returncode == 0, offset.stderr
+    result = json.loads(offset.stdout.splitlines()[0])
+    # stop-and-go turns: the stretches disagree by more than a millisecond, and it says so
+    assert result["correlation"] > 0.5 and len(result["pieces_ms"]) == 4
+    assert result["stderr_ms"] > 1.0 and "too uncertain to go by" in offset.stdout
+    out = hybridd("calibrate", "--capture", str(capture), "--object", "nobody", "--out", "x")
+    assert out.returncode == 2 and "give --object, one of worker1" in out.stderr

@@ -26,6 +26,7 @@ import math
 import signal
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -42,6 +43,7 @@ from hybridd.calibration.time_offset import (
 )
 from hybridd.cli._loop import run as run_loop
 from hybridd.cli.decode import parse_addresses
+from hybridd.config.model import HybriddConfig
 from hybridd.drivers import DriverOptions, make_driver
 from hybridd.emulator.scenario import fixture_points_m
 from hybridd.fusion.so3 import quat_to_matrix
@@ -67,6 +69,13 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         "--out", type=Path, help="calibration file to write (TOML; not for --time-offset)"
     )
     p.add_argument("--stations", type=Path, help="offline: stations file (JSON lines)")
+    p.add_argument(
+        "--capture",
+        type=Path,
+        default=None,
+        help="offline: a session recorded by hybridd run --record (or a flight-recorder "
+        "dump), its records as live, with its configuration's --object",
+    )
     p.add_argument(
         "--config",
         type=Path,
@@ -220,7 +229,10 @@ def _fixture(args: argparse.Namespace) -> FixtureGeometry:
     return FixtureGeometry(np.array(d["pts_m"], float), tuple(int(i) for i in d["ids"]))
 
 
-async def _live(args: argparse.Namespace) -> int:
+def _feeds(args: argparse.Namespace) -> tuple[StationCollector, Callable, Callable, Callable]:
+    """The station collector, and what feeds it: (collector, on_laser, on_magnetic,
+    reset(port role)), each record stamped as the daemon stamps it (`args`' bauds and
+    latencies)."""
     addresses = parse_addresses(args.addresses)
     collector = StationCollector(
         _fixture(args),
@@ -231,14 +243,12 @@ async def _live(args: argparse.Namespace) -> int:
         target_rot_deg=args.target_deg,
         target_trans_mm=args.target_mm,
     )
-    laser_baud = args.laser_baud or args.baud
-    magnetic_baud = args.magnetic_baud or args.baud
-    laser_clock = LaserClock(round(args.laser_latency_ms * 1e6), byte_ns(laser_baud))
+    laser_clock = LaserClock(round(args.laser_latency_ms * 1e6), byte_ns(_bauds(args)[0]))
     slot_clock = SlotClock(
         addresses,
         round(args.slot_ms * 1e6),
         round(args.magnetic_latency_ms * 1e6),
-        byte_ns(magnetic_baud),
+        byte_ns(_bauds(args)[1]),
         record_size(DataFormat.POSITION_QUATERNION, button_mode=False, group_mode=True),
     )
 
@@ -254,6 +264,21 @@ async def _live(args: argparse.Namespace) -> int:
             T[:3, 3] = ev.pos_m
             collector.add_magnetic(slot_clock.measured_ns(ev), ev.address, T)
 
+    def reset(role: str) -> None:  # the device was restarted: its clock starts again
+        (laser_clock if role == "laser" else slot_clock).reset()
+
+    return collector, on_laser, on_magnetic, reset
+
+
+def _bauds(args: argparse.Namespace) -> tuple[int, int]:
+    """The laser's and the magnetic tracker's bauds."""
+    return args.laser_baud or args.baud, args.magnetic_baud or args.baud
+
+
+async def _live(args: argparse.Namespace) -> int:
+    collector, on_laser, on_magnetic, _ = _feeds(args)
+    laser_baud, magnetic_baud = _bauds(args)
+    addresses = parse_addresses(args.addresses)
     ports = []
     for name, url, opts, handler in (
         ("laser", args.laser, DriverOptions("lbt1", baudrate=laser_baud), on_laser),
@@ -303,6 +328,11 @@ async def _live(args: argparse.Namespace) -> int:
         for t in tasks:
             with contextlib.suppress(asyncio.CancelledError):
                 await t
+    return _finish(args, collector)
+
+
+def _finish(args: argparse.Namespace, collector: StationCollector) -> int:
+    """The time offset, or X solved from the stations collected and written."""
     if args.time_offset:
         return _report_offset(collector, args.magnetic_latency_ms)
     windows = collector.stations()
@@ -315,8 +345,9 @@ async def _live(args: argparse.Namespace) -> int:
     if r.sigma_rot_deg > args.target_deg or r.sigma_trans_mm > args.target_mm:
         print(f"hybridd calibrate: the target was not reached: {r.sigma_rot_deg:.3f} deg / "
               f"{r.sigma_trans_mm:.2f} mm 1-sigma against {args.target_deg:g} / "
-              f"{args.target_mm:g} (stopped at --max-seconds or Ctrl-C): the file is written; "
-              "more stations, turned about other axes, do better", file=sys.stderr)  # fmt: skip
+              f"{args.target_mm:g} (stopped at --max-seconds or Ctrl-C, or the capture "
+              "ended): the file is written; more stations, turned about other axes, do "
+              "better", file=sys.stderr)  # fmt: skip
     return rc
 
 
@@ -377,12 +408,18 @@ def _from_config(args: argparse.Namespace) -> str | None:
         cfg = load_config(args.config, ports_must_exist=False).config
     except ConfigError as exc:
         return str(exc)
+    return _from_cfg(args, cfg, args.config)
+
+
+def _from_cfg(args: argparse.Namespace, cfg: HybriddConfig, where: object) -> str | None:
+    """Fill the arguments from a configuration (`where` names it); the problem, if any."""
     objects = {o.name: o for o in cfg.object}
     name = args.object or (next(iter(objects)) if len(objects) == 1 else None)
     if name not in objects:
         which = f"no object {args.object!r}" if args.object else "several objects"
-        return f"{args.config}: {which}: give --object, one of {', '.join(objects)}"
+        return f"{where}: {which}: give --object, one of {', '.join(objects)}"
     obj = objects[name]
+    args.object = name
     lasers = {la.name: la for la in cfg.laser}
     laser = lasers[(obj.lasers or list(lasers))[0]]
     args.laser, args.magnetic = laser.port, obj.magnetic.port
@@ -397,10 +434,65 @@ def _from_config(args: argparse.Namespace) -> str | None:
     return None
 
 
+def _from_capture(args: argparse.Namespace) -> int:
+    """X, or the time offset, from a recorded session: its laser's and its object's
+    magnetic tracker's records fed in their arrival order, stamped as live."""
+    from hybridd.config.specs import magnetic_port_id
+    from hybridd.recording.capture import (
+        CaptureConfigError,
+        CaptureError,
+        plan_of,
+        read_capture,
+        record_from_json,
+    )
+
+    try:
+        header, events = read_capture(args.capture)
+        cfg, _ = plan_of(header, str(args.capture))
+    except CaptureConfigError as exc:
+        print("\n".join(exc.lines), file=sys.stderr)
+        return 2
+    except (OSError, ValueError) as exc:
+        print(f"hybridd calibrate: {exc}", file=sys.stderr)
+        return 2
+    problem = _from_cfg(args, cfg, args.capture)
+    if problem is not None:
+        print(f"hybridd calibrate: {problem}", file=sys.stderr)
+        return 2
+    obj = next(o for o in cfg.object if o.name == args.object)
+    laser = (obj.lasers or [la.name for la in cfg.laser])[0]
+    roles = {laser: "laser", magnetic_port_id(obj.name): "magnetic"}
+    collector, on_laser, on_magnetic, reset = _feeds(args)
+    feed = {"laser": on_laser, "magnetic": on_magnetic}
+    try:
+        for n, ev in enumerate(events, 1):
+            role = roles.get(ev.get("port"))  # type: ignore[arg-type]
+            if role is None:
+                continue
+            if ev["type"] == "reset":
+                reset(role)
+            elif ev["type"] in ("laser", "magnetic"):
+                try:
+                    feed[role](record_from_json(ev))
+                except (KeyError, TypeError, ValueError) as exc:
+                    raise CaptureError(f"{args.capture}: event {n}: malformed, {exc!r}") from None
+    except CaptureError as exc:
+        print(f"hybridd calibrate: {exc}", file=sys.stderr)
+        return 2
+    if not args.time_offset:
+        print(f"{len(collector.stations())} station(s) captured", flush=True)
+    return _finish(args, collector)
+
+
 def run(args: argparse.Namespace) -> int:
     if args.time_offset and args.stations is not None:
-        print("hybridd calibrate: --time-offset is measured live (--laser and --magnetic, or "
-              "--config), not from a --stations file", file=sys.stderr)  # fmt: skip
+        print("hybridd calibrate: --time-offset is measured from the streams (live, or a "
+              "--capture), not from a --stations file", file=sys.stderr)  # fmt: skip
+        return 2
+    given = [k for k in ("stations", "capture", "config", "laser") if getattr(args, k)]
+    if len(given) > 1:
+        print(f"hybridd calibrate: {' and '.join('--' + k for k in given)} do not go "
+              "together: give one source of stations", file=sys.stderr)  # fmt: skip
         return 2
     if args.out is None and not args.time_offset:
         print("hybridd calibrate: give --out FILE, the calibration file to write",
@@ -408,6 +500,8 @@ def run(args: argparse.Namespace) -> int:
         return 2
     if args.stations is not None:
         return _offline(args)
+    if args.capture is not None:
+        return _from_capture(args)
     if args.config is not None:
         problem = _from_config(args)
         if problem is not None:
