@@ -176,26 +176,32 @@ def _capture_of(session, path) -> None:
     writer.close()
 
 
-def test_calibration_from_a_recorded_session(tmp_path):
+def test_calibration_from_a_recorded_session(tmp_path, capsys):
     """A calibration session recorded once (`hybridd run --record`), solved afterwards with
     any method: the same stations and X as live, and its time offset."""
+    from hybridd.cli import main
     from hybridd.evaluation.replay import emulated_session
+
+    def calibrate(*args: str) -> subprocess.CompletedProcess:  # in this process
+        rc = main(["calibrate", "--capture", str(capture), *args])
+        out = capsys.readouterr()
+        return subprocess.CompletedProcess(args, rc, out.out, out.err)
 
     session = emulated_session(seconds=34.0, seed=3, scenario="calibration")
     capture = tmp_path / "calibration.jsonl"
     _capture_of(session, capture)
-    out = hybridd("calibrate", "--capture", str(capture), "--out", str(tmp_path / "cal.toml"))
+    out = calibrate("--out", str(tmp_path / "cal.toml"))
     assert out.returncode == 0, out.stderr
     assert re.search(r"^(\d+) station\(s\) captured", out.stdout, re.M)
     cal = calfile.read(tmp_path / "cal.toml")
     rot, trans = _X_error(cal.X_fixture_refrx, np.array(session.header["X_fixture_refrx"]))
     assert rot <= 3 * cal.rot_deg_1sigma and trans <= 3 * cal.trans_mm_1sigma
     assert rot < 0.3 and trans < 2.0
-    offset = hybridd("calibrate", "--capture", str(capture), "--time-offset")
+    offset = calibrate("--time-offset")
     assert offset.returncode == 0, offset.stderr
     result = json.loads(offset.stdout.splitlines()[0])
     # stop-and-go turns: the stretches disagree by more than a millisecond, and it says so
     assert result["correlation"] > 0.5 and len(result["pieces_ms"]) == 4
     assert result["stderr_ms"] > 1.0 and "too uncertain to go by" in offset.stdout
-    out = hybridd("calibrate", "--capture", str(capture), "--object", "nobody", "--out", "x")
+    out = calibrate("--object", "nobody", "--out", "x")
     assert out.returncode == 2 and "give --object, one of worker1" in out.stderr

@@ -137,9 +137,11 @@ def test_daemon_end_to_end(tmp_path, capsys):
 
             # the operator's view, one answer and followed: healthy
             status_cmd = ("-m", "hybridd", "status", "--config", str(cfg_path), "--no-scouting")
-            out["status"] = await run_command(*status_cmd)
-            out["status_json"] = await run_command(*status_cmd, "--json")
-            out["status_watch"] = await run_command(*status_cmd, "--watch", "--seconds", "1.5")
+            out["status"], out["status_json"], out["status_watch"] = await asyncio.gather(
+                run_command(*status_cmd),
+                run_command(*status_cmd, "--json"),
+                run_command(*status_cmd, "--watch", "--seconds", "1.5"),
+            )
 
             # SIGHUP reloads the file: a tighter head limit is taken live (the head's poses
             # flagged from then on, its track going on); a file that does not parse, or one

@@ -10,6 +10,7 @@ import copy
 import json
 import subprocess
 import sys
+from concurrent.futures import ThreadPoolExecutor
 
 import pytest
 import zenoh
@@ -156,21 +157,24 @@ def test_what_answers_wrongly_is_said_and_a_silent_daemon_is_not_healthy():
     session, _kept = _stand_in(endpoint, {"floor": HEALTHY, "broken": b"boom",
                                           "odd": {**HEALTHY, "ports": []}})  # fmt: skip
     try:
-        out = _status(endpoint, "--site", "floor")
-        assert out.returncode == 0 and "healthy" in out.stdout, out.stderr
-        out = _status(endpoint, "--site", "broken")
-        assert out.returncode == 1 and "answered an error: boom" in out.stderr, out.stderr
-        out = _status(endpoint, "--site", "odd")  # drawn, it would crash the view
-        assert out.returncode == 1 and "not a status document" in out.stderr, out.stderr
-        assert "Traceback" not in out.stderr
-        # followed: the first document from the state, then nothing more is published
-        out = _status(endpoint, "--site", "floor", "--watch", "--seconds", "3")
-        assert out.returncode == 1, (out.stdout, out.stderr)
-        assert "no status from floor for" in out.stdout, out.stdout
-        out = _status(endpoint, "--site", "floor", "--watch", "--json")
-        assert out.returncode == 2 and "not allowed with" in out.stderr
+        with ThreadPoolExecutor(3) as pool:  # each a child process of its own, side by side
+            floor, broken, odd, watched, both = pool.map(lambda a: _status(endpoint, *a), (
+                ("--site", "floor"),
+                ("--site", "broken"),
+                ("--site", "odd"),  # drawn, it would crash the view
+                # followed: the first document from the state, then nothing more published
+                ("--site", "floor", "--watch", "--seconds", "3"),
+                ("--site", "floor", "--watch", "--json"),
+            ))  # fmt: skip
     finally:
         session.close()
+    assert floor.returncode == 0 and "healthy" in floor.stdout, floor.stderr
+    assert broken.returncode == 1 and "answered an error: boom" in broken.stderr, broken.stderr
+    assert odd.returncode == 1 and "not a status document" in odd.stderr, odd.stderr
+    assert "Traceback" not in odd.stderr
+    assert watched.returncode == 1, (watched.stdout, watched.stderr)
+    assert "no status from floor for" in watched.stdout, watched.stdout
+    assert both.returncode == 2 and "not allowed with" in both.stderr
 
 
 def test_a_file_being_edited_still_names_its_daemon(tmp_path, capsys):

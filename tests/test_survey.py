@@ -10,6 +10,7 @@ import heapq
 import subprocess
 import sys
 import tomllib
+from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 import pytest
@@ -325,13 +326,16 @@ def test_the_command_refuses_what_it_cannot_survey(tmp_path, session):
     capture, _ = _capture(tmp_path, session)
     walk = emulated_session(seconds=20.0, seed=1)  # the transmitter worn: never still
     worn, _ = _capture(tmp_path, walk, "walk.jsonl")
-    out = _survey(worn)
-    assert out.returncode == 1 and "no stand" in out.stderr
-    out = _survey(capture, "--object", "nobody")
-    assert out.returncode == 2 and "--object, one of worker1" in out.stderr
-    out = _survey(capture, "--max-zones", "0")  # not "no zone found above the thresholds"
-    assert out.returncode == 2 and "--max-zones must be 1 or more" in out.stderr
     bad = tmp_path / "bad.jsonl"
     bad.write_text("not a capture\n")
-    out = _survey(bad)
-    assert out.returncode == 2 and "hybridd survey:" in out.stderr
+    with ThreadPoolExecutor(3) as pool:  # each a child process of its own, side by side
+        no_stand, nobody, no_zones, not_one = pool.map(lambda a: _survey(*a), (
+            (worn,),
+            (capture, "--object", "nobody"),
+            (capture, "--max-zones", "0"),  # not "no zone found above the thresholds"
+            (bad,),
+        ))  # fmt: skip
+    assert no_stand.returncode == 1 and "no stand" in no_stand.stderr
+    assert nobody.returncode == 2 and "--object, one of worker1" in nobody.stderr
+    assert no_zones.returncode == 2 and "--max-zones must be 1 or more" in no_zones.stderr
+    assert not_one.returncode == 2 and "hybridd survey:" in not_one.stderr
