@@ -8,6 +8,9 @@
         (or, degraded, after [service] ready_timeout_s)
     watchdog task: sd_notify WATCHDOG=1 every WatchdogSec/2, from the loop itself
     queries (state, latest poses, pose_at): answered on the loop
+    SIGHUP (`hybridd.daemon.reload`): the file read again; limits and zones retuned, or
+        objects added, removed and remade with their ports and keys (`_change_objects`)
+    SIGUSR1: the flight recorder's window dumped to a capture
 
 A camera ([[object.camera]]) is one more component: the tracker follows
 each fixture pose with the camera's, and the pipeline keeps the fixture's
