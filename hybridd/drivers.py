@@ -16,7 +16,7 @@ from hybridd.protocols.actions import Startup
 from hybridd.protocols.ascension import commands as asc_commands
 from hybridd.protocols.ascension.decoder import AscensionDecoder
 from hybridd.protocols.ascension.startup import ascension_probe, ascension_startup
-from hybridd.protocols.ascension.wire import DataFormat
+from hybridd.protocols.ascension.wire import DataFormat, record_size
 from hybridd.protocols.lbt1 import CMD_STOP, LaserDecoder, laser_probe, laser_startup
 from hybridd.protocols.serial_line import byte_ns
 
@@ -27,6 +27,13 @@ DATA_FORMATS = {
     "pm": DataFormat.POSITION_MATRIX,
     "pa": DataFormat.POSITION_ANGLES,
 }
+
+
+def record_bytes(opts: DriverOptions) -> int:
+    """The bytes of one magnetic record on the wire as `opts` set the tracker up."""
+    return record_size(
+        DATA_FORMATS[opts.data_format], button_mode=opts.button_mode, group_mode=opts.group_mode
+    )
 
 
 @dataclass(frozen=True, slots=True)

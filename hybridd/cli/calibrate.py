@@ -44,11 +44,10 @@ from hybridd.calibration.time_offset import (
 from hybridd.cli._loop import run as run_loop
 from hybridd.cli.decode import parse_addresses
 from hybridd.config.model import HybriddConfig
-from hybridd.drivers import DriverOptions, make_driver
+from hybridd.drivers import DriverOptions, make_driver, record_bytes
 from hybridd.emulator.scenario import fixture_points_m
 from hybridd.fusion.so3 import quat_to_matrix
 from hybridd.geometry.fixture import FixtureGeometry
-from hybridd.protocols.ascension.wire import DataFormat, record_size
 from hybridd.protocols.serial_line import byte_ns
 from hybridd.records import LaserCycle, MagneticRecord
 from hybridd.timebase import LaserClock, SlotClock
@@ -243,13 +242,14 @@ def _feeds(args: argparse.Namespace) -> tuple[StationCollector, Callable, Callab
         target_rot_deg=args.target_deg,
         target_trans_mm=args.target_mm,
     )
-    laser_clock = LaserClock(round(args.laser_latency_ms * 1e6), byte_ns(_bauds(args)[0]))
+    laser_baud, magnetic_baud = _bauds(args)
+    laser_clock = LaserClock(round(args.laser_latency_ms * 1e6), byte_ns(laser_baud))
     slot_clock = SlotClock(
         addresses,
         round(args.slot_ms * 1e6),
         round(args.magnetic_latency_ms * 1e6),
-        byte_ns(_bauds(args)[1]),
-        record_size(DataFormat.POSITION_QUATERNION, button_mode=False, group_mode=True),
+        byte_ns(magnetic_baud),
+        record_bytes(DriverOptions("ascension", addresses=addresses)),  # as _live sets it up
     )
 
     def on_laser(ev: object) -> None:
@@ -437,24 +437,15 @@ def _from_cfg(args: argparse.Namespace, cfg: HybriddConfig, where: object) -> st
 def _from_capture(args: argparse.Namespace) -> int:
     """X, or the time offset, from a recorded session: its laser's and its object's
     magnetic tracker's records fed in their arrival order, stamped as live."""
+    from hybridd.cli._capture import refused
     from hybridd.config.specs import magnetic_port_id
-    from hybridd.recording.capture import (
-        CaptureConfigError,
-        CaptureError,
-        plan_of,
-        read_capture,
-        record_from_json,
-    )
+    from hybridd.recording.capture import CaptureError, plan_of, read_capture, record_from_json
 
     try:
         header, events = read_capture(args.capture)
         cfg, _ = plan_of(header, str(args.capture))
-    except CaptureConfigError as exc:
-        print("\n".join(exc.lines), file=sys.stderr)
-        return 2
     except (OSError, ValueError) as exc:
-        print(f"hybridd calibrate: {exc}", file=sys.stderr)
-        return 2
+        return refused("hybridd calibrate", exc)
     problem = _from_cfg(args, cfg, args.capture)
     if problem is not None:
         print(f"hybridd calibrate: {problem}", file=sys.stderr)
@@ -477,8 +468,7 @@ def _from_capture(args: argparse.Namespace) -> int:
                 except (KeyError, TypeError, ValueError) as exc:
                     raise CaptureError(f"{args.capture}: event {n}: malformed, {exc!r}") from None
     except CaptureError as exc:
-        print(f"hybridd calibrate: {exc}", file=sys.stderr)
-        return 2
+        return refused("hybridd calibrate", exc)
     if not args.time_offset:
         print(f"{len(collector.stations())} station(s) captured", flush=True)
     return _finish(args, collector)

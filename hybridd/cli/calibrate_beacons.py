@@ -41,11 +41,11 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from hybridd.calibration.beacons import BeaconRegistration, register, sightings
+from hybridd.cli._capture import refused
 from hybridd.config.specs import transform_table
 from hybridd.config.toml_out import dumps
 from hybridd.geometry.se3 import pose_from_T
 from hybridd.recording.capture import (
-    CaptureConfigError,
     CaptureError,
     plan_of,
     read_capture,
@@ -79,11 +79,8 @@ def run(args: argparse.Namespace) -> int:
     try:
         header, events = read_capture(args.capture)
         _, specs = plan_of(header, str(args.capture))
-    except CaptureConfigError as exc:
-        print("\n".join(exc.lines), file=sys.stderr)
-        return 2
     except (OSError, ValueError) as exc:
-        return _refuse(str(exc))
+        return refused(PROG, exc)
     lasers = {spec.port: spec for spec in specs.lasers}
     reference = args.reference or specs.lasers[0].port
     if reference not in lasers:

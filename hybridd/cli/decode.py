@@ -25,11 +25,11 @@ import sys
 from collections.abc import Iterator
 from typing import BinaryIO
 
+from hybridd.cli._capture import refused
 from hybridd.config.specs import Plan
 from hybridd.drivers import DATA_FORMATS, DriverOptions, make_decoder
 from hybridd.protocols.serial_line import byte_ns
 from hybridd.recording.capture import (
-    CaptureConfigError,
     CaptureError,
     plan_of,
     read_capture,
@@ -166,12 +166,8 @@ def _from_capture(args: argparse.Namespace) -> int:
         if args.port not in ports:  # a port a reload added?
             for later in reloaded_plans(header, read_capture(args.file)[1], args.file):
                 ports = _drivers(later) | ports
-    except CaptureConfigError as exc:
-        print("\n".join(exc.lines), file=sys.stderr)
-        return 2
     except (OSError, ValueError) as exc:
-        print(f"hybridd decode: {exc}", file=sys.stderr)
-        return 2
+        return refused("hybridd decode", exc)
     if args.port not in ports:
         print(f"hybridd decode: {args.file} has no port {args.port!r}; its ports: "
               f"{', '.join(ports)}", file=sys.stderr)  # fmt: skip

@@ -41,6 +41,7 @@ from typing import IO
 
 from hybridd.camera.errors import PosesFileError
 from hybridd.camera.poses import pose_line, read_instants
+from hybridd.cli._capture import refused
 from hybridd.daemon.reload import Following
 from hybridd.fusion.modes import make_estimator
 from hybridd.fusion.observations import PoseEstimate
@@ -48,7 +49,6 @@ from hybridd.fusion.pose_history import UNBOUNDED_NS, OutsideHistoryError, PoseH
 from hybridd.fusion.smoother import SessionSmoother
 from hybridd.fusion.tracker import RecordSink, Tracker
 from hybridd.recording.capture import (
-    CaptureConfigError,
     CaptureError,
     estimator_code,
     plan_of,
@@ -185,13 +185,9 @@ def run(args: argparse.Namespace) -> int:
         return _refuse(f"--max-gap-ms must be positive, not {args.max_gap_ms:g}")
     try:
         header, events = read_capture(args.capture)
-    except (OSError, ValueError) as exc:
-        return _refuse(str(exc))
-    try:
         cfg, specs = plan_of(header, str(args.capture))
-    except CaptureConfigError as exc:
-        print("\n".join(exc.lines), file=sys.stderr)
-        return 2
+    except (OSError, ValueError) as exc:
+        return refused(PROG, exc)
     at = None
     if args.at is not None:
         objects = {o.name: o for o in specs.objects}
@@ -200,9 +196,8 @@ def run(args: argparse.Namespace) -> int:
                 events_again = read_capture(args.capture)[1]
                 for later in reloaded_plans(header, events_again, str(args.capture)):
                     objects = {o.name: o for o in later.objects} | objects
-            except CaptureConfigError as exc:
-                print("\n".join(exc.lines), file=sys.stderr)
-                return 2
+            except (OSError, ValueError) as exc:
+                return refused(PROG, exc)
         names = list(objects)
         obj = args.object or (names[0] if len(names) == 1 else None)
         if obj not in names:

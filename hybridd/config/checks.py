@@ -27,17 +27,15 @@ from hybridd.config.calibration import CalibrationFileError, load_calibration
 from hybridd.config.camera import CameraFileError, load_camera_mount
 from hybridd.config.model import HybriddConfig, Transform
 from hybridd.config.problems import Problem
+from hybridd.drivers import DriverOptions, record_bytes
 from hybridd.output.ros2 import name_token_problem
-from hybridd.protocols.ascension.wire import DataFormat, record_size
 from hybridd.protocols.lbt1 import budget
 
 # the link protocols of Zenoh 1.x (`PROTO/ADDRESS`); another fails only when the session opens
 ZENOH_PROTOCOLS = ("tcp", "udp", "tls", "quic", "ws", "serial", "unixsock-stream", "unixpipe",
                    "vsock")  # fmt: skip
 # a magnetic record's bytes in the format the daemon sets up
-MAGNETIC_RECORD_BYTES = record_size(
-    DataFormat.POSITION_QUATERNION, button_mode=False, group_mode=True
-)
+MAGNETIC_RECORD_BYTES = record_bytes(DriverOptions("ascension"))
 
 
 def resolve(base_dir: Path, path: str) -> Path:

@@ -22,7 +22,7 @@ from hybridd.config.calibration import load_calibration
 from hybridd.config.camera import load_camera_mount
 from hybridd.config.checks import resolve
 from hybridd.config.model import DistortionZone, HybriddConfig, Object, Transform
-from hybridd.drivers import DriverOptions
+from hybridd.drivers import DriverOptions, record_bytes
 from hybridd.fusion import distortion
 from hybridd.fusion.estimator import AccuracyLimit, EstimatorConfig
 from hybridd.fusion.noise import MagneticNoiseModel
@@ -30,7 +30,6 @@ from hybridd.fusion.rigid_mount import RigidMount
 from hybridd.fusion.tracker import LaserSpec, ObjectSpec
 from hybridd.geometry.fixture import FixtureGeometry
 from hybridd.geometry.se3 import T_from_pose, pose_from_T
-from hybridd.protocols.ascension.wire import DataFormat, record_size
 from hybridd.protocols.serial_line import byte_ns
 from hybridd.transport.serial_port import PortSettings
 
@@ -197,6 +196,12 @@ def plan(cfg: HybriddConfig, base_dir: Path) -> Plan:
         pid = magnetic_port_id(obj.name)
         obj_cameras = cameras_of(obj, base_dir)
         cameras += obj_cameras
+        driver = DriverOptions(
+            "ascension",
+            baudrate=mag.baud,
+            addresses=tuple(mag.addresses),
+            hemisphere=mag.hemisphere,
+        )
         objects.append(
             ObjectSpec(
                 name=obj.name,
@@ -208,9 +213,7 @@ def plan(cfg: HybriddConfig, base_dir: Path) -> Plan:
                 slot_ns=round(mag.slot_ms * 1e6),
                 latency_ns=round(mag.latency_ms * 1e6),
                 byte_ns=byte_ns(mag.baud),
-                record_bytes=record_size(
-                    DataFormat.POSITION_QUATERNION, button_mode=False, group_mode=True
-                ),
+                record_bytes=record_bytes(driver),
                 mounts=tuple(c.mount for c in obj_cameras),
             )
         )
@@ -219,12 +222,7 @@ def plan(cfg: HybriddConfig, base_dir: Path) -> Plan:
                 "magnetic",
                 obj.name,
                 PortSettings(pid, mag.port, mag.baud, mag.silence_timeout_s),
-                DriverOptions(
-                    "ascension",
-                    baudrate=mag.baud,
-                    addresses=tuple(mag.addresses),
-                    hemisphere=mag.hemisphere,
-                ),
+                driver,
             )
         )
     return Plan(lasers, objects, ports, cameras)

@@ -563,9 +563,9 @@ class Daemon:
         if change.objects_change and not restart:
             specs = plan(loaded.config, loaded.base_dir)
             new = set(change.added) | set(change.remade)
-            if not self._serves_pose_at and any(
-                t.object in new for t in self._targets_of(loaded.config, specs, new)
-            ):
+            # none at start: no component keeps poses (pose_at_history_s, read at start,
+            # is 0), so only a camera would answer
+            if not self._serves_pose_at and any(c.object in new for c in specs.cameras):
                 restart.append("(pose_at: no queryable was declared at start)")
         if restart:
             r.problems = [f"needs a restart: {k}" for k in restart]
@@ -584,14 +584,6 @@ class Daemon:
         r.applied += 1
         log.warning("reload applied: %s", named(change.changes))
         return "applied"
-
-    def _targets_of(self, cfg: HybriddConfig, specs: Plan, names: set[str]) -> list[Target]:
-        """The pose_at targets objects `names` of `cfg` would have."""
-        tracked = [(o.name, o.fixture.component) for o in cfg.object if o.name in names]
-        return targets_for(
-            [c for c in specs.cameras if c.object in names],
-            tracked if cfg.output.pose_at_history_s > 0 else [],
-        )
 
     def _take(self, loaded: Loaded, change: ReloadPlan, files: dict[str, str],
               specs: Plan | None = None) -> None:  # fmt: skip

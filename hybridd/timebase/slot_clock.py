@@ -57,6 +57,7 @@ class SlotClock:
         # lags of the last records (ns), to see whole cycles lost without a flag
         self._lags: deque[int] = deque(maxlen=max(2, -(-LATE_WINDOW_NS // self.slot_ns)))
         self._late_ns = max(self.cycle_ns // 2, LATE_MIN_NS)
+        self._late_run = 0  # records late by that in a row, the newest of `_lags`
         self.silent_losses = 0  # times whole cycles were found lost that way
         self._slot: int | None = None
         self._last_index = 0
@@ -66,7 +67,12 @@ class SlotClock:
         """The stream restarted: slot numbers start again."""
         self._fit.reset()
         self._slot = None
+        self._forget_lags()
+
+    def _forget_lags(self) -> None:
+        """The slot numbers were corrected, or start again: the lags so far say nothing."""
         self._lags.clear()
+        self._late_run = 0
 
     def measured_ns(self, record: MagneticRecord, maybe_lost: bool = False) -> int:
         """Feed one record (in arrival order); return its measurement instant in host ns.
@@ -87,17 +93,19 @@ class SlotClock:
             self._slot += step
             if maybe_lost:
                 lag = first_byte_ns - self._fit.host_ns(self._slot)
-                self._slot += max(0, round(lag / (self.k * self.slot_ns))) * self.k
-                self._lags.clear()
+                self._slot += max(0, round(lag / self.cycle_ns)) * self.k
+                self._forget_lags()
             elif self._fit.ready:
+                lag = first_byte_ns - self._fit.host_ns(self._slot)
                 lags = self._lags
-                lags.append(first_byte_ns - self._fit.host_ns(self._slot))
-                if len(lags) == lags.maxlen and min(lags) > self._late_ns:
+                lags.append(lag)
+                self._late_run = self._late_run + 1 if lag > self._late_ns else 0
+                if self._late_run >= lags.maxlen:  # every lag of the window late
                     # by the newest half: the oldest may be a straggler from before the loss
                     recent = min(itertools.islice(lags, len(lags) // 2, None))
                     self._slot += max(1, round(recent / self.cycle_ns)) * self.k
                     self.silent_losses += 1
-                    lags.clear()
+                    self._forget_lags()
         self._last_index = index
         self._last_first_byte_ns = first_byte_ns
         self._fit.add(self._slot, first_byte_ns)
