@@ -394,9 +394,9 @@ def test_a_change_of_objects_that_fails_half_way_takes_nothing(tmp_path):
         # a declare that takes longer than its time-out: undeclared as its thread ends
         slow = daemon.output._declare_sync
 
-        def slowly(d, components, with_ros2=True):
+        def slowly(d, components):
             time.sleep(0.3)  # a stand-in for a Zenoh that takes its time
-            slow(d, components, with_ros2)
+            slow(d, components)
 
         daemon.output._declare_sync = slowly  # type: ignore[method-assign]
         with pytest.raises(TimeoutError):

@@ -384,6 +384,9 @@ def _wait_matched(pub: zenoh.Publisher, timeout_s: float) -> None:
         listener.undeclare()
 
 
+ZIDS: list[str] = []  # the daemon sessions' of `_publish_over_zenoh`, the latest last
+
+
 def _publish_over_zenoh(
     style: str, sub_key: str, tf: bool = False
 ) -> tuple[zenoh.Sample, PoseEstimate, list[str]]:
@@ -405,6 +408,8 @@ def _publish_over_zenoh(
         await output.open()
         session = None
         try:
+            assert output._d is not None
+            ZIDS.append(str(output._d.session.info.zid()))
             session = loopback_session(endpoint)
             session.declare_subscriber(sub_key, received.put)
             assert output._d is not None
@@ -558,3 +563,6 @@ def test_tf_over_zenoh_in_the_rmw_zenoh_style():
     seq, _, gid = zext.z_deserialize(tuple[zext.Int64, zext.Int64, bytes], sample.attachment)
     assert seq == 1 and len(gid) == 16
     assert "/tf" in [d["topic"] for d in map(_parse_graph_token, tokens) if d["entity"] == "MP"]
+    # exactly the node's and its publishers' tokens, numbered as `graph_tokens` numbers them
+    topics = ["/hybridd/worker1/head/pose", "/hybridd/worker1/left_hand/pose"]
+    assert tokens == sorted(graph_tokens(5, ZIDS[-1], "hybridd", topics, tf=True))

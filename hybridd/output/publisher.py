@@ -51,7 +51,16 @@ import zenoh.ext as zext
 from hybridd.config.model import Ros2
 from hybridd.output.keys import Keys
 from hybridd.output.payload import Encoding
-from hybridd.output.ros2 import Ros2Keys, attachment, gid_of, graph_tokens, publisher_token
+from hybridd.output.ros2 import (
+    TF_DDS_TYPE_NAME,
+    TF_TOPIC,
+    TF_TYPE_HASH,
+    Ros2Keys,
+    attachment,
+    gid_of,
+    node_token,
+    publisher_token,
+)
 from hybridd.output.threads import in_thread
 
 log = logging.getLogger("hybridd.output")
@@ -170,31 +179,28 @@ class ZenohOutput:
             status = self._advanced(session, self.keys.status, JSON)
             liveliness = session.liveliness()
             d = _Declared(session, status, [liveliness.declare_token(self.keys.alive("daemon"))])
-            if self.ros2_keys is not None:
-                assert self.ros2 is not None
-                for o, c in self.components:
-                    d.ros2[(o, c)] = self._ros2_publisher(session, self.ros2_keys.key(o, c))
-                if self.ros2.tf:
-                    d.tf = self._ros2_publisher(session, self.ros2_keys.tf_key)
-                if self.ros2_keys.with_attachment:  # rmw_zenoh's graph: node and publishers
-                    topics = [self.ros2_keys.topic(o, c) for o, c in self.components]
-                    r = self.ros2
-                    node, *pubs = graph_tokens(r.domain_id, zid_of(session), r.node_name,
-                                               topics, tf=r.tf)  # fmt: skip
-                    d.tokens.append(liveliness.declare_token(node))
-                    for oc, k in zip(self.components, pubs, strict=False):
-                        d.ros2_tokens[oc] = liveliness.declare_token(k)
-                    d.tokens += [liveliness.declare_token(k) for k in pubs[len(topics) :]]  # /tf
-                    d.next_entity = len(pubs) + 1
-            self._declare_sync(d, self.components, with_ros2=False)
+            r, ros2_keys = self.ros2, self.ros2_keys
+            graph = ros2_keys is not None and ros2_keys.with_attachment  # rmw_zenoh's graph
+            if graph:
+                assert r is not None
+                d.tokens.append(
+                    liveliness.declare_token(node_token(r.domain_id, zid_of(session), r.node_name))
+                )
+            self._declare_sync(d, self.components)  # their ROS 2 publishers: entities 1, 2, ...
+            if r is not None and ros2_keys is not None and r.tf:  # /tf's after them
+                d.tf = self._ros2_publisher(session, ros2_keys.tf_key)
+                if graph:
+                    k = publisher_token(r.domain_id, zid_of(session), r.node_name,
+                                        d.next_entity, TF_TOPIC, TF_DDS_TYPE_NAME,
+                                        TF_TYPE_HASH)  # fmt: skip
+                    d.tokens.append(liveliness.declare_token(k))
+                    d.next_entity += 1
             return d
         except BaseException:
             session.close()
             raise
 
-    def _declare_sync(
-        self, d: _Declared, components: Sequence[tuple[str, str]], with_ros2: bool = True
-    ) -> None:
+    def _declare_sync(self, d: _Declared, components: Sequence[tuple[str, str]]) -> None:
         """Publishers and liveliness tokens for `components` (and their objects' tokens)."""
         enc = JSON if self.encoding == "json" else POSE_BINARY
         liveliness = d.session.liveliness()
@@ -205,7 +211,7 @@ class ZenohOutput:
                 d.object_tokens[o] = liveliness.declare_token(self.keys.alive(o))
         for o, c in components:
             d.component_tokens[(o, c)] = liveliness.declare_token(self.keys.alive(o, c))
-        if not with_ros2 or self.ros2_keys is None:
+        if self.ros2_keys is None:
             return
         r = self.ros2
         assert r is not None

@@ -223,13 +223,18 @@ def graph_tokens(
 
     The node is entity 0 of the session; its publishers are entities 1, 2, ...
     """
-    node = f"{GRAPH_ADMIN_SPACE}/{domain_id}/{zid}/0/0/NN/%/%/{node_name}"
+    node = node_token(domain_id, zid, node_name)
     pubs = [publisher_token(domain_id, zid, node_name, i, topic)
             for i, topic in enumerate(topics, start=1)]  # fmt: skip
     if tf:
         pubs.append(publisher_token(domain_id, zid, node_name, len(pubs) + 1, TF_TOPIC,
                                     TF_DDS_TYPE_NAME, TF_TYPE_HASH))  # fmt: skip
     return [node, *pubs]
+
+
+def node_token(domain_id: int, zid: str, node_name: str) -> str:
+    """The rmw_zenoh liveliness key of the node `node_name`, entity 0 of the session."""
+    return f"{GRAPH_ADMIN_SPACE}/{domain_id}/{zid}/0/0/NN/%/%/{node_name}"
 
 
 def publisher_token(
